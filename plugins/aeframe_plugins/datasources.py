@@ -1,0 +1,280 @@
+"""Built-in frequency-domain data sources: simulation of any model, and measured-response files."""
+
+from __future__ import annotations
+
+import csv
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from aeframe.aircraft import Aircraft, load_aircraft
+from aeframe.data import FrequencyResponseData
+from aeframe.errors import DataError, InputError
+from aeframe.estimator import DataSource
+from aeframe.io import atomic_write
+from aeframe.registry import get_model
+
+DEFAULT_OMEGA = (0.1, 100.0, 200)
+
+
+def frequency_grid(omega_min: float = DEFAULT_OMEGA[0], omega_max: float = DEFAULT_OMEGA[1],
+                   n_freq: int = DEFAULT_OMEGA[2]) -> np.ndarray:
+    """Logarithmically spaced frequencies in rad/s."""
+    if not (0 < omega_min < omega_max) or int(n_freq) < 2:
+        raise InputError(f"need 0 < omega_min < omega_max and n_freq >= 2, got "
+                         f"{omega_min}, {omega_max}, {n_freq}", field="omega",
+                         fix="e.g. omega_min=0.1, omega_max=100, n_freq=200")
+    return np.logspace(np.log10(omega_min), np.log10(omega_max), int(n_freq))
+
+
+def complex_noise(rng: np.random.Generator, std: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    """Circular complex Gaussian noise with ``E|n|^2 = std^2`` (real and imaginary parts each
+    ``std^2 / 2``)."""
+    return std * (rng.standard_normal(shape) + 1j * rng.standard_normal(shape)) / np.sqrt(2.0)
+
+
+class SimulatedFrequency(DataSource):
+    """Frequency responses of any model of any aircraft, optionally with seeded noise.
+
+    Parameters
+    ----------
+    aircraft
+        Built-in name, TOML path or :class:`~aeframe.aircraft.Aircraft`.
+    model
+        Model plugin that generates the data (default ``"full"``: every mode, as in the note).
+    model_options
+        Options for that model (e.g. ``{"keep": [1, 2]}``).
+    omega
+        Frequencies in rad/s; default ``omega_min..omega_max`` log-spaced with ``n_freq`` points.
+    noise_std
+        Absolute noise standard deviation: one number for every output or ``{output: std}``.
+    noise_relative
+        Noise as a fraction of each output's RMS response magnitude (ignored if ``noise_std``).
+    seed
+        Seed of the noise generator (``numpy.random.default_rng``).
+    values
+        Override aircraft quantities by parameter name (e.g. ``{"omega_1": 10.0}``).
+    """
+
+    def __init__(self, aircraft: Aircraft | str = "c2", model: str = "full",
+                 model_options: Mapping[str, Any] | None = None,
+                 omega: Sequence[float] | np.ndarray | None = None,
+                 omega_min: float = DEFAULT_OMEGA[0], omega_max: float = DEFAULT_OMEGA[1],
+                 n_freq: int = DEFAULT_OMEGA[2], noise_std: float | Mapping[str, float] | None = None,
+                 noise_relative: float | None = None, seed: int | None = None,
+                 values: Mapping[str, float] | None = None) -> None:
+        self.aircraft = aircraft
+        self.model = model
+        self.model_options = model_options
+        self.omega = omega
+        self.omega_min = omega_min
+        self.omega_max = omega_max
+        self.n_freq = n_freq
+        self.noise_std = noise_std
+        self.noise_relative = noise_relative
+        self.seed = seed
+        self.values = values
+
+    def load(self) -> FrequencyResponseData:
+        ac = load_aircraft(self.aircraft)
+        opts = dict(self.model_options or {})
+        if self.values:
+            opts["values"] = {**opts.get("values", {}), **self.values}
+        model = get_model(self.model, ac, **opts)
+        w = (frequency_grid(self.omega_min, self.omega_max, self.n_freq) if self.omega is None
+             else np.asarray(self.omega, dtype=float))
+        H = model.frequency_response(w)
+        ss = model.statespace()
+        outs = ss.output_names
+        std = None
+        if self.noise_std is not None:
+            if isinstance(self.noise_std, Mapping):
+                unknown = set(self.noise_std) - set(outs)
+                if unknown:
+                    raise InputError(f"noise_std names unknown output(s) {sorted(unknown)}",
+                                     field="simulated-frequency.noise_std",
+                                     fix=f"use output names {outs}")
+                std = np.array([float(self.noise_std.get(o, 0.0)) for o in outs])
+            else:
+                std = np.full(len(outs), float(self.noise_std))
+        elif self.noise_relative is not None:
+            std = float(self.noise_relative) * np.sqrt(np.mean(np.abs(H) ** 2, axis=(0, 2)))
+        meta = {"source": f"simulated-frequency ({self.model} model of {ac.name})",
+                "aircraft": ac.name, "model": self.model, "seed": self.seed,
+                "true_values": {p.name: p.value for p in model.parameters}}
+        if std is not None:
+            if np.any(std < 0):
+                raise InputError("noise levels must be >= 0", field="simulated-frequency.noise_std",
+                                 fix="give non-negative noise levels")
+            rng = np.random.default_rng(self.seed)
+            H = H + complex_noise(rng, std[None, :, None], H.shape)
+            meta["noise_std"] = std.tolist()
+            std_arr = np.broadcast_to(std[None, :, None], H.shape) if np.all(std > 0) else None
+        else:
+            std_arr = None
+        return FrequencyResponseData(w, H, outs, ss.input_names, ss.output_units, ss.input_units,
+                                     noise_std=std_arr, metadata=meta)
+
+
+# ---------------------------------------------------------------------------------------------
+# frequency-response files
+# ---------------------------------------------------------------------------------------------
+CSV_FORMAT_DOC = """\
+Frequency-response CSV layout (one input, delta):
+  omega            frequency in rad/s (or 'frequency_hz' in Hz), strictly increasing, > 0
+  <out>_re, <out>_im            real and imaginary part of output <out> per unit input, or
+  <out>_mag_db, <out>_phase_deg magnitude in dB and phase in degrees
+  <out>_std        optional standard deviation of the complex noise on <out>
+<out> is alpha [rad/rad], q [rad/s/rad] or a_z [g/rad]. Lines starting with '#' are comments."""
+
+
+def read_frequency_file(path: str | Path, outputs: Sequence[str] | None = None,
+                        input_name: str = "delta") -> FrequencyResponseData:
+    """Read measured frequency responses from CSV or NPZ (see :data:`CSV_FORMAT_DOC`)."""
+    path = Path(path)
+    src = str(path)
+    if not path.exists():
+        raise DataError("file not found", source=src, fix="check the path")
+    suffix = path.suffix.lower()
+    if suffix == ".npz":
+        return _read_npz(path, outputs)
+    if suffix not in (".csv", ".txt"):
+        raise DataError(f"unknown file type '{suffix}'", source=src,
+                        fix="use a .csv or .npz file (see aeframe's frequency-file format)")
+    with path.open(newline="", encoding="utf-8") as fh:
+        rows = [r for r in csv.reader(line for line in fh if not line.lstrip().startswith("#"))
+                if r]
+    if len(rows) < 3:
+        raise DataError("needs a header and at least two data rows", source=src,
+                        fix=CSV_FORMAT_DOC)
+    header = [h.strip() for h in rows[0]]
+    cols: dict[str, np.ndarray] = {}
+    body = rows[1:]
+    for j, h in enumerate(header):
+        vals = []
+        for i, r in enumerate(body, start=2):
+            if len(r) != len(header):
+                raise DataError(f"line {i} has {len(r)} fields, the header has {len(header)}",
+                                source=src, field=f"line {i}", fix="give every row all columns")
+            try:
+                vals.append(float(r[j]))
+            except ValueError:
+                raise DataError(f"line {i}: '{r[j]}' is not a number", source=src, field=h,
+                                fix="use plain decimal numbers") from None
+        cols[h] = np.array(vals)
+    if "omega" in cols:
+        w = cols.pop("omega")
+    elif "frequency_hz" in cols:
+        w = 2 * np.pi * cols.pop("frequency_hz")
+    else:
+        raise DataError("no frequency column", source=src, field="omega",
+                        fix="add an 'omega' column in rad/s (or 'frequency_hz')")
+    found = sorted({h.rsplit("_", 1)[0] for h in cols if h.endswith(("_re", "_im", "_std"))}
+                   | {h[: -len("_mag_db")] for h in cols if h.endswith("_mag_db")}
+                   | {h[: -len("_phase_deg")] for h in cols if h.endswith("_phase_deg")})
+    outs = list(outputs) if outputs is not None else [o for o in ("alpha", "q", "a_z")
+                                                       if o in found] + \
+        [o for o in found if o not in ("alpha", "q", "a_z")]
+    if not outs:
+        raise DataError("no response columns found", source=src, field="header",
+                        fix=CSV_FORMAT_DOC)
+    H = np.empty((w.size, len(outs), 1), complex)
+    std = np.full((w.size, len(outs), 1), np.nan)
+    have_std = True
+    for k, o in enumerate(outs):
+        if f"{o}_re" in cols or f"{o}_im" in cols:
+            for part in ("re", "im"):
+                if f"{o}_{part}" not in cols:
+                    raise DataError(f"'{o}_re' needs its partner '{o}_{part}'", source=src,
+                                    field=f"{o}_{part}", fix="give both real and imaginary parts")
+            H[:, k, 0] = cols[f"{o}_re"] + 1j * cols[f"{o}_im"]
+        elif f"{o}_mag_db" in cols and f"{o}_phase_deg" in cols:
+            H[:, k, 0] = 10 ** (cols[f"{o}_mag_db"] / 20) * np.exp(1j * np.deg2rad(
+                cols[f"{o}_phase_deg"]))
+        else:
+            raise DataError(f"missing channel '{o}'", source=src, field=f"{o}_re",
+                            fix=f"add columns {o}_re,{o}_im (or {o}_mag_db,{o}_phase_deg)")
+        if f"{o}_std" in cols:
+            std[:, k, 0] = cols[f"{o}_std"]
+        else:
+            have_std = False
+    units = {"alpha": "rad", "q": "rad/s", "a_z": "g"}
+    return FrequencyResponseData(w, H, outs, [input_name], [units.get(o, "") for o in outs],
+                                 ["rad"], noise_std=std if have_std else None,
+                                 metadata={"source": src})
+
+
+def _read_npz(path: Path, outputs: Sequence[str] | None) -> FrequencyResponseData:
+    src = str(path)
+    try:
+        z = np.load(path, allow_pickle=False)
+    except Exception as exc:
+        raise DataError(f"cannot read NPZ ({exc})", source=src, fix="write it with numpy.savez") \
+            from None
+    for key in ("omega", "response", "output_names"):
+        if key not in z:
+            raise DataError("missing array", source=src, field=key,
+                            fix="save arrays omega (n,), response (n, n_out, n_in) complex, "
+                                "output_names (n_out,) and optionally input_names, noise_std")
+    names = [str(x) for x in z["output_names"]]
+    H = np.asarray(z["response"])
+    if H.ndim == 2:
+        H = H[:, :, None]
+    inputs = [str(x) for x in z["input_names"]] if "input_names" in z else ["delta"]
+    data = FrequencyResponseData(z["omega"], H, names, inputs,
+                                 noise_std=z["noise_std"] if "noise_std" in z else None,
+                                 metadata={"source": src})
+    return data.select_outputs(list(outputs)) if outputs is not None else data
+
+
+def write_frequency_file(data: FrequencyResponseData, path: str | Path) -> Path:
+    """Write ``data`` (single input) as a frequency-file CSV or NPZ, atomically."""
+    path = Path(path)
+    if path.suffix.lower() == ".npz":
+        def w_npz(p: Path) -> None:
+            with p.open("wb") as fh:
+                arrays = {"omega": data.omega, "response": data.response,
+                          "output_names": np.array(data.output_names),
+                          "input_names": np.array(data.input_names)}
+                if data.noise_std is not None:
+                    arrays["noise_std"] = data.noise_std
+                np.savez(fh, **arrays)
+        return atomic_write(path, w_npz)
+    if data.response.shape[2] != 1:
+        raise InputError("CSV holds one input only", field="data.input_names",
+                         fix="write NPZ for several inputs")
+    header = ["omega"]
+    for o in data.output_names:
+        header += [f"{o}_re", f"{o}_im"] + ([f"{o}_std"] if data.noise_std is not None else [])
+    lines = ["# aeframe frequency-response file; omega in rad/s", ",".join(header)]
+    for i, wi in enumerate(data.omega):
+        row = [repr(float(wi))]
+        for k in range(len(data.output_names)):
+            h = data.response[i, k, 0]
+            row += [repr(float(h.real)), repr(float(h.imag))]
+            if data.noise_std is not None:
+                row.append(repr(float(data.noise_std[i, k, 0])))
+        lines.append(",".join(row))
+    return atomic_write(path, lambda p: p.write_text("\n".join(lines) + "\n", encoding="utf-8"))
+
+
+class FrequencyFile(DataSource):
+    """Measured frequency responses from a CSV or NPZ file.
+
+    Parameters
+    ----------
+    path
+        The file. CSV layout: see :data:`CSV_FORMAT_DOC`; NPZ: arrays ``omega``, ``response``,
+        ``output_names`` (and optionally ``input_names``, ``noise_std``).
+    outputs
+        Output channels to read (default: every one found).
+    """
+
+    def __init__(self, path: str | Path, outputs: Sequence[str] | None = None) -> None:
+        self.path = path
+        self.outputs = outputs
+
+    def load(self) -> FrequencyResponseData:
+        return read_frequency_file(self.path, self.outputs)

@@ -1,0 +1,229 @@
+"""Frequency-domain maximum likelihood (output error) with Cramér-Rao bounds."""
+
+from __future__ import annotations
+
+import warnings
+from typing import Any
+
+import numpy as np
+
+from aeframe.data import FrequencyResponseData
+from aeframe.errors import DataError, EstimationWarning, InputError
+from aeframe.estimator import Estimator
+from aeframe.model import Model
+from aeframe.result import EstimationResult
+
+
+def as_frequency_data(data: Any, model: Model) -> FrequencyResponseData:
+    """Frequency-response data for ``model``: outputs matched by name, in the model's order.
+
+    Objects that are not :class:`FrequencyResponseData` are converted through their
+    ``to_frequency_data()`` method when they have one (time-domain records, for instance).
+    """
+    if not isinstance(data, FrequencyResponseData):
+        conv = getattr(data, "to_frequency_data", None)
+        if conv is None:
+            raise DataError(f"got {type(data).__name__}; this estimator needs frequency-response "
+                            "data", field="data", fix="load data with a frequency data source")
+        data = conv()
+    outs = [n for n in model.output_names if n in data.output_names]
+    if not outs:
+        raise DataError(f"the data's outputs {data.output_names} share none with the model's "
+                        f"{model.output_names}", source=str(data.metadata.get("source", "data")),
+                        field="output_names", fix="name the channels alpha, q and/or a_z")
+    if list(data.input_names) != list(model.input_names):
+        raise DataError(f"data inputs {data.input_names} differ from model inputs "
+                        f"{model.input_names}", source=str(data.metadata.get("source", "data")),
+                        field="input_names", fix="name the input channel(s) as the model does")
+    return data.select_outputs(outs)
+
+
+class FrequencyDomainMLE(Estimator):
+    r"""Maximum likelihood in the frequency domain (output error), Gauss-Newton/Levenberg-Marquardt.
+
+    The residual at each frequency :math:`e_k = z_k - H(j\omega_k;\theta)` is modelled as circular
+    complex Gaussian noise, independent between outputs with variance :math:`R_j` for output
+    *j*. The negative log-likelihood
+
+    .. math::
+
+        \mathcal{L}(\theta, R) = \sum_k \sum_j |e_{kj}|^2 / R_j + N \sum_j \log(\pi R_j)
+
+    is minimized by relaxation: Levenberg-Marquardt in :math:`\theta` on the exact model
+    sensitivities with :math:`R` fixed, then :math:`R_j = \overline{|e_{kj}|^2}`, repeated until
+    both settle. :math:`R_j` is floored at ``floor`` times the output's mean power so an exactly
+    matching model (noise-free data) does not divide by zero. The Cramér-Rao bound is the inverse
+    Fisher information :math:`\left(2\,\mathrm{Re}\sum_k S_k^H R^{-1} S_k\right)^{-1}`,
+    :math:`S = \partial H/\partial\theta`.
+
+    Parameters
+    ----------
+    noise
+        ``"estimate"`` (relaxation, the default and the usual flight-test practice), ``"known"``
+        (use the data's ``noise_std``), or ``"auto"`` (known when the data carry it).
+    max_iter
+        Maximum Levenberg-Marquardt iterations in total.
+    tol
+        Convergence tolerance on the relative cost change and the relative step.
+    floor
+        Relative floor on the residual variance of each output.
+    correlation_limit
+        Warn when an estimated pair of parameters is more correlated than this.
+    """
+
+    accepts = ("FrequencyResponseData", "objects with to_frequency_data()")
+
+    def __init__(self, noise: str = "estimate", max_iter: int = 100, tol: float = 1e-10,
+                 floor: float = 1e-12, correlation_limit: float = 0.98) -> None:
+        self.noise = noise
+        self.max_iter = max_iter
+        self.tol = tol
+        self.floor = floor
+        self.correlation_limit = correlation_limit
+
+    def _validate(self, data: FrequencyResponseData) -> str:
+        if self.noise not in ("estimate", "known", "auto"):
+            raise InputError(f"unknown noise mode {self.noise!r}", field="fd-mle.noise",
+                             fix="use 'estimate', 'known' or 'auto'")
+        if not (isinstance(self.max_iter, int) and self.max_iter > 0):
+            raise InputError(f"max_iter must be a positive integer, got {self.max_iter!r}",
+                             field="fd-mle.max_iter", fix="e.g. max_iter=100")
+        mode = self.noise
+        if mode == "auto":
+            mode = "known" if data.noise_std is not None else "estimate"
+        if mode == "known" and data.noise_std is None:
+            raise InputError("noise='known' but the data carry no noise_std",
+                             field="fd-mle.noise", fix="use noise='estimate' or give noise_std")
+        return mode
+
+    def fit(self, model: Model, data: Any) -> EstimationResult:
+        """Estimate ``model``'s free parameters from frequency responses ``data``."""
+        data = as_frequency_data(data, model)
+        mode = self._validate(data)
+        out_idx = [model.output_names.index(n) for n in data.output_names]
+        z, w = data.response, data.omega
+        names = model.free_names
+        lo, hi = model.parameters.bounds
+        theta = np.clip(model.theta0, lo, hi)
+        k = theta.size
+        power = np.mean(np.abs(z) ** 2, axis=(0, 2))                      # per output
+        r_floor = np.maximum(self.floor * power, 1e-300)
+        notes: list[str] = []
+
+        def evaluate(th):
+            H, dH = model.sensitivities(w, th)
+            return H[:, out_idx], dH[:, out_idx]
+
+        def weights_from(e):
+            if mode == "known":
+                return 1.0 / data.noise_std**2, None
+            r = np.maximum(np.mean(np.abs(e) ** 2, axis=(0, 2)), r_floor)
+            return np.broadcast_to((1.0 / r)[None, :, None], z.shape), r
+
+        H, dH = evaluate(theta)
+        e = z - H
+        W, R = weights_from(e)
+        lam = 1e-3
+        it = 0
+        converged = False
+        message = ""
+        history = []
+        cost = float(np.sum(W * np.abs(e) ** 2))
+        while it < self.max_iter:
+            it += 1
+            if k == 0:
+                converged, message = True, "no free parameters"
+                break
+            Wd = W[..., None] * dH
+            info = np.real(np.einsum("fyuk,fyul->kl", np.conj(Wd), dH))   # Re S^H W S
+            grad = np.real(np.einsum("fyuk,fyu->k", np.conj(Wd), e))     # Re S^H W e
+            dscale = np.sqrt(np.maximum(np.diag(info), 1e-300))
+            accepted = False
+            for _ in range(30):
+                Am = info / np.outer(dscale, dscale) + lam * np.eye(k)
+                try:
+                    step = np.linalg.solve(Am, grad / dscale) / dscale
+                except np.linalg.LinAlgError:
+                    lam *= 10.0
+                    continue
+                th_new = np.clip(theta + step, lo, hi)
+                H_new, dH_new = evaluate(th_new)
+                e_new = z - H_new
+                cost_new = float(np.sum(W * np.abs(e_new) ** 2))
+                if cost_new <= cost * (1 + 1e-14):
+                    accepted = True
+                    break
+                lam *= 10.0
+            if not accepted:
+                message = "no descent step found (at a bound or a flat cost)"
+                break
+            # step relative to the parameter's size or, near zero, to its sensitivity scale
+            rel_step = np.max(np.abs(th_new - theta) / np.maximum(np.abs(theta), 1.0 / dscale))
+            rel_cost = (cost - cost_new) / max(cost, 1e-300)
+            theta, H, dH, e, cost = th_new, H_new, dH_new, e_new, cost_new
+            lam = max(lam / 10.0, 1e-12)
+            history.append(cost)
+            if rel_cost < self.tol and rel_step < 1e-8:
+                # relaxation: re-estimate the residual covariance; stop when it no longer moves
+                W_new, R_new = weights_from(e)
+                if R is None or np.max(np.abs(R_new - R) / R) < 1e-6:
+                    converged, message = True, "cost and residual covariance converged"
+                    W, R = W_new, R_new
+                    break
+                W, R = W_new, R_new
+                cost = float(np.sum(W * np.abs(e) ** 2))
+            elif mode == "estimate" and rel_cost < 1e-4:
+                W, R = weights_from(e)
+                cost = float(np.sum(W * np.abs(e) ** 2))
+        if not converged and not message:
+            message = f"iteration limit ({self.max_iter}) reached"
+        if not converged:
+            notes.append(f"fd-mle did not converge: {message}")
+
+        # Cramér-Rao bound from the Fisher information at the estimate
+        Wd = W[..., None] * dH
+        fisher = 2.0 * np.real(np.einsum("fyuk,fyul->kl", np.conj(Wd), dH))
+        cov = np.full((k, k), np.nan)
+        if k:
+            d = np.sqrt(np.maximum(np.diag(fisher), 1e-300))
+            fn = fisher / np.outer(d, d)
+            evals = np.linalg.eigvalsh(fn)
+            if evals.min() <= 1e-12 * evals.max():
+                notes.append("Fisher information is (near) singular: some parameters are not "
+                             "identifiable from these data; their bounds are meaningless")
+                cov = np.linalg.pinv(fn) / np.outer(d, d)
+            else:
+                cov = np.linalg.inv(fn) / np.outer(d, d)
+            s = np.sqrt(np.clip(np.diag(cov), 1e-300, None))
+            corr = cov / np.outer(s, s)
+            iu = np.triu_indices(k, 1)
+            bad = np.abs(corr[iu]) > self.correlation_limit
+            for a, b in zip(iu[0][bad], iu[1][bad], strict=True):
+                notes.append(f"parameters {names[a]} and {names[b]} are strongly correlated "
+                             f"(r = {corr[a, b]:+.3f}); their individual estimates are poorly "
+                             "determined")
+            at_bound = (theta <= lo) | (theta >= hi)
+            for i in np.flatnonzero(at_bound):
+                notes.append(f"{names[i]} ended on its bound {theta[i]:g}; its Cramér-Rao bound "
+                             "does not apply")
+        for n in notes:
+            warnings.warn(n, EstimationWarning, stacklevel=2)
+
+        var = 1.0 / W
+        loglik = float(-np.sum(W * np.abs(e) ** 2) - np.sum(np.log(np.pi * var)))
+        predicted = FrequencyResponseData(
+            w, H, data.output_names, data.input_names, data.output_units, data.input_units,
+            metadata={"source": f"{model.name or type(model).__name__} at fd-mle estimate"})
+        units = model.parameters.units
+        return EstimationResult(
+            model_name=model.name or type(model).__name__, estimator_name=self.name or "fd-mle",
+            parameter_names=names, theta=theta, covariance=cov,
+            units={n: units[n] for n in names}, cost=float(np.sum(W * np.abs(e) ** 2)),
+            log_likelihood=loglik, residuals=e, predicted=predicted, converged=converged,
+            n_iterations=it, message=message, warnings=notes,
+            info={"noise_mode": mode,
+                  "noise_variance": (R if R is not None else np.mean(var, axis=(0, 2))).tolist(),
+                  "output_names": list(data.output_names), "fisher": fisher.tolist(),
+                  "cost_history": history, "settings": self.get_params(),
+                  "n_points": int(z.size)},
+        )

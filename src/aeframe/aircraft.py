@@ -1,0 +1,374 @@
+"""Aircraft definition: flight condition, mass and geometry, rigid derivatives, elastic modes.
+
+Loaded from TOML files that state their units; every quantity is held in SI (derivatives are
+non-dimensional, per radian, with the rates made non-dimensional by ``c/2u``). Validation errors
+name the file, the field and the fix.
+
+The notation follows Eqs. (1)-(2) of the note (and Waszak & Schmidt, J. Aircraft 25(6), 1988):
+mode *i* has in-vacuo frequency ``omega``, structural damping ratio ``zeta``, generalized mass
+``generalized_mass``; ``Cz_eta``/``Cm_eta`` (and ``..._etadot``) are the rigid-body force and
+moment coefficients due to the mode; ``C_alpha``, ``C_q``, ``C_delta`` are the mode's generalized
+force coefficients due to the rigid motion and the control, and ``C_eta``/``C_etadot`` the row of
+the mode-mode coupling matrices (coefficient of mode *j* in mode *i*'s generalized force).
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, replace
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .errors import AircraftError
+from .parameters import RIGID_DERIVATIVES
+from .units import G0, UNITS, to_si
+
+BUILTIN_AIRCRAFT = ("c2", "c3")
+
+# (section, key) -> (dimension, must be positive, description)
+_QUANTITIES: dict[tuple[str, str], tuple[str, bool, str]] = {
+    ("flight", "airspeed"): ("speed", True, "true airspeed u"),
+    ("flight", "density"): ("density", True, "air density rho"),
+    ("flight", "gravity"): ("acceleration", True, "gravitational acceleration g"),
+    ("mass", "mass"): ("mass", True, "aircraft mass m"),
+    ("mass", "pitch_inertia"): ("inertia", True, "pitch moment of inertia Iy"),
+    ("geometry", "wing_area"): ("area", True, "wing reference area S"),
+    ("geometry", "chord"): ("length", True, "mean aerodynamic chord c"),
+}
+_OPTIONAL = {("flight", "gravity")}
+_TOP_KEYS = {"name", "description", "reference", "flight", "mass", "geometry", "derivatives", "modes"}
+_MODE_SCALARS = ("Cz_eta", "Cz_etadot", "Cm_eta", "Cm_etadot", "C_alpha", "C_q", "C_delta")
+_MODE_KEYS = {"name", "omega", "zeta", "generalized_mass", *_MODE_SCALARS, "C_eta", "C_etadot"}
+
+
+@dataclass
+class Mode:
+    """One elastic mode (Eq. 2). SI units; coefficients non-dimensional."""
+
+    name: str
+    omega: float
+    zeta: float
+    generalized_mass: float
+    Cz_eta: float
+    Cz_etadot: float
+    Cm_eta: float
+    Cm_etadot: float
+    C_alpha: float
+    C_q: float
+    C_delta: float
+    C_eta: np.ndarray
+    C_etadot: np.ndarray
+
+
+@dataclass
+class Aircraft:
+    """An aircraft at one flight condition. See the module docstring for the notation."""
+
+    name: str
+    airspeed: float
+    density: float
+    mass: float
+    pitch_inertia: float
+    wing_area: float
+    chord: float
+    derivatives: dict[str, float]
+    modes: list[Mode] = field(default_factory=list)
+    gravity: float = G0
+    description: str = ""
+    reference: str = ""
+    source: str = "<python>"
+
+    # -- derived flight quantities ----------------------------------------------------------------
+    @property
+    def n_modes(self) -> int:
+        return len(self.modes)
+
+    @property
+    def dynamic_pressure(self) -> float:
+        return 0.5 * self.density * self.airspeed**2
+
+    def stiffness_ratios(self) -> np.ndarray:
+        """``K_i = 2 M_i omega_i^2 / (rho u^2 S c)``: modal stiffness over aerodynamic scale (Eq. 3)."""
+        qsc = self.dynamic_pressure * self.wing_area * self.chord
+        return np.array([m.generalized_mass * m.omega**2 / qsc for m in self.modes])
+
+    def flexibility_index(self) -> np.ndarray:
+        """The note's ``F_i = (2 M_i omega_i^2 / (rho u^2 S c) - C^{eta_i}_{eta_i})^{-1}`` per mode."""
+        k = self.stiffness_ratios()
+        diag = np.array([m.C_eta[i] for i, m in enumerate(self.modes)])
+        return 1.0 / (k - diag)
+
+    # -- parameter view -------------------------------------------------------------------------
+    def quantities(self) -> dict[str, tuple[float, str, str]]:
+        """Every estimable quantity: ``name -> (value, unit, description)``.
+
+        Names: the six rigid derivatives, then per mode ``i`` (1-based) ``omega_i``, ``zeta_i``,
+        ``M_i``, ``Cz_eta_i``, ``Cz_etadot_i``, ``Cm_eta_i``, ``Cm_etadot_i``, ``Ceta_i_alpha``,
+        ``Ceta_i_q``, ``Ceta_i_delta``, ``Ceta_i_eta_j`` and ``Ceta_i_etadot_j``.
+        """
+        out: dict[str, tuple[float, str, str]] = {}
+        for d in RIGID_DERIVATIVES:
+            out[d] = (self.derivatives[d], "1/rad", f"rigid derivative {d}")
+        for i, m in enumerate(self.modes, start=1):
+            out[f"omega_{i}"] = (m.omega, "rad/s", f"in-vacuo frequency of mode {i}")
+            out[f"zeta_{i}"] = (m.zeta, "1", f"structural damping ratio of mode {i}")
+            out[f"M_{i}"] = (m.generalized_mass, "kg*m^2", f"generalized mass of mode {i}")
+            for key in _MODE_SCALARS:
+                if key.startswith("C_"):
+                    name = f"Ceta_{i}_{key[2:]}"
+                else:
+                    name = f"{key}_{i}"
+                out[name] = (getattr(m, key), "1", f"{key} of mode {i}")
+            for j in range(self.n_modes):
+                out[f"Ceta_{i}_eta_{j + 1}"] = (float(m.C_eta[j]), "1",
+                                                f"coupling of mode {j + 1} into mode {i}")
+                out[f"Ceta_{i}_etadot_{j + 1}"] = (float(m.C_etadot[j]), "1",
+                                                   f"rate coupling of mode {j + 1} into mode {i}")
+        return out
+
+    def with_frequency_scale(self, factor: float | np.ndarray, name: str | None = None) -> Aircraft:
+        """Same force coefficients, in-vacuo frequencies multiplied by ``factor`` (the note's C2→C3)."""
+        f = np.broadcast_to(np.asarray(factor, dtype=float), (self.n_modes,))
+        if np.any(f <= 0):
+            raise AircraftError("frequency scale factors must be > 0", field="factor",
+                                fix="pass positive factors")
+        modes = [replace(m, omega=m.omega * fi) for m, fi in zip(self.modes, f, strict=True)]
+        return replace(self, modes=modes, name=name or f"{self.name}×{np.round(f, 3).tolist()}")
+
+    def rigid_only(self) -> Aircraft:
+        return replace(self, modes=[], name=f"{self.name} (rigid)")
+
+    # -- text -----------------------------------------------------------------------------------
+    def describe(self) -> str:
+        """Human-readable summary, including the flexibility index F of every mode."""
+        lines = [f"Aircraft {self.name}  ({self.source})"]
+        if self.description:
+            lines.append(f"  {self.description}")
+        lines += [
+            f"  airspeed u       {self.airspeed:12.4f} m/s",
+            f"  density rho      {self.density:12.5f} kg/m^3",
+            f"  dynamic pressure {self.dynamic_pressure:12.1f} Pa",
+            f"  mass m           {self.mass:12.1f} kg",
+            f"  pitch inertia Iy {self.pitch_inertia:12.4g} kg*m^2",
+            f"  wing area S      {self.wing_area:12.3f} m^2",
+            f"  chord c          {self.chord:12.4f} m",
+            "  rigid derivatives (per rad, rates with c/2u):",
+        ]
+        for d in RIGID_DERIVATIVES:
+            lines.append(f"    {d:<9} {self.derivatives[d]:10.4f}")
+        if self.modes:
+            F = self.flexibility_index()
+            K = self.stiffness_ratios()
+            lines.append(f"  elastic modes ({self.n_modes}):")
+            lines.append(f"    {'mode':<10} {'omega rad/s':>11} {'zeta':>6} {'M kg*m^2':>11} "
+                         f"{'K':>9} {'F':>9}")
+            for m, k, f in zip(self.modes, K, F, strict=True):
+                lines.append(f"    {m.name:<10} {m.omega:11.3f} {m.zeta:6.3f} "
+                             f"{m.generalized_mass:11.4g} {k:9.4f} {f:9.4f}")
+        else:
+            lines.append("  no elastic modes (rigid aircraft)")
+        return "\n".join(lines)
+
+    def to_toml(self) -> str:
+        """Serialize to the TOML layout :func:`load_aircraft` reads (SI units stated)."""
+        def num(x: float) -> str:
+            return repr(float(x))
+
+        def arr(a) -> str:
+            return "[" + ", ".join(num(v) for v in a) + "]"
+
+        out = [f"name = {_tq(self.name)}"]
+        if self.description:
+            out.append(f"description = {_tq(self.description)}")
+        if self.reference:
+            out.append(f"reference = {_tq(self.reference)}")
+        sections: dict[str, list[str]] = {"flight": [], "mass": [], "geometry": []}
+        for (sec, key), (dim, _, _) in _QUANTITIES.items():
+            unit = next(iter(UNITS[dim]))
+            sections[sec].append(f"{key} = {{ value = {num(getattr(self, key))}, unit = \"{unit}\" }}")
+        for sec, lines in sections.items():
+            out += ["", f"[{sec}]", *lines]
+        out += ["", "[derivatives]  # non-dimensional, per rad; q made non-dimensional with c/2u"]
+        out += [f"{d} = {num(self.derivatives[d])}" for d in RIGID_DERIVATIVES]
+        for m in self.modes:
+            out += ["", "[[modes]]", f"name = {_tq(m.name)}",
+                    f"omega = {{ value = {num(m.omega)}, unit = \"rad/s\" }}",
+                    f"zeta = {num(m.zeta)}",
+                    f"generalized_mass = {{ value = {num(m.generalized_mass)}, unit = \"kg*m^2\" }}"]
+            out += [f"{k} = {num(getattr(m, k))}" for k in _MODE_SCALARS]
+            out += [f"C_eta = {arr(m.C_eta)}", f"C_etadot = {arr(m.C_etadot)}"]
+        return "\n".join(out) + "\n"
+
+
+def _tq(s: str) -> str:
+    return '"' + s.replace("\\", "\\\\").replace('"', '\\"') + '"'
+
+
+# ---------------------------------------------------------------------------------------------
+# loading and validation
+# ---------------------------------------------------------------------------------------------
+def load_aircraft(name_or_path: str | Path) -> Aircraft:
+    """Load a built-in aircraft (``"c2"``, ``"c3"``) or an aircraft TOML file.
+
+    Parameters
+    ----------
+    name_or_path
+        Built-in name (case-insensitive) or path to a ``.toml`` file.
+
+    Raises
+    ------
+    AircraftError
+        Unknown name, unreadable file, or a field that is missing, unknown, mistyped or
+        physically impossible; the message names the file, the field and the fix.
+    """
+    if isinstance(name_or_path, Aircraft):
+        return name_or_path
+    key = str(name_or_path)
+    if key.lower() in BUILTIN_AIRCRAFT and not Path(key).exists():
+        text = resources.files("aeframe").joinpath("data", f"{key.lower()}.toml").read_text("utf-8")
+        return parse_aircraft(text, source=f"built-in aircraft '{key.lower()}'")
+    path = Path(key)
+    if not path.exists():
+        raise AircraftError(f"no such file or built-in aircraft '{key}'", source=key,
+                            fix=f"give a TOML path or one of {', '.join(BUILTIN_AIRCRAFT)}")
+    return parse_aircraft(path.read_text("utf-8"), source=str(path))
+
+
+def parse_aircraft(text: str, source: str = "<string>") -> Aircraft:
+    """Parse and validate aircraft TOML text (see :func:`load_aircraft`)."""
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise AircraftError(f"not valid TOML ({exc})", source=source,
+                            fix="correct the TOML syntax at the reported line") from None
+
+    def err(msg: str, fld: str, fix: str) -> AircraftError:
+        return AircraftError(msg, source=source, field=fld, fix=fix)
+
+    unknown = set(doc) - _TOP_KEYS
+    if unknown:
+        raise err(f"unknown key(s) {sorted(unknown)}", sorted(unknown)[0],
+                  f"remove it; allowed top-level keys are {sorted(_TOP_KEYS)}")
+    for sec in ("flight", "mass", "geometry", "derivatives"):
+        if sec not in doc:
+            raise err("missing section", sec, f"add a [{sec}] table")
+        if not isinstance(doc[sec], dict):
+            raise err("must be a table", sec, f"write it as [{sec}]")
+    for sec in ("flight", "mass", "geometry"):
+        allowed = {k for (s, k) in _QUANTITIES if s == sec}
+        extra = set(doc[sec]) - allowed
+        if extra:
+            raise err(f"unknown key(s) {sorted(extra)}", f"{sec}.{sorted(extra)[0]}",
+                      f"allowed keys in [{sec}] are {sorted(allowed)}")
+
+    values: dict[str, float] = {}
+    for (sec, key), (dim, positive, desc) in _QUANTITIES.items():
+        fld = f"{sec}.{key}"
+        if key not in doc[sec]:
+            if (sec, key) in _OPTIONAL:
+                values[key] = G0
+                continue
+            raise err(f"missing ({desc})", fld,
+                      f"add {key} = {{ value = ..., unit = \"{next(iter(UNITS[dim]))}\" }}")
+        values[key] = _quantity(doc[sec][key], dim, positive, fld, err)
+
+    der = doc["derivatives"]
+    extra = set(der) - set(RIGID_DERIVATIVES)
+    if extra:
+        raise err(f"unknown derivative(s) {sorted(extra)}", f"derivatives.{sorted(extra)[0]}",
+                  f"the derivatives are {list(RIGID_DERIVATIVES)}")
+    derivatives = {}
+    for d in RIGID_DERIVATIVES:
+        if d not in der:
+            raise err("missing", f"derivatives.{d}", f"add {d} = <value per rad>")
+        derivatives[d] = _number(der[d], f"derivatives.{d}", err)
+
+    modes_doc = doc.get("modes", [])
+    if not isinstance(modes_doc, list) or not all(isinstance(m, dict) for m in modes_doc):
+        raise err("must be an array of tables", "modes", "write each mode as a [[modes]] table")
+    n = len(modes_doc)
+    modes = []
+    for i, md in enumerate(modes_doc, start=1):
+        pre = f"modes[{i}]"
+        extra = set(md) - _MODE_KEYS
+        if extra:
+            raise err(f"unknown key(s) {sorted(extra)}", f"{pre}.{sorted(extra)[0]}",
+                      f"allowed mode keys are {sorted(_MODE_KEYS)}")
+        for k in _MODE_KEYS - {"name"}:
+            if k not in md:
+                raise err("missing", f"{pre}.{k}", f"add {k} to mode {i}")
+        omega = _quantity(md["omega"], "angular_rate", True, f"{pre}.omega", err)
+        mass = _quantity(md["generalized_mass"], "inertia", True, f"{pre}.generalized_mass", err)
+        zeta = _number(md["zeta"], f"{pre}.zeta", err)
+        if not 0.0 <= zeta < 1.0:
+            raise err(f"damping ratio {zeta} outside [0, 1)", f"{pre}.zeta",
+                      "give the structural damping ratio, e.g. 0.02")
+        scal = {k: _number(md[k], f"{pre}.{k}", err) for k in _MODE_SCALARS}
+        rows = {}
+        for k in ("C_eta", "C_etadot"):
+            v = md[k]
+            if not isinstance(v, list) or not all(isinstance(x, int | float) and not isinstance(x, bool)
+                                                  for x in v):
+                raise err("must be a list of numbers", f"{pre}.{k}",
+                          f"give one coefficient per mode ({n} numbers)")
+            if len(v) != n:
+                raise err(f"has {len(v)} entries but the aircraft has {n} modes", f"{pre}.{k}",
+                          f"give exactly {n} numbers (one per mode, in mode order)")
+            arr = np.array(v, dtype=float)
+            if not np.all(np.isfinite(arr)):
+                raise err("contains a non-finite number", f"{pre}.{k}", "use finite numbers")
+            rows[k] = arr
+        name = md.get("name", f"mode {i}")
+        if not isinstance(name, str):
+            raise err("must be a string", f"{pre}.name", "quote the name")
+        modes.append(Mode(name=name, omega=omega, zeta=zeta, generalized_mass=mass, **scal, **rows))
+
+    for k in ("name", "description", "reference"):
+        if k in doc and not isinstance(doc[k], str):
+            raise err("must be a string", k, "quote it")
+    ac = Aircraft(name=doc.get("name", Path(source).stem), derivatives=derivatives, modes=modes,
+                  description=doc.get("description", ""), reference=doc.get("reference", ""),
+                  source=source, **values)
+    if modes:
+        k = ac.stiffness_ratios()
+        diag = np.array([m.C_eta[i] for i, m in enumerate(modes)])
+        bad = np.flatnonzero(k - diag <= 0)
+        if bad.size:
+            i = int(bad[0]) + 1
+            raise err(f"static aeroelastic divergence: 2 M omega^2/(rho u^2 S c) = {k[i - 1]:.4g} "
+                      f"does not exceed C_eta[{i}] = {diag[i - 1]:.4g}", f"modes[{i}].omega",
+                      "check omega, generalized_mass and the diagonal coupling coefficient")
+    return ac
+
+
+def _number(v: Any, fld: str, err) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        raise err(f"must be a number, got {type(v).__name__} {v!r}", fld, "give a plain number")
+    if not math.isfinite(v):
+        raise err(f"must be finite, got {v}", fld, "give a finite number")
+    return float(v)
+
+
+def _quantity(v: Any, dim: str, positive: bool, fld: str, err) -> float:
+    units = list(UNITS[dim])
+    if not isinstance(v, dict):
+        raise err(f"must state its unit, got {v!r}", fld,
+                  f"write {{ value = {v!r}, unit = \"{units[0]}\" }} (units: {', '.join(units)})")
+    extra = set(v) - {"value", "unit"}
+    if extra or "value" not in v or "unit" not in v:
+        raise err("must be a table with exactly 'value' and 'unit'", fld,
+                  f"write {{ value = ..., unit = \"{units[0]}\" }}")
+    value = _number(v["value"], f"{fld}.value", err)
+    if not isinstance(v["unit"], str):
+        raise err("unit must be a string", f"{fld}.unit", f"use one of {units}")
+    try:
+        si = to_si(value, v["unit"], dim)
+    except KeyError as exc:
+        raise err(str(exc.args[0]), f"{fld}.unit", f"use one of {units}") from None
+    if positive and not si > 0:
+        raise err(f"must be > 0, got {value} {v['unit']}", fld, "give a positive value")
+    return si

@@ -1,0 +1,64 @@
+"""The ``aeframe`` command line.
+
+Sub-commands live in their own modules, imported only when used (no heavy imports at start-up).
+A module listed in :data:`COMMANDS` provides ``add_arguments(parser)`` and ``run(args) -> int``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+import warnings
+
+from .errors import AeframeError
+
+#: sub-command -> (module, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "plugins": ("aeframe.cli_basic", "list every model, estimator and data-source plugin"),
+    "aircraft": ("aeframe.cli_basic", "show an aircraft's data and the flexibility index F"),
+    "table1": ("aeframe.table1", "recompute the note's Table 1 and Fig. 1"),
+    "plot": ("aeframe.plotting", "posterior plots from saved InferenceData (.nc) files"),
+    "study": ("aeframe.study", "run a comparative estimator study from a TOML spec"),
+    "criterion": ("aeframe.criterion", "flexibility criterion: when is a rigid model adequate?"),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="aeframe", description=__doc__.splitlines()[0])
+    from . import __version__
+    parser.add_argument("--version", action="version", version=f"aeframe {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (mod, help_) in COMMANDS.items():
+        p = sub.add_parser(name, help=help_, description=help_)
+        try:
+            module = importlib.import_module(mod)
+        except ImportError:
+            p.set_defaults(_missing=mod)
+            continue
+        getattr(module, f"add_arguments_{name}", getattr(module, "add_arguments", None))(p)
+        p.set_defaults(_run=getattr(module, f"run_{name}", getattr(module, "run", None)))
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not args.command:
+        parser.print_help()
+        return 2
+    if getattr(args, "_missing", None):
+        print(f"aeframe {args.command}: not available in this installation "
+              f"(module {args._missing} missing)", file=sys.stderr)
+        return 2
+    try:
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=".*ArviZ is undergoing.*")
+            return int(args._run(args) or 0)
+    except AeframeError as exc:
+        print(f"aeframe {args.command}: error: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":   # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,173 @@
+"""Plain data types that flow between data sources, estimators and plots."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .errors import DataError
+
+
+@dataclass
+class FrequencyResponseData:
+    """Measured or simulated frequency responses.
+
+    Parameters
+    ----------
+    omega
+        Frequencies in rad/s, shape ``(n_freq,)``, strictly increasing and positive.
+    response
+        Complex responses, shape ``(n_freq, n_out, n_in)``.
+    output_names, input_names, output_units, input_units
+        Channel names and units (aeframe's models use ``alpha [rad]``, ``q [rad/s]``,
+        ``a_z [g]`` for ``delta [rad]``).
+    noise_std
+        Optional standard deviation of the complex noise on each point, broadcastable to
+        ``response.shape`` (``E|n|^2 = noise_std^2``).
+    metadata
+        Provenance: source, aircraft, model, seed, noise level.
+    """
+
+    omega: np.ndarray
+    response: np.ndarray
+    output_names: list[str]
+    input_names: list[str] = field(default_factory=lambda: ["delta"])
+    output_units: list[str] | None = None
+    input_units: list[str] | None = None
+    noise_std: np.ndarray | None = None
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        src = str(self.metadata.get("source", "frequency-response data"))
+        self.omega = np.asarray(self.omega, dtype=float)
+        self.response = np.asarray(self.response, dtype=complex)
+        self.output_names = list(self.output_names)
+        self.input_names = list(self.input_names)
+        w, H = self.omega, self.response
+        if w.ndim != 1 or w.size < 2:
+            raise DataError(f"needs a 1-D frequency axis with at least 2 points, got shape "
+                            f"{w.shape}", source=src, field="omega", fix="give a frequency grid")
+        if not np.all(np.isfinite(w)):
+            raise DataError("frequencies contain NaN or inf", source=src, field="omega",
+                            fix="remove the non-finite rows")
+        if np.any(w <= 0):
+            raise DataError(f"frequencies must be > 0 rad/s (min is {w.min():g})", source=src,
+                            field="omega", fix="drop zero/negative frequencies")
+        if np.any(np.diff(w) <= 0):
+            raise DataError("frequencies are not strictly increasing", source=src, field="omega",
+                            fix="sort the rows by frequency and remove duplicates")
+        if H.ndim != 3 or H.shape[0] != w.size:
+            raise DataError(f"response has shape {H.shape}; expected ({w.size}, n_out, n_in)",
+                            source=src, field="response", fix="one row per frequency")
+        if H.shape[1] != len(self.output_names) or H.shape[2] != len(self.input_names):
+            raise DataError(f"response has {H.shape[1]} outputs x {H.shape[2]} inputs but "
+                            f"{len(self.output_names)} output and {len(self.input_names)} input "
+                            "names", source=src, field="output_names",
+                            fix="name every output and input channel")
+        if not np.all(np.isfinite(H)):
+            bad = np.argwhere(~np.isfinite(H))[0]
+            raise DataError(f"response contains NaN/inf (first at omega={w[bad[0]]:g} rad/s, "
+                            f"output '{self.output_names[bad[1]]}')", source=src, field="response",
+                            fix="remove or repair the non-finite points")
+        if self.noise_std is not None:
+            s = np.asarray(self.noise_std, dtype=float)
+            try:
+                s = np.broadcast_to(s, H.shape).copy()
+            except ValueError:
+                raise DataError(f"noise_std shape {s.shape} does not broadcast to {H.shape}",
+                                source=src, field="noise_std",
+                                fix="give one value per output, or per point") from None
+            if not np.all(np.isfinite(s)) or np.any(s <= 0):
+                raise DataError("noise_std must be finite and > 0", source=src, field="noise_std",
+                                fix="give positive noise levels")
+            self.noise_std = s
+        if self.output_units is None:
+            self.output_units = ["" for _ in self.output_names]
+        if self.input_units is None:
+            self.input_units = ["" for _ in self.input_names]
+
+    @property
+    def n_freq(self) -> int:
+        return self.omega.size
+
+    def select_outputs(self, names: list[str]) -> FrequencyResponseData:
+        """The same data restricted (and reordered) to the named outputs."""
+        missing = [n for n in names if n not in self.output_names]
+        if missing:
+            raise DataError(f"missing output channel(s) {missing}; the data have "
+                            f"{self.output_names}", source=str(self.metadata.get("source", "data")),
+                            field="output_names", fix="provide those channels or use a model "
+                            "whose outputs the data contain")
+        idx = [self.output_names.index(n) for n in names]
+        return FrequencyResponseData(
+            self.omega, self.response[:, idx], names, self.input_names,
+            [self.output_units[i] for i in idx], self.input_units,
+            None if self.noise_std is None else self.noise_std[:, idx], dict(self.metadata))
+
+    def plot(self, ax=None, **kwargs):
+        """Bode plot of every output/input pair (see :func:`aeframe.plotting.bode`)."""
+        from .plotting import bode
+        return bode([self], ax=ax, **kwargs)
+
+
+@dataclass
+class TimeSeriesData:
+    """Sampled time histories (flight-test records or simulations).
+
+    ``t`` (n,) in s; ``inputs`` (n, n_in); ``outputs`` (n, n_out); SI units (angles in rad,
+    a_z in g).
+    """
+
+    t: np.ndarray
+    inputs: np.ndarray
+    outputs: np.ndarray
+    input_names: list[str]
+    output_names: list[str]
+    input_units: list[str] | None = None
+    output_units: list[str] | None = None
+    noise_std: np.ndarray | None = None
+    metadata: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        src = str(self.metadata.get("source", "time-series data"))
+        self.t = np.asarray(self.t, dtype=float)
+        self.inputs = np.asarray(self.inputs, dtype=float)
+        self.outputs = np.asarray(self.outputs, dtype=float)
+        if self.inputs.ndim == 1:
+            self.inputs = self.inputs[:, None]
+        if self.outputs.ndim == 1:
+            self.outputs = self.outputs[:, None]
+        n = self.t.size
+        if self.t.ndim != 1 or n < 2:
+            raise DataError("time must be 1-D with at least 2 samples", source=src, field="t",
+                            fix="give a time vector")
+        for name, arr, names in (("inputs", self.inputs, self.input_names),
+                                 ("outputs", self.outputs, self.output_names)):
+            if arr.shape[0] != n:
+                raise DataError(f"{name} have {arr.shape[0]} samples but time has {n}",
+                                source=src, field=name, fix="give every channel the same length")
+            if arr.shape[1] != len(names):
+                raise DataError(f"{name} have {arr.shape[1]} columns but {len(names)} names",
+                                source=src, field=f"{name[:-1]}_names", fix="name every channel")
+            if not np.all(np.isfinite(arr)):
+                col = int(np.argwhere(~np.isfinite(arr))[0][1])
+                raise DataError(f"channel '{names[col]}' contains NaN/inf", source=src,
+                                field=names[col], fix="remove or interpolate the bad samples")
+        if not np.all(np.isfinite(self.t)):
+            raise DataError("time contains NaN/inf", source=src, field="t",
+                            fix="repair the time channel")
+        dt = np.diff(self.t)
+        if np.any(dt <= 0):
+            raise DataError("time is not strictly increasing", source=src, field="t",
+                            fix="sort the samples and remove duplicates")
+        if np.max(np.abs(dt - dt.mean())) > 1e-3 * dt.mean():
+            raise DataError(f"irregular sampling (dt from {dt.min():g} to {dt.max():g} s)",
+                            source=src, field="t", fix="resample to a uniform rate first")
+        self.input_names = list(self.input_names)
+        self.output_names = list(self.output_names)
+
+    @property
+    def dt(self) -> float:
+        return float(np.mean(np.diff(self.t)))

@@ -1,0 +1,63 @@
+"""Exception types raised by aeframe.
+
+Every error a user can provoke with bad input derives from :class:`AeframeError` and says
+*where* (file, field) and *how to fix it*.
+"""
+
+from __future__ import annotations
+
+
+class AeframeError(Exception):
+    """Base class of all aeframe errors."""
+
+
+class InputError(AeframeError, ValueError):
+    """Bad user input: a file, a field or an argument.
+
+    Parameters
+    ----------
+    message
+        What is wrong.
+    source
+        The file (or object) the bad input came from.
+    field
+        The key, column or argument that is wrong.
+    fix
+        What the user should do about it.
+    """
+
+    def __init__(self, message: str, *, source: str | None = None, field: str | None = None,
+                 fix: str | None = None) -> None:
+        self.source = source
+        self.field = field
+        self.fix = fix
+        parts = []
+        if source:
+            parts.append(f"{source}")
+        if field:
+            parts.append(f"field '{field}'")
+        where = ": ".join(parts)
+        text = f"{where}: {message}" if where else message
+        if fix:
+            text += f" Fix: {fix}"
+        super().__init__(text)
+
+
+class AircraftError(InputError):
+    """Malformed aircraft definition."""
+
+
+class DataError(InputError):
+    """Malformed measured or simulated data."""
+
+
+class ParameterError(InputError):
+    """Unknown parameter name, value outside its bounds, or improper prior."""
+
+
+class PluginError(AeframeError, LookupError):
+    """Unknown, duplicated or broken plugin."""
+
+
+class EstimationWarning(UserWarning):
+    """An estimator finished, but its answer needs care (non-convergence, near-singular information)."""

@@ -1,0 +1,260 @@
+"""The :class:`Model` interface: named parameters in, a state-space system and its frequency
+response out.
+
+A model only says how its parameters become ``A, B, C, D`` (:meth:`Model.assemble`); the base
+class derives everything estimators need from that: batched state-space matrices, frequency
+responses for a batch of parameter sets, and their exact sensitivities. Estimators never know
+which model they fit.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+from typing import ClassVar
+
+import numpy as np
+
+from .errors import ParameterError
+from .parameters import ParameterSet
+from .statespace import SchurFrequencyResponse, StateSpace, _check_omega
+
+_CS_STEP = 1e-30
+
+
+@dataclass
+class _Linearization:
+    """Derivatives of A, B, C, D with respect to the free parameters at the current values."""
+
+    ss0: StateSpace
+    dA: np.ndarray      # (k, n, n)
+    dB: np.ndarray
+    dC: np.ndarray
+    dD: np.ndarray
+    affine: bool        # A(theta) = A0 + sum_k dA_k (theta_k - theta0_k) exactly
+    p_index: np.ndarray  # states whose rows/columns vary with the free parameters
+
+
+class Model(ABC):
+    """Abstract estimation model.
+
+    Subclasses set ``self.parameters`` (a :class:`~aeframe.parameters.ParameterSet`) in
+    ``__init__`` and implement :meth:`assemble`. Everything else is derived.
+
+    Notes
+    -----
+    :meth:`assemble` should be written with plain numpy arithmetic so that complex parameter
+    values pass through (complex-step differentiation gives exact sensitivities); a model that
+    casts to float still works, with central finite differences instead.
+    """
+
+    #: registry name, set when the class is registered
+    name: ClassVar[str] = ""
+
+    parameters: ParameterSet
+
+    @abstractmethod
+    def assemble(self, values: Mapping[str, complex]) -> StateSpace:
+        """State-space system for the given values of *all* parameters (free and fixed)."""
+
+    # -- descriptive ------------------------------------------------------------------------------
+    @property
+    def free_names(self) -> list[str]:
+        return self.parameters.free_names
+
+    @property
+    def theta0(self) -> np.ndarray:
+        """Current values of the free parameters."""
+        return self.parameters.theta
+
+    @property
+    def output_names(self) -> list[str]:
+        return self.statespace().output_names
+
+    @property
+    def input_names(self) -> list[str]:
+        return self.statespace().input_names
+
+    def describe(self) -> str:
+        return f"{type(self).__name__} '{self.name}'\n{self.parameters.table()}"
+
+    def free(self, names: Iterable[str]) -> Model:
+        """Free the named parameters (estimate them). Returns ``self`` for chaining."""
+        self.parameters.set_free(list(names), True)
+        return self
+
+    def fix(self, names: Iterable[str]) -> Model:
+        """Fix the named parameters at their current values. Returns ``self``."""
+        self.parameters.set_free(list(names), False)
+        return self
+
+    # -- parameter vectors -------------------------------------------------------------------------
+    def _full_vectors(self, theta) -> tuple[np.ndarray, bool]:
+        base = self.parameters.full_vector()
+        idx = self.parameters.free_index
+        if theta is None:
+            return base[None], False
+        th = np.asarray(theta, dtype=float)
+        batched = th.ndim == 2
+        th2 = np.atleast_2d(th)
+        if th2.ndim != 2 or th2.shape[1] != idx.size:
+            raise ParameterError(
+                f"theta has shape {th.shape}; expected ({idx.size},) or (batch, {idx.size}) for the "
+                f"free parameters {self.free_names}", field="theta",
+                fix="pass one value per free parameter, in model.free_names order")
+        full = np.repeat(base[None], th2.shape[0], axis=0)
+        full[:, idx] = th2
+        return full, batched
+
+    def _values(self, vec) -> dict[str, complex]:
+        return dict(zip(self.parameters.names, vec, strict=True))
+
+    # -- state space --------------------------------------------------------------------------------
+    def statespace(self, theta=None) -> StateSpace:
+        """State-space system at ``theta`` (free-parameter values; default: current values)."""
+        full, batched = self._full_vectors(theta)
+        if batched:
+            raise ParameterError("statespace() takes one parameter set", field="theta",
+                                 fix="use statespace_batch() for a batch")
+        return self.assemble(self._values(full[0]))
+
+    def statespace_batch(self, theta) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Batched ``A, B, C, D`` for ``theta`` of shape ``(batch, n_free)``."""
+        lin = self._linearization()
+        full, _ = self._full_vectors(np.atleast_2d(theta))
+        if lin.affine:
+            d = full[:, self.parameters.free_index] - self.theta0
+            ss = lin.ss0
+            return tuple(np.asarray(m0) + np.einsum("bk,k...->b...", d, dm)
+                         for m0, dm in ((ss.A, lin.dA), (ss.B, lin.dB), (ss.C, lin.dC),
+                                        (ss.D, lin.dD)))
+        sss = [self.assemble(self._values(v)) for v in full]
+        return tuple(np.stack([np.asarray(getattr(s, m), dtype=float) for s in sss])
+                     for m in "ABCD")
+
+    def _jacobian_at(self, vec: np.ndarray) -> tuple[np.ndarray, ...]:
+        """d(A,B,C,D)/d theta at one full vector, by complex step (exact) or central differences."""
+        idx = self.parameters.free_index
+        out = []
+        for i in idx:
+            v = vec.astype(complex)
+            v[i] += 1j * _CS_STEP
+            ss = self.assemble(self._values(v))
+            if np.iscomplexobj(ss.A):
+                out.append([np.imag(getattr(ss, m)) / _CS_STEP for m in "ABCD"])
+            else:   # assemble() dropped the imaginary part: fall back to central differences
+                h = 1e-6 * max(abs(vec[i]), 1.0)
+                vp, vm = vec.copy(), vec.copy()
+                vp[i] += h
+                vm[i] -= h
+                sp, sm = self.assemble(self._values(vp)), self.assemble(self._values(vm))
+                out.append([(np.asarray(getattr(sp, m)) - np.asarray(getattr(sm, m))) / (2 * h)
+                            for m in "ABCD"])
+        if not out:
+            ss = self.assemble(self._values(vec))
+            return tuple(np.zeros((0,) + np.shape(getattr(ss, m))) for m in "ABCD")
+        return tuple(np.stack([o[k] for o in out]) for k in range(4))
+
+    def _linearization(self) -> _Linearization:
+        key = (tuple(self.free_names), self.parameters.full_vector().tobytes())
+        cache = self.__dict__.setdefault("_lin_cache", {})
+        if key in cache:
+            return cache[key]
+        vec = self.parameters.full_vector()
+        ss0 = self.assemble(self._values(vec))
+        ss0 = StateSpace(*(np.asarray(getattr(ss0, m), dtype=float) for m in "ABCD"),
+                         state_names=ss0.state_names, input_names=ss0.input_names,
+                         output_names=ss0.output_names, output_units=ss0.output_units,
+                         input_units=ss0.input_units)
+        jac0 = self._jacobian_at(vec)
+        # Affine test: the Jacobian at a perturbed point equals the one at theta0 to rounding.
+        idx = self.parameters.free_index
+        affine = True
+        pattern = [np.abs(j) > 0 for j in jac0]
+        if idx.size:
+            rng = np.random.default_rng(12345)
+            v1 = vec.copy()
+            lo, hi = self.parameters.bounds
+            step = 1e-2 * (np.abs(vec[idx]) + 1.0) * rng.choice([-1.0, 1.0], idx.size)
+            v1[idx] = np.clip(vec[idx] + step, lo, hi)
+            jac1 = self._jacobian_at(v1)
+            for j0, j1, pat in zip(jac0, jac1, pattern, strict=True):
+                scale = max(np.max(np.abs(j0), initial=0.0), 1e-300)
+                if np.max(np.abs(j1 - j0), initial=0.0) > 1e-9 * scale:
+                    affine = False
+                pat |= np.abs(j1) > 0
+        dA, dB, dC, _ = pattern
+        ns = ss0.A.shape[0]
+        varying = np.zeros(ns, bool)
+        if dA.size:
+            varying |= dA.any(axis=(0, 2)) | dA.any(axis=(0, 1))
+            varying |= dB.any(axis=(0, 2))
+            varying |= dC.any(axis=(0, 1))
+        lin = _Linearization(ss0, *jac0, affine=affine, p_index=np.flatnonzero(varying))
+        if len(cache) > 8:
+            cache.clear()
+        cache[key] = lin
+        return lin
+
+    # -- frequency responses ---------------------------------------------------------------------
+    def _engine(self, omega: np.ndarray) -> tuple[_Linearization, SchurFrequencyResponse]:
+        lin = self._linearization()
+        w = _check_omega(omega)
+        key = (id(lin), w.tobytes())
+        cache = self.__dict__.setdefault("_engine_cache", {})
+        if key not in cache:
+            if len(cache) > 8:
+                cache.clear()
+            ss = lin.ss0
+            p = lin.p_index if lin.p_index.size else np.arange(min(2, ss.A.shape[0]))
+            cache[key] = SchurFrequencyResponse(ss.A, ss.B, ss.C, ss.D, p, w)
+        return lin, cache[key]
+
+    def frequency_response(self, omega, theta=None) -> np.ndarray:
+        """Complex frequency response at ``omega`` (rad/s).
+
+        Parameters
+        ----------
+        omega
+            Frequencies, 1-D, rad/s.
+        theta
+            Free-parameter values, shape ``(n_free,)`` or ``(batch, n_free)``; default current.
+
+        Returns
+        -------
+        numpy.ndarray
+            Shape ``(n_freq, n_out, n_in)``, or ``(batch, n_freq, n_out, n_in)`` for batched theta.
+        """
+        lin, eng = self._engine(omega)
+        batched = theta is not None and np.ndim(theta) == 2
+        A, B, C, D = self.statespace_batch(self.theta0 if theta is None else theta)
+        App, Bp, Cp = eng.blocks(A, B, C)
+        H = eng.evaluate(App, Bp, Cp, D)
+        return H if batched else H[0]
+
+    def sensitivities(self, omega, theta=None) -> tuple[np.ndarray, np.ndarray]:
+        """Frequency response and its exact derivatives with respect to the free parameters.
+
+        Returns
+        -------
+        H : numpy.ndarray
+            As :meth:`frequency_response`.
+        dH : numpy.ndarray
+            ``dH[..., k] = dH/dtheta_k``, shape ``H.shape + (n_free,)``.
+        """
+        lin, eng = self._engine(omega)
+        batched = theta is not None and np.ndim(theta) == 2
+        th = np.atleast_2d(self.theta0 if theta is None else theta)
+        A, B, C, D = self.statespace_batch(th)
+        App, Bp, Cp = eng.blocks(A, B, C)
+        if lin.affine:
+            dApp, dBp, dCp = eng.blocks(lin.dA, lin.dB, lin.dC)
+            dD = lin.dD
+        else:
+            full, _ = self._full_vectors(th)
+            jacs = [self._jacobian_at(v) for v in full]
+            dA, dB, dC, dD = (np.stack([j[m] for j in jacs]) for m in range(4))
+            dApp, dBp, dCp = eng.blocks(dA, dB, dC)
+        H, dH = eng.evaluate_with_jacobian(App, Bp, Cp, D, dApp, dBp, dCp, dD)
+        return (H, dH) if batched else (H[0], dH[0])

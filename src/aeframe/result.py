@@ -1,0 +1,163 @@
+"""The :class:`EstimationResult` every estimator returns."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .data import FrequencyResponseData
+
+
+@dataclass
+class EstimationResult:
+    """Estimates, uncertainty and fit quality of one estimator on one model and data set.
+
+    Attributes
+    ----------
+    model_name, estimator_name
+        Registry names.
+    parameter_names
+        Free parameters, in the order of ``theta``, ``covariance`` and ``correlation``.
+    theta
+        Point estimate (ML estimate, posterior mean, or final filter state).
+    covariance
+        Estimate covariance (Cramér-Rao bound, posterior covariance, or filter covariance).
+    units
+        Unit of each parameter.
+    cost, log_likelihood
+        Final cost and log-likelihood (``nan`` where undefined).
+    residuals
+        Data minus model response at the estimate (frequency-domain estimators).
+    predicted
+        The model's response at the estimate.
+    converged, n_iterations, message
+        Convergence information.
+    warnings
+        Human-readable warnings raised during the fit.
+    info
+        Estimator-specific extras (noise covariance, iteration history, settings, ...).
+    idata
+        An arviz ``InferenceData`` if the estimator produced samples; otherwise built on demand
+        from a Gaussian approximation by :meth:`to_inference_data`.
+    """
+
+    model_name: str
+    estimator_name: str
+    parameter_names: list[str]
+    theta: np.ndarray
+    covariance: np.ndarray
+    units: dict[str, str] = field(default_factory=dict)
+    cost: float = float("nan")
+    log_likelihood: float = float("nan")
+    residuals: np.ndarray | None = None
+    predicted: FrequencyResponseData | None = None
+    converged: bool = True
+    n_iterations: int = 0
+    message: str = ""
+    warnings: list[str] = field(default_factory=list)
+    info: dict[str, Any] = field(default_factory=dict)
+    idata: Any = None
+
+    # -- derived views ---------------------------------------------------------------------------
+    @property
+    def estimates(self) -> dict[str, float]:
+        return {n: float(v) for n, v in zip(self.parameter_names, self.theta, strict=True)}
+
+    @property
+    def std(self) -> dict[str, float]:
+        s = np.sqrt(np.clip(np.diag(self.covariance), 0.0, None))
+        return {n: float(v) for n, v in zip(self.parameter_names, s, strict=True)}
+
+    @property
+    def correlation(self) -> np.ndarray:
+        s = np.sqrt(np.clip(np.diag(self.covariance), 1e-300, None))
+        return self.covariance / np.outer(s, s)
+
+    def summary(self, true_values: dict[str, float] | None = None) -> str:
+        """Plain-text table: estimate, std, relative std, and error against ``true_values``."""
+        head = f"{self.estimator_name} on {self.model_name}"
+        lines = [head, "-" * len(head)]
+        cols = f"{'parameter':<14} {'estimate':>12} {'std':>11} {'std %':>7}"
+        if true_values:
+            cols += f" {'true':>11} {'error %':>8} {'|err|/std':>9}"
+        lines.append(cols)
+        for n in self.parameter_names:
+            e, s = self.estimates[n], self.std[n]
+            row = f"{n:<14} {e:12.5g} {s:11.3g} {100 * s / abs(e) if e else float('nan'):7.2f}"
+            if true_values and n in true_values:
+                t = true_values[n]
+                err = e - t
+                row += (f" {t:11.5g} {100 * err / t if t else float('nan'):8.2f} "
+                        f"{abs(err) / s if s > 0 else float('inf'):9.2f}")
+            lines.append(row)
+        lines.append(f"converged: {self.converged} after {self.n_iterations} iterations"
+                     + (f" ({self.message})" if self.message else ""))
+        if np.isfinite(self.log_likelihood):
+            lines.append(f"log-likelihood: {self.log_likelihood:.6g}")
+        for w in self.warnings:
+            lines.append(f"warning: {w}")
+        return "\n".join(lines)
+
+    def __str__(self) -> str:
+        return self.summary()
+
+    # -- conversion and persistence -------------------------------------------------------------
+    def to_inference_data(self, **kwargs):
+        """arviz ``InferenceData`` of this result (samples, or the Gaussian approximation
+        ``N(theta, covariance)`` marked as such in ``attrs``)."""
+        if self.idata is not None:
+            return self.idata
+        from .inference import result_to_inference_data
+        return result_to_inference_data(self, **kwargs)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready summary (no InferenceData; see :meth:`save`)."""
+        return {
+            "model": self.model_name, "estimator": self.estimator_name,
+            "parameters": self.parameter_names, "estimates": self.estimates, "std": self.std,
+            "covariance": self.covariance.tolist(), "units": self.units, "cost": self.cost,
+            "log_likelihood": self.log_likelihood, "converged": self.converged,
+            "n_iterations": self.n_iterations, "message": self.message,
+            "warnings": self.warnings,
+            "info": {k: v for k, v in self.info.items() if _is_plain(v)},
+        }
+
+    def save(self, path: str | Path) -> Path:
+        """Write the JSON summary atomically to ``path``."""
+        from .io import atomic_write_json
+        return atomic_write_json(path, self.to_dict())
+
+    @classmethod
+    def load(cls, path: str | Path) -> EstimationResult:
+        """Read a JSON summary written by :meth:`save`."""
+        d = json.loads(Path(path).read_text("utf-8"))
+        return cls(model_name=d["model"], estimator_name=d["estimator"],
+                   parameter_names=d["parameters"],
+                   theta=np.array([d["estimates"][n] for n in d["parameters"]]),
+                   covariance=np.array(d["covariance"], dtype=float).reshape(
+                       len(d["parameters"]), len(d["parameters"])),
+                   units=d.get("units", {}), cost=_f(d.get("cost")),
+                   log_likelihood=_f(d.get("log_likelihood")), converged=d.get("converged", True),
+                   n_iterations=d.get("n_iterations", 0), message=d.get("message", ""),
+                   warnings=d.get("warnings", []), info=d.get("info", {}))
+
+
+def _f(x) -> float:
+    try:
+        return float(x)
+    except (TypeError, ValueError):
+        return float("nan")
+
+
+def _is_plain(v: Any) -> bool:
+    if isinstance(v, str | int | float | bool) or v is None:
+        return True
+    if isinstance(v, list | tuple):
+        return all(_is_plain(x) for x in v)
+    if isinstance(v, dict):
+        return all(isinstance(k, str) and _is_plain(x) for k, x in v.items())
+    return isinstance(v, np.ndarray) and v.dtype.kind in "fiub"
