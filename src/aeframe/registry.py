@@ -166,10 +166,31 @@ class Registry:
         try:
             inspect.signature(cls).bind(*args, **options)
         except TypeError as exc:
-            params = [p for p in inspect.signature(cls).parameters if p not in ("self",)]
             raise InputError(f"{exc}", field=f"{kind} '{name}' options",
-                             fix=f"valid options are {params}") from None
-        return cls(*args, **options)
+                             fix=f"valid options are {_option_names(cls)}") from None
+        try:
+            return cls(*args, **options)
+        except TypeError as exc:
+            # a subclass forwarding **options lets a misspelt option through bind(); the base
+            # class then rejects it with a bare TypeError
+            if "unexpected keyword argument" not in str(exc):
+                raise
+            raise InputError(f"{exc}", field=f"{kind} '{name}' options",
+                             fix=f"valid options are {_option_names(cls)}") from None
+
+
+def _option_names(cls: type) -> list[str]:
+    """Named ``__init__`` parameters of ``cls``, following ``**options`` up the MRO."""
+    names: list[str] = []
+    for klass in cls.__mro__:
+        if "__init__" not in vars(klass):
+            continue
+        params = list(inspect.signature(klass.__init__).parameters.values())[1:]
+        names += [p.name for p in params if p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)
+                  and p.name not in names]
+        if not any(p.kind == p.VAR_KEYWORD for p in params):
+            break
+    return names
 
 
 REGISTRY = Registry()
