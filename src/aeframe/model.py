@@ -258,3 +258,29 @@ class Model(ABC):
             dApp, dBp, dCp = eng.blocks(dA, dB, dC)
         H, dH = eng.evaluate_with_jacobian(App, Bp, Cp, D, dApp, dBp, dCp, dD)
         return (H, dH) if batched else (H[0], dH[0])
+
+    # -- state-space derivatives (time-domain estimators) -----------------------------------------
+    def statespace_jacobian(self, theta=None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Exact derivatives of ``A, B, C, D`` with respect to the free parameters at ``theta``.
+
+        Parameters
+        ----------
+        theta
+            Free-parameter values, shape ``(n_free,)``; default: current values.
+
+        Returns
+        -------
+        dA, dB, dC, dD : numpy.ndarray
+            Stacked over the free parameters: ``dA[k] = dA/dtheta_k`` of shape ``(n_free, n, n)``,
+            and likewise ``(n_free, n, n_in)``, ``(n_free, n_out, n)``, ``(n_free, n_out, n_in)``.
+            For models affine in their free parameters (every rigid derivative) these are constant
+            and come from the cached linearization.
+        """
+        lin = self._linearization()
+        if lin.affine:
+            return lin.dA, lin.dB, lin.dC, lin.dD
+        full, batched = self._full_vectors(self.theta0 if theta is None else theta)
+        if batched:
+            raise ParameterError("statespace_jacobian() takes one parameter set", field="theta",
+                                 fix="call it once per parameter set")
+        return tuple(np.asarray(np.real(j), dtype=float) for j in self._jacobian_at(full[0]))
