@@ -165,11 +165,13 @@ class ModalModel(Model):
         for name, (lo, hi) in (bounds or {}).items():
             p = self.parameters[name]
             p.lower, p.upper = float(lo), float(hi)
-            if not p.lower <= p.value <= p.upper:
-                raise ParameterError(f"value {p.value} outside the new bounds [{lo}, {hi}]",
-                                     field=name, fix="widen the bounds or change the value")
-        if values:
+        if values:    # after the bounds: a start value may be given inside new, tighter bounds
             self.parameters.set_values(dict(values))
+        for name in bounds or {}:
+            p = self.parameters[name]
+            if not p.lower <= p.value <= p.upper:
+                raise ParameterError(f"value {p.value} outside the new bounds [{p.lower}, {p.upper}]",
+                                     field=name, fix="widen the bounds or change the value")
         for name, prior in (priors or {}).items():
             self.parameters[name].prior = prior
 

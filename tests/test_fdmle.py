@@ -1,0 +1,223 @@
+"""Frequency-domain maximum likelihood: exact recovery, Cramér-Rao bounds by Monte Carlo, bounds,
+warnings instead of crashes, and named errors for bad settings or data."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+import aeframe
+from aeframe.errors import DataError, EstimationWarning, InputError
+
+
+def simulate(aircraft, **options):
+    return aeframe.get_datasource("simulated-frequency", aircraft=aircraft, **options).load()
+
+
+def fit_quietly(model, data, **settings):
+    """Fit and return (result, warning messages)."""
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        res = aeframe.get_estimator("fd-mle", **settings).fit(model, data)
+    return res, [str(w.message) for w in caught if issubclass(w.category, EstimationWarning)]
+
+
+def perturbed_start(aircraft, factor=1.15, names=aeframe.RIGID_DERIVATIVES):
+    return {k: aircraft.derivatives[k] * factor for k in names}
+
+
+# ---------------------------------------------------------------------------------------------
+# noise-free recovery
+# ---------------------------------------------------------------------------------------------
+def test_case1_recovers_true_derivatives_from_noise_free_data(c2):
+    """The note's case 1: full model on full-model data (default simulated grid) from a 15% off
+    start recovers the six true derivatives to 1e-6 relative."""
+    data = simulate(c2)
+    model = aeframe.get_model("full", c2, values=perturbed_start(c2))
+    res, warns = fit_quietly(model, data)
+    assert res.converged, res.message
+    assert not warns
+    assert set(res.estimates) == set(aeframe.RIGID_DERIVATIVES) == set(res.std)
+    for k, v in res.estimates.items():
+        assert v == pytest.approx(c2.derivatives[k], rel=1e-6), k
+    # the fitted response is the data
+    np.testing.assert_allclose(res.predicted.response, data.response, rtol=1e-6,
+                               atol=1e-9 * np.abs(data.response).max())
+    assert res.residuals.shape == data.response.shape
+    assert model.theta0 == pytest.approx([c2.derivatives[k] * 1.15 for k in aeframe.RIGID_DERIVATIVES])
+
+
+def test_modal_parameters_can_be_estimated(tiny):
+    """A freed in-vacuo frequency and modal coefficient are recovered like the derivatives."""
+    data = simulate(tiny)
+    free = ["Cz_alpha", "Cm_q", "omega_1", "Ceta_1_alpha"]
+    model = aeframe.get_model("full", tiny, free=free,
+                              values={"omega_1": 16.0, "Ceta_1_alpha": -0.5, "Cz_alpha": -4.0})
+    res, warns = fit_quietly(model, data)
+    assert res.converged and not warns
+    truth = {"Cz_alpha": -4.5, "Cm_q": -15.0, "omega_1": 15.0, "Ceta_1_alpha": -0.6}
+    for k in free:
+        assert res.estimates[k] == pytest.approx(truth[k], rel=1e-6), k
+
+
+def test_single_output_data_is_fitted_on_that_output(c2):
+    data = simulate(c2).select_outputs(["a_z"])
+    res, _ = fit_quietly(aeframe.get_model("full", c2, values=perturbed_start(c2, 1.05)), data)
+    assert res.predicted.output_names == ["a_z"]
+    for k, v in res.estimates.items():
+        assert v == pytest.approx(c2.derivatives[k], rel=1e-5), k
+
+
+# ---------------------------------------------------------------------------------------------
+# Cramér-Rao bounds
+# ---------------------------------------------------------------------------------------------
+def test_known_noise_crb_is_the_inverse_fisher_information(tiny):
+    """noise='known': the covariance is (2 Re sum S^H R^-1 S)^-1 computed here from the model's
+    sensitivities and the data's stated noise."""
+    data = simulate(tiny, noise_std={"alpha": 1e-3, "q": 2e-3, "a_z": 5e-3}, seed=1)
+    model = aeframe.get_model("full", tiny)
+    res, _ = fit_quietly(model, data, noise="known")
+    _, S = model.sensitivities(data.omega, res.theta)
+    W = 1.0 / data.noise_std**2
+    fisher = 2.0 * np.real(np.einsum("fyuk,fyu,fyul->kl", S.conj(), W, S))
+    np.testing.assert_allclose(res.covariance, np.linalg.inv(fisher), rtol=1e-6)
+    corr = res.correlation
+    np.testing.assert_allclose(np.diag(corr), 1.0, rtol=1e-12)
+    np.testing.assert_allclose(corr, corr.T, rtol=1e-12)
+
+
+@pytest.mark.slow
+def test_monte_carlo_spread_matches_cramer_rao_bound(c2):
+    """300 seeded replicates of noisy case-1 data: the sample std of every estimate is within 20%
+    of the mean CRB std, the sample mean within 3 standard errors of the truth, and the estimated
+    residual variance matches the simulated noise level (E|n|^2 = std^2)."""
+    n_rep = 300
+    model = aeframe.get_model("full", c2)          # one instance reused: its caches stay warm
+    est = aeframe.get_estimator("fd-mle")
+    truth = model.theta0.copy()
+    theta, crb, r_ratio = [], [], []
+    for i in range(n_rep):
+        data = simulate(c2, noise_relative=0.05, seed=i)
+        res = est.fit(model, data)
+        theta.append(res.theta)
+        crb.append(np.sqrt(np.diag(res.covariance)))
+        r_ratio.append(np.array(res.info["noise_variance"]) / np.array(data.metadata["noise_std"]) ** 2)
+    np.testing.assert_array_equal(model.theta0, truth)        # fit() does not move the model
+    theta, crb = np.array(theta), np.array(crb)
+    sample_std = theta.std(axis=0, ddof=1)
+    ratio = sample_std / crb.mean(axis=0)
+    z = (theta.mean(axis=0) - truth) / (sample_std / np.sqrt(n_rep))
+    names = model.free_names
+    assert np.all(np.abs(ratio - 1) < 0.2), dict(zip(names, ratio, strict=True))
+    assert np.all(np.abs(z) < 3), dict(zip(names, z, strict=True))
+    # ML variance estimate: E R = std^2 (1 - p/N_points), p/N tiny here
+    np.testing.assert_allclose(np.mean(r_ratio, axis=0), 1.0, atol=0.03)
+
+
+# ---------------------------------------------------------------------------------------------
+# bounds and warnings
+# ---------------------------------------------------------------------------------------------
+def test_bound_that_excludes_the_truth_is_respected_and_warned(c2):
+    # truth Cm_alpha = c2's value; the bounds exclude it
+    true = c2.derivatives["Cm_alpha"]
+    lo, hi = true * 0.9, true * 0.5            # negative value: [0.9 t, 0.5 t] excludes t
+    model = aeframe.get_model("full", c2, bounds={"Cm_alpha": (lo, hi)},
+                              values={"Cm_alpha": true * 0.7})
+    res, warns = fit_quietly(model, simulate(c2, noise_relative=0.01, seed=3))
+    assert lo <= res.estimates["Cm_alpha"] <= hi
+    assert res.estimates["Cm_alpha"] == pytest.approx(lo, rel=1e-12)
+    assert any("Cm_alpha" in w and "bound" in w for w in warns), warns
+
+
+def test_bound_that_contains_the_truth_does_not_bias(c2):
+    true = c2.derivatives["Cz_q"]
+    model = aeframe.get_model("full", c2, bounds={"Cz_q": (true * 1.01, true * 0.8)},
+                              values={"Cz_q": true * 0.9})
+    res, warns = fit_quietly(model, simulate(c2))
+    assert res.estimates["Cz_q"] == pytest.approx(true, rel=1e-6)
+    assert not warns
+
+
+def test_unidentifiable_mode_scaling_warns_instead_of_crashing(tiny1_spec, to_toml):
+    """A mode's amplitude is arbitrary: scaling eta by s multiplies its force and moment
+    coefficients by s and its generalized forces by 1/s. With no eta-dot terms, freeing both sets
+    leaves an exactly flat direction - the Fisher information is singular."""
+    md = tiny1_spec["modes"][0]
+    md["Cz_etadot"] = md["Cm_etadot"] = 0.0
+    ac = aeframe.parse_aircraft(to_toml(tiny1_spec))
+    free = ["Cz_eta_1", "Cm_eta_1", "Ceta_1_alpha", "Ceta_1_q", "Ceta_1_delta"]
+    model = aeframe.get_model("full", ac, free=free)
+    res, warns = fit_quietly(model, simulate(ac, noise_relative=0.01, seed=0))
+    assert any("singular" in w for w in warns), warns
+    assert np.all(np.isfinite(res.theta)) and np.all(np.isfinite(res.covariance))
+    # the flat direction is the scaling: the products the data see are still right
+    e = res.estimates
+    assert e["Cz_eta_1"] * e["Ceta_1_alpha"] == pytest.approx(md["Cz_eta"] * md["C_alpha"], rel=0.05)
+
+
+def test_too_few_data_points_warn_instead_of_crashing(c2):
+    """Six derivatives from one output at two frequencies (four real numbers)."""
+    data = simulate(c2, model="rigid", omega=[1.0, 2.0]).select_outputs(["alpha"])
+    res, warns = fit_quietly(aeframe.get_model("rigid", c2), data)
+    assert any("singular" in w for w in warns), warns
+    assert np.all(np.isfinite(res.theta))
+
+
+def test_strong_correlation_is_warned(tiny1):
+    """omega_1 and the diagonal aerodynamic stiffness C^eta1_eta1 both enter through
+    -omega^2 + k C^eta1_eta1; only the small structural damping tells them apart."""
+    model = aeframe.get_model("full", tiny1, free=["omega_1", "Ceta_1_eta_1"])
+    res, warns = fit_quietly(model, simulate(tiny1, noise_relative=0.01, seed=0))
+    assert abs(res.correlation[0, 1]) > 0.98
+    assert any("omega_1" in w and "Ceta_1_eta_1" in w and "correlated" in w for w in warns), warns
+
+
+def test_non_convergence_is_warned(c2):
+    model = aeframe.get_model("full", c2, values=perturbed_start(c2, 1.3))
+    res, warns = fit_quietly(model, simulate(c2, noise_relative=0.02, seed=0), max_iter=1)
+    assert not res.converged
+    assert any("did not converge" in w for w in warns), warns
+
+
+def test_no_free_parameters(c2):
+    model = aeframe.get_model("rigid", c2, free=[])
+    res, _ = fit_quietly(model, simulate(c2))
+    assert res.estimates == {} and res.covariance.shape == (0, 0)
+
+
+# ---------------------------------------------------------------------------------------------
+# bad settings and data
+# ---------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("settings,field", [({"noise": "guess"}, "fd-mle.noise"),
+                                            ({"max_iter": 0}, "fd-mle.max_iter"),
+                                            ({"max_iter": 2.5}, "fd-mle.max_iter")])
+def test_bad_settings_are_named(settings, field, c2):
+    with pytest.raises(InputError, match=field.replace(".", r"\.")):
+        aeframe.get_estimator("fd-mle", **settings).fit(aeframe.get_model("rigid", c2),
+                                                        simulate(c2, n_freq=10))
+
+
+def test_known_noise_needs_noise_std(c2):
+    with pytest.raises(InputError, match="noise_std"):
+        aeframe.get_estimator("fd-mle", noise="known").fit(aeframe.get_model("rigid", c2),
+                                                           simulate(c2, n_freq=10))
+
+
+def test_unknown_estimator_setting_names_valid_ones():
+    with pytest.raises(InputError, match="max_iter"):
+        aeframe.get_estimator("fd-mle", maxiter=3)
+
+
+def test_data_the_model_cannot_fit_are_named_errors(c2):
+    data = simulate(c2, n_freq=10)
+    model = aeframe.get_model("rigid", c2)
+    other = aeframe.FrequencyResponseData(data.omega, data.response, ["x", "y", "z"], ["delta"])
+    with pytest.raises(DataError, match="output_names"):
+        aeframe.get_estimator("fd-mle").fit(model, other)
+    other = aeframe.FrequencyResponseData(data.omega, data.response, data.output_names, ["elevator"])
+    with pytest.raises(DataError, match="input_names"):
+        aeframe.get_estimator("fd-mle").fit(model, other)
+    with pytest.raises(DataError, match="frequency-response"):
+        aeframe.get_estimator("fd-mle").fit(model, np.zeros(3))
