@@ -54,7 +54,8 @@ def _fmt(v) -> str:
 
 def aircraft_toml(spec: dict) -> str:
     """Serialize a spec like :data:`TINY_SPEC` to aircraft TOML (quantities as (value, unit))."""
-    lines = [f"name = {_fmt(spec['name'])}"] if "name" in spec else []
+    tables = ("flight", "mass", "geometry", "derivatives", "modes")
+    lines = [f"{k} = {_fmt(v)}" for k, v in spec.items() if k not in tables]
     for sec in ("flight", "mass", "geometry", "derivatives"):
         if sec in spec:
             lines += ["", f"[{sec}]"] + [f"{k} = {_fmt(v)}" for k, v in spec[sec].items()]

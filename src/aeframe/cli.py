@@ -36,8 +36,13 @@ def build_parser() -> argparse.ArgumentParser:
         except ImportError:
             p.set_defaults(_missing=mod)
             continue
-        getattr(module, f"add_arguments_{name}", getattr(module, "add_arguments", None))(p)
-        p.set_defaults(_run=getattr(module, f"run_{name}", getattr(module, "run", None)))
+        add = getattr(module, f"add_arguments_{name}", getattr(module, "add_arguments", None))
+        run = getattr(module, f"run_{name}", getattr(module, "run", None))
+        if add is None or run is None:    # module present but without this command (yet)
+            p.set_defaults(_missing=mod)
+            continue
+        add(p)
+        p.set_defaults(_run=run)
     return parser
 
 
