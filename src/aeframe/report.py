@@ -1,0 +1,555 @@
+"""Study results: a tidy table, a summary per condition, plots, and a self-contained HTML page.
+
+Files written by :func:`write_report` into the study directory:
+
+``results.csv``
+    Tidy: one row per job x estimated parameter (estimate, reported sigma, interval, truth,
+    Eq. (4) prediction, flexibility).
+``summary.csv``
+    One row per condition (aircraft, frequency scale, data, noise, model, estimator) x parameter:
+    bias, relative bias, RMSE, mean reported sigma, empirical sigma, coverage of the interval,
+    the Eq. (4) prediction. Statistics are over the condition's replicates.
+``failures.csv``
+    One row per failed job (phase, error type, message); the tracebacks are in
+    ``jobs/<id>.error.json``.
+``forest.png``, ``coverage.png``, ``bias_vs_flexibility.png`` (only with a frequency sweep)
+    The plots, also embedded (base64) in ``report.html``.
+
+Numbers are written with ``repr`` precision and rows in job order, so the same study gives the
+same files whatever executor ran it and however often it was resumed.
+"""
+
+from __future__ import annotations
+
+import base64
+import csv
+import html
+import io
+import json
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from statistics import NormalDist
+from typing import Any
+
+import numpy as np
+
+CONDITION_KEYS = ("aircraft", "scale", "data", "noise", "model", "estimator")
+TIDY_COLUMNS = ("job_id", *CONDITION_KEYS, "replicate", "F_max", "parameter", "true", "estimate",
+                "std", "error", "rel_error", "lower", "upper", "covered", "interval_method",
+                "eq4", "eq4_applies", "converged")
+SUMMARY_COLUMNS = (*CONDITION_KEYS, "F_max", "parameter", "n", "n_converged", "true", "mean",
+                   "bias", "rel_bias", "bias_se", "rmse", "mean_sigma", "empirical_sigma",
+                   "sigma_ratio", "bias_over_sigma", "coverage", "coverage_se", "interval",
+                   "eq4", "eq4_rel", "eq4_applies")
+
+
+@dataclass
+class Report:
+    """Paths and notes of a written report."""
+
+    html: Path
+    results_csv: Path
+    summary_csv: Path
+    failures_csv: Path
+    figures: dict[str, Path] = field(default_factory=dict)
+    notes: list[str] = field(default_factory=list)
+    rows: list[dict[str, Any]] = field(default_factory=list, repr=False)
+    summary: list[dict[str, Any]] = field(default_factory=list, repr=False)
+
+
+# ---------------------------------------------------------------------------------------------
+# collecting and tabulating
+# ---------------------------------------------------------------------------------------------
+def collect(out_dir: str | Path, jobs: Sequence[Any]) -> tuple[list[dict], list[dict], list[Any]]:
+    """Records of ``jobs`` found in ``out_dir/jobs``: ``(ok records, error records, missing jobs)``,
+    each in job order. Files of jobs no longer in the spec are ignored."""
+    from .study import job_paths
+    ok, errors, missing = [], [], []
+    for job in jobs:
+        p = job_paths(Path(out_dir), job.id)
+        rec = _read(p["json"])
+        if rec is not None and rec.get("status") == "ok":
+            ok.append(rec)
+            continue
+        err = _read(p["error"])
+        if err is not None:
+            errors.append(err)
+        else:
+            missing.append(job)
+    return ok, errors, missing
+
+
+def _read(path: Path) -> dict | None:
+    try:
+        return json.loads(path.read_text("utf-8"))
+    except (OSError, ValueError):
+        return None
+
+
+def _num(x: Any) -> float:
+    try:
+        return float(x)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def tidy_rows(records: Sequence[dict]) -> list[dict[str, Any]]:
+    """One row per job x estimated parameter (columns :data:`TIDY_COLUMNS`)."""
+    rows = []
+    for rec in records:
+        job, res = rec["job"], rec["result"]
+        flex = rec.get("flexibility") or []
+        fmax = max(flex) if flex else 0.0
+        for name in res["parameters"]:
+            est, sd = _num(res["estimates"][name]), _num(res["std"][name])
+            true = _num(rec["truth"].get(name))
+            lo, hi = (_num(v) for v in rec["interval"][name])
+            err = est - true
+            rows.append({
+                "job_id": job["id"], **{k: job[k] for k in CONDITION_KEYS},
+                "replicate": job["replicate"], "F_max": fmax, "parameter": name, "true": true,
+                "estimate": est, "std": sd, "error": err,
+                "rel_error": err / abs(true) if true else math.nan, "lower": lo, "upper": hi,
+                "covered": bool(lo <= true <= hi), "interval_method": rec.get("interval_method"),
+                "eq4": _num(rec.get("eq4", {}).get(name)),
+                "eq4_applies": bool(rec.get("eq4_applies", False)),
+                "converged": bool(res.get("converged", True)),
+            })
+    return rows
+
+
+def summarize(rows: Sequence[dict[str, Any]], interval: float = 0.9) -> list[dict[str, Any]]:
+    """Statistics per condition x parameter over the replicates (columns :data:`SUMMARY_COLUMNS`).
+
+    ``bias`` is the mean error, ``bias_se`` its Monte-Carlo standard error, ``empirical_sigma``
+    the sample standard deviation of the estimates (``nan`` with one replicate), ``sigma_ratio``
+    empirical over mean reported sigma (1 when the reported uncertainty is right),
+    ``coverage`` the fraction of intervals containing the truth (nominal: ``interval``).
+    """
+    groups: dict[tuple, list[dict]] = {}
+    for r in rows:
+        groups.setdefault(tuple(r[k] for k in (*CONDITION_KEYS, "parameter")), []).append(r)
+    out = []
+    for key, g in groups.items():
+        est = np.array([r["estimate"] for r in g])
+        sd = np.array([r["std"] for r in g])
+        err = np.array([r["error"] for r in g])
+        true = g[0]["true"]
+        n = len(g)
+        bias = float(np.mean(err))
+        emp = float(np.std(est, ddof=1)) if n > 1 else math.nan
+        msig = float(np.mean(sd))
+        cov = float(np.mean([r["covered"] for r in g]))
+        eq4 = g[0]["eq4"]
+        out.append({
+            **dict(zip((*CONDITION_KEYS, "parameter"), key, strict=True)), "F_max": g[0]["F_max"],
+            "n": n, "n_converged": int(sum(r["converged"] for r in g)), "true": true,
+            "mean": float(np.mean(est)), "bias": bias,
+            "rel_bias": bias / abs(true) if true else math.nan,
+            "bias_se": emp / math.sqrt(n) if n > 1 else math.nan,
+            "rmse": float(np.sqrt(np.mean(err**2))), "mean_sigma": msig, "empirical_sigma": emp,
+            "sigma_ratio": emp / msig if msig > 0 else math.nan,
+            "bias_over_sigma": bias / msig if msig > 0 else math.nan,
+            "coverage": cov, "coverage_se": math.sqrt(cov * (1 - cov) / n), "interval": interval,
+            "eq4": eq4, "eq4_rel": (eq4 - true) / abs(true) if true else math.nan,
+            "eq4_applies": g[0]["eq4_applies"],
+        })
+    return out
+
+
+def write_csv(path: Path, rows: Sequence[dict[str, Any]], columns: Sequence[str]) -> Path:
+    """Write ``rows`` atomically; floats in ``repr`` precision (exact round trip)."""
+    from .io import atomic_write_text
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(columns)
+    for r in rows:
+        w.writerow([_cell(r.get(c)) for c in columns])
+    return atomic_write_text(path, buf.getvalue())
+
+
+def _cell(v: Any) -> str:
+    if v is None:
+        return ""
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, float):
+        return repr(v)
+    return str(v)
+
+
+def read_csv(path: str | Path) -> list[dict[str, str]]:
+    """Rows of a CSV written by :func:`write_csv` (values as strings)."""
+    with Path(path).open(newline="", encoding="utf-8") as fh:
+        return list(csv.DictReader(fh))
+
+
+# ---------------------------------------------------------------------------------------------
+# plots
+# ---------------------------------------------------------------------------------------------
+def _case_label(s: dict[str, Any], vary: Sequence[str]) -> str:
+    parts = []
+    for k in vary:
+        v = s[k]
+        if k == "scale":
+            parts.append(f"x{v:g}")
+        elif k == "noise":
+            parts.append(f"noise {v:g}" if v is not None and v != "" else "noise default")
+        else:
+            parts.append(str(v))
+    return " / ".join(parts) or "all"
+
+
+def _varying(summary: Sequence[dict], keys: Sequence[str]) -> list[str]:
+    return [k for k in keys if len({str(s[k]) for s in summary}) > 1]
+
+
+def _cases(summary: Sequence[dict]) -> list[tuple]:
+    seen: dict[tuple, None] = {}
+    for s in summary:
+        seen.setdefault(tuple(s[k] for k in CONDITION_KEYS), None)
+    return list(seen)
+
+
+def _params(summary: Sequence[dict]) -> list[str]:
+    seen: dict[str, None] = {}
+    for s in summary:
+        seen.setdefault(s["parameter"], None)
+    return list(seen)
+
+
+def plot_forest(summary: Sequence[dict], rows: Sequence[dict], path: Path,
+                interval: float = 0.9) -> Path:
+    """Relative error of the mean estimate per case, one panel per parameter.
+
+    Thick bar: the mean reported ``interval`` (±z·mean sigma); thin whisker: the empirical
+    5-95 % range of the estimates over replicates; ``x``: the Eq. (4) prediction, drawn for
+    models that drop every mode (the prediction applies to them).
+    """
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    z = NormalDist().inv_cdf((1 + interval) / 2)
+    cases = _cases(summary)
+    params = _params(summary)
+    vary = _varying(summary, CONDITION_KEYS)
+    by = {(tuple(s[k] for k in CONDITION_KEYS), s["parameter"]): s for s in summary}
+    spread: dict[tuple, list[float]] = {}
+    for r in rows:
+        spread.setdefault((tuple(r[k] for k in CONDITION_KEYS), r["parameter"]), []).append(
+            r["rel_error"])
+    ncol = min(3, len(params))
+    nrow = math.ceil(len(params) / ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 0.9 + 0.32 * len(cases) * nrow),
+                             sharey=True, squeeze=False)
+    ys = np.arange(len(cases))[::-1]
+    labels = [_case_label(dict(zip(CONDITION_KEYS, c, strict=True)), vary) for c in cases]
+    for ax, p in zip(axes.flat, params, strict=False):
+        for y, c in zip(ys, cases, strict=True):
+            s = by.get((c, p))
+            if s is None or not s["true"]:
+                continue
+            scale = 100.0 / abs(s["true"])
+            sp = spread.get((c, p), [])
+            if len(sp) > 1:
+                lo, hi = np.percentile(np.asarray(sp) * 100, [5, 95])
+                ax.plot([lo, hi], [y, y], color="0.6", lw=1)
+            half = z * s["mean_sigma"] * scale
+            ax.plot([s["rel_bias"] * 100 - half, s["rel_bias"] * 100 + half], [y, y],
+                    color="C0", lw=4, solid_capstyle="butt")
+            ax.plot(s["rel_bias"] * 100, y, "o", color="C3", ms=4, zorder=3)
+            if s["eq4_applies"] and np.isfinite(s["eq4_rel"]):
+                ax.plot(s["eq4_rel"] * 100, y, "x", color="k", ms=6, zorder=4)
+        ax.axvline(0.0, color="k", lw=0.8)
+        ax.set_title(p)
+        ax.set_xlabel("error of mean estimate [% of true]")
+        ax.grid(axis="x", alpha=0.3)
+    for ax in axes.flat[len(params):]:
+        ax.set_visible(False)
+    for ax in axes[:, 0]:
+        ax.set_yticks(ys, labels, fontsize=8)
+    fig.suptitle(f"Estimates across cases: mean error (dot), mean reported {interval:.0%} interval "
+                 "(bar), empirical 5-95 % (line), Eq. (4) (x)", fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def plot_coverage(summary: Sequence[dict], path: Path, interval: float = 0.9) -> Path:
+    """Coverage of the reported interval per case and parameter, with binomial 95 % error bars."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    cases = _cases(summary)
+    params = _params(summary)
+    vary = _varying(summary, CONDITION_KEYS)
+    by = {(tuple(s[k] for k in CONDITION_KEYS), s["parameter"]): s for s in summary}
+    width = 0.8 / max(len(cases), 1)
+    fig, ax = plt.subplots(figsize=(max(6.0, 1.2 * len(params) + 0.15 * len(cases) * len(params)),
+                                    3.8))
+    x = np.arange(len(params))
+    for j, c in enumerate(cases):
+        vals = [by.get((c, p), {}).get("coverage", math.nan) for p in params]
+        err = [1.96 * by.get((c, p), {}).get("coverage_se", math.nan) for p in params]
+        ax.bar(x + (j - (len(cases) - 1) / 2) * width, vals, width, yerr=err, capsize=2,
+               label=_case_label(dict(zip(CONDITION_KEYS, c, strict=True)), vary))
+    ax.axhline(interval, color="k", ls="--", lw=1, label=f"nominal {interval:.0%}")
+    ax.set_xticks(x, params)
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel(f"coverage of the {interval:.0%} interval")
+    ax.legend(fontsize=7, ncol=2, loc="lower left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def sweep_series(summary: Sequence[dict]) -> dict[tuple, list[dict]]:
+    """Summary rows grouped by everything but the frequency scale, sorted by flexibility;
+    only series with more than one scale."""
+    series: dict[tuple, list[dict]] = {}
+    for s in summary:
+        key = tuple(s[k] for k in CONDITION_KEYS if k != "scale") + (s["parameter"],)
+        series.setdefault(key, []).append(s)
+    return {k: sorted(v, key=lambda s: s["F_max"]) for k, v in series.items() if len(v) > 1}
+
+
+def plot_bias_vs_flexibility(summary: Sequence[dict], path: Path, interval: float = 0.9
+                             ) -> Path | None:
+    """Relative bias against the largest flexibility index max_i F_i, one panel per parameter,
+    one line per case, with the band ±z·mean reported sigma; dashed: the Eq. (4) prediction."""
+    series = sweep_series(summary)
+    if not series:
+        return None
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    z = NormalDist().inv_cdf((1 + interval) / 2)
+    params = _params(summary)
+    keys = [k for k in CONDITION_KEYS if k != "scale"]
+    vary = _varying(summary, keys)
+    ncol = min(3, len(params))
+    nrow = math.ceil(len(params) / ncol)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(4.3 * ncol, 3.3 * nrow), squeeze=False)
+    colors: dict[tuple, str] = {}
+    eq4_drawn: set[tuple] = set()
+    for key, ss in series.items():
+        p = key[-1]
+        if p not in params:
+            continue
+        ax = axes.flat[params.index(p)]
+        case = key[:-1]
+        color = colors.setdefault(case, f"C{len(colors) % 10}")
+        F = np.array([s["F_max"] for s in ss])
+        t = np.array([abs(s["true"]) for s in ss])
+        b = np.array([s["bias"] for s in ss]) / t * 100
+        band = z * np.array([s["mean_sigma"] for s in ss]) / t * 100
+        label = _case_label(dict(zip(keys, case, strict=True)), vary)
+        ax.plot(F, b, "o-", color=color, ms=3, label=label)
+        ax.fill_between(F, b - band, b + band, color=color, alpha=0.2, lw=0)
+        ac_key = (case[0], p)
+        if ss[0]["eq4_applies"] and ac_key not in eq4_drawn:
+            eq4_drawn.add(ac_key)
+            ax.plot(F, [s["eq4_rel"] * 100 for s in ss], "k--", lw=1, label=f"Eq. (4), {case[0]}")
+    for ax, p in zip(axes.flat, params, strict=False):
+        ax.axhline(0, color="k", lw=0.6)
+        ax.set_title(p)
+        ax.set_xlabel("flexibility max_i F_i")
+        ax.set_ylabel("bias [% of true]")
+        ax.grid(alpha=0.3)
+    for ax in axes.flat[len(params):]:
+        ax.set_visible(False)
+    axes.flat[0].legend(fontsize=7)
+    fig.suptitle(f"Bias against flexibility; bands: ±mean reported {interval:.0%} half-width",
+                 fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+# ---------------------------------------------------------------------------------------------
+# HTML
+# ---------------------------------------------------------------------------------------------
+def _fmt(v: Any, digits: int = 4) -> str:
+    if isinstance(v, bool):
+        return "yes" if v else "no"
+    if isinstance(v, float):
+        if not math.isfinite(v):
+            return "–"
+        return f"{v:.{digits}g}"
+    if v is None:
+        return "–"
+    return html.escape(str(v))
+
+
+def _table(rows: Sequence[dict], columns: Sequence[tuple[str, str]], cls: str = "") -> str:
+    head = "".join(f"<th>{html.escape(title)}</th>" for _, title in columns)
+    body = []
+    for r in rows:
+        cells = []
+        for key, _ in columns:
+            v = r.get(key)
+            if key in ("rel_bias", "eq4_rel") and isinstance(v, float) and math.isfinite(v):
+                cells.append(f"<td>{100 * v:.2f} %</td>")
+            elif key == "coverage" and isinstance(v, float):
+                cells.append(f"<td>{100 * v:.0f} %</td>")
+            else:
+                cells.append(f"<td>{_fmt(v)}</td>")
+        body.append("<tr>" + "".join(cells) + "</tr>")
+    return f'<table class="{cls}"><thead><tr>{head}</tr></thead><tbody>{"".join(body)}</tbody></table>'
+
+
+def _img(path: Path | None, alt: str) -> str:
+    if path is None or not path.exists():
+        return ""
+    data = base64.b64encode(path.read_bytes()).decode("ascii")
+    return f'<figure><img alt="{html.escape(alt)}" src="data:image/png;base64,{data}"/>' \
+           f"<figcaption>{html.escape(alt)}</figcaption></figure>"
+
+
+_CSS = """body{font-family:system-ui,sans-serif;margin:2em;max-width:1300px;color:#222}
+table{border-collapse:collapse;font-size:12px;margin:1em 0}th,td{border:1px solid #ccc;
+padding:2px 6px;text-align:right}th{background:#eee}td:first-child,th:first-child{text-align:left}
+img{max-width:100%}figcaption{font-size:12px;color:#555}.note{color:#a50}code{font-size:12px}"""
+
+
+def _pivot(summary: Sequence[dict], vary: Sequence[str]) -> tuple[list[dict], list[tuple[str, str]]]:
+    """Table 1 style: a row per parameter, a column per case, 'mean (bias %)'."""
+    cases = _cases(summary)
+    params = _params(summary)
+    by = {(tuple(s[k] for k in CONDITION_KEYS), s["parameter"]): s for s in summary}
+    cols = [("parameter", "parameter"), ("true", "true")]
+    rows = []
+    for p in params:
+        row: dict[str, Any] = {"parameter": p}
+        for i, c in enumerate(cases):
+            s = by.get((c, p))
+            if s is None:
+                continue
+            row["true"] = s["true"]
+            row[f"c{i}"] = (f"{s['mean']:.4g} ({100 * s['rel_bias']:+.1f} %) "
+                            f"±{s['mean_sigma']:.2g}")
+        rows.append(row)
+    for i, c in enumerate(cases):
+        cols.append((f"c{i}", _case_label(dict(zip(CONDITION_KEYS, c, strict=True)), vary)))
+    # Eq. (4) per aircraft and scale: the prediction for models that drop every mode
+    seen: dict[tuple, None] = {}
+    for s in summary:
+        seen.setdefault((s["aircraft"], s["scale"]), None)
+    for ac, sc in seen:
+        k = f"eq4 {ac} x{sc:g}"
+        for row in rows:
+            s = next((x for x in summary if x["aircraft"] == ac and x["scale"] == sc
+                      and x["parameter"] == row["parameter"]), None)
+            if s is not None and np.isfinite(s["eq4"]):
+                row[k] = f"{s['eq4']:.4g} ({100 * s['eq4_rel']:+.1f} %)"
+        if any(k in r for r in rows):
+            cols.append((k, f"Eq. (4) {ac}" + (f" x{sc:g}" if len(seen) > 1 else "")))
+    return rows, cols
+
+
+def render_html(title: str, description: str, summary: Sequence[dict], errors: Sequence[dict],
+                missing: int, n_jobs: int, figures: dict[str, Path | None], notes: Sequence[str],
+                interval: float, spec_text: str = "") -> str:
+    """The self-contained report page."""
+    vary = _varying(summary, CONDITION_KEYS)
+    parts = [f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
+             f"<style>{_CSS}</style></head><body>",
+             f"<h1>Study: {html.escape(title)}</h1>"]
+    if description:
+        parts.append(f"<p>{html.escape(description)}</p>")
+    n_ok = n_jobs - len(errors) - missing
+    parts.append(f"<p>{n_jobs} jobs: {n_ok} finished, {len(errors)} failed, {missing} not run yet."
+                 "</p>")
+    for n in notes:
+        parts.append(f"<p class='note'>{html.escape(n)}</p>")
+    if summary:
+        rows, cols = _pivot(summary, vary)
+        parts.append("<h2>Estimates</h2><p>Mean estimate over replicates, its bias in % of the true "
+                     "value, and the mean reported standard deviation. Eq. (4): the equivalent "
+                     "derivatives with every mode folded in quasi-statically, the prediction for a "
+                     "model that drops every mode.</p>")
+        parts.append(_table(rows, cols))
+        parts.append(_img(figures.get("forest"), "Forest plot: error of the mean estimate per case"))
+        if figures.get("bias_vs_flexibility") is not None:
+            parts.append("<h2>Bias against flexibility</h2>")
+            parts.append(_img(figures["bias_vs_flexibility"], "Bias against max_i F_i"))
+        parts.append(f"<h2>Uncertainty: reported versus empirical, coverage of the {interval:.0%} "
+                     "interval</h2>")
+        parts.append(_img(figures.get("coverage"), "Coverage of the reported interval"))
+        cols_s = [(k, k) for k in vary] + [
+            ("parameter", "parameter"), ("n", "n"), ("true", "true"), ("mean", "mean"),
+            ("bias", "bias"), ("rel_bias", "bias %"), ("bias_se", "bias s.e."),
+            ("rmse", "RMSE"), ("mean_sigma", "mean σ"), ("empirical_sigma", "empirical σ"),
+            ("sigma_ratio", "emp./rep. σ"), ("bias_over_sigma", "bias/σ"),
+            ("coverage", "coverage"), ("eq4", "Eq. (4)"), ("eq4_rel", "Eq. (4) %")]
+        parts.append("<h2>Summary per condition</h2>")
+        parts.append(_table(summary, cols_s))
+    else:
+        parts.append("<p>No finished job yet.</p>")
+    if errors:
+        parts.append("<h2>Failed jobs</h2><p>Tracebacks: <code>jobs/&lt;id&gt;.error.json</code>."
+                     "</p>")
+        parts.append(_table([{"id": e["job"]["id"], "phase": e.get("phase"),
+                              "type": e.get("error_type"), "message": e.get("message", "")[:300]}
+                             for e in errors],
+                            [("id", "job"), ("phase", "phase"), ("type", "error"),
+                             ("message", "message")]))
+    if spec_text:
+        parts.append("<h2>Spec</h2><pre>" + html.escape(spec_text) + "</pre>")
+    parts.append("</body></html>")
+    return "\n".join(parts)
+
+
+def write_report(out_dir: str | Path, jobs: Sequence[Any], spec: Any = None) -> Report:
+    """Write the tables, plots and ``report.html`` of the study in ``out_dir`` (module docstring).
+
+    Parameters
+    ----------
+    out_dir
+        The study directory.
+    jobs
+        The study's jobs (:func:`aeframe.study.expand_jobs`): they fix which results belong to
+        the study and the row order.
+    spec
+        The :class:`~aeframe.study.StudySpec`, for the title, description and interval.
+    """
+    from .io import atomic_write_text
+    out = Path(out_dir)
+    records, errors, missing = collect(out, jobs)
+    interval = spec.study.interval if spec is not None else (jobs[0].interval if jobs else 0.9)
+    rows = tidy_rows(records)
+    summary = summarize(rows, interval)
+    notes = []
+    if any(not r.get("netcdf") for r in records) and any(j.netcdf for j in jobs):
+        why = next((r.get("netcdf_note") for r in records if r.get("netcdf_note")), "")
+        notes.append(f"Some jobs have no netCDF InferenceData file. {why}".strip())
+    if missing:
+        notes.append(f"{len(missing)} job(s) have not run yet; resume the study to complete it.")
+    rep = Report(html=out / "report.html", results_csv=write_csv(out / "results.csv", rows,
+                                                                  TIDY_COLUMNS),
+                 summary_csv=write_csv(out / "summary.csv", summary, SUMMARY_COLUMNS),
+                 failures_csv=write_csv(out / "failures.csv",
+                                        [{"job_id": e["job"]["id"], "phase": e.get("phase"),
+                                          "error_type": e.get("error_type"),
+                                          "message": e.get("message")} for e in errors],
+                                        ("job_id", "phase", "error_type", "message")),
+                 notes=notes, rows=rows, summary=summary)
+    figs: dict[str, Path | None] = {}
+    if summary:
+        figs["forest"] = plot_forest(summary, rows, out / "forest.png", interval)
+        figs["coverage"] = plot_coverage(summary, out / "coverage.png", interval)
+        figs["bias_vs_flexibility"] = plot_bias_vs_flexibility(summary,
+                                                               out / "bias_vs_flexibility.png",
+                                                               interval)
+    rep.figures = {k: v for k, v in figs.items() if v is not None}
+    title = spec.study.name if spec is not None else out.name
+    desc = spec.study.description if spec is not None else ""
+    atomic_write_text(rep.html, render_html(title, desc, summary, errors, len(missing), len(jobs),
+                                            figs, notes, interval,
+                                            spec.text if spec is not None else ""))
+    return rep
