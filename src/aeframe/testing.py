@@ -1,0 +1,451 @@
+"""Conformance checks for aeframe plugins, in the spirit of scikit-learn's ``check_estimator``.
+
+A third-party plugin author checks a model, estimator or data source in one line::
+
+    from aeframe.testing import check_model, check_estimator, check_datasource
+    check_model(MyModel, "c2")              # a class, an instance or a registry name
+    check_estimator(MyEstimator())
+    check_datasource(MyDataSource(path="run3.csv"))
+
+or runs every check as its own pytest test::
+
+    from aeframe.testing import parametrize_with_checks
+
+    @parametrize_with_checks([MyModel("c2"), MyEstimator()])
+    def test_aeframe_compatible(obj, check):
+        check(obj)
+
+Every check raises :class:`AssertionError` with a message naming the plugin and what is wrong.
+The references are independent of the plugin's own code paths: a model's frequency response is
+compared with a plain per-frequency solve of its own ``A, B, C, D``, its sensitivities with
+central finite differences of its response, its batched calls with single calls.
+"""
+
+from __future__ import annotations
+
+import inspect
+import json
+from collections.abc import Callable, Iterable
+from functools import partial
+from typing import Any
+
+import numpy as np
+
+from .aircraft import Aircraft, load_aircraft
+from .data import FrequencyResponseData, TimeSeriesData
+from .errors import ParameterError
+from .estimator import DataSource, Estimator
+from .model import Model
+from .parameters import ParameterSet
+from .registry import REGISTRY
+from .result import EstimationResult
+
+__all__ = [
+    "check_model", "check_estimator", "check_datasource", "check_plugin",
+    "model_checks", "estimator_checks", "datasource_checks", "parametrize_with_checks",
+]
+
+#: a grid that spans the short period and the elastic modes of the example aircraft
+DEFAULT_OMEGA = np.logspace(-1, 2, 40)
+
+
+def _who(obj: Any) -> str:
+    name = getattr(obj, "name", "") or ""
+    return f"{type(obj).__name__}" + (f" '{name}'" if name else "")
+
+
+def _close(got, want, rtol: float, what: str, who: str) -> None:
+    got, want = np.asarray(got), np.asarray(want)
+    assert got.shape == want.shape, f"{who}: {what} has shape {got.shape}, expected {want.shape}"
+    scale = np.max(np.abs(want), initial=0.0)
+    err = np.max(np.abs(got - want), initial=0.0)
+    assert err <= rtol * scale + 1e-300, \
+        f"{who}: {what} differs by {err:.3g} (relative {err / max(scale, 1e-300):.3g} > {rtol:g})"
+
+
+def _perturbed_theta(model: Model, n: int, seed: int = 0) -> np.ndarray:
+    """``n`` parameter sets a few percent away from ``theta0``, inside the bounds."""
+    rng = np.random.default_rng(seed)
+    th0 = model.theta0
+    lo, hi = model.parameters.bounds
+    step = 0.03 * np.maximum(np.abs(th0), 1e-2) * rng.choice([-1.0, 1.0], (n, th0.size))
+    th = th0 + step * rng.uniform(0.5, 1.0, (n, th0.size))
+    return np.clip(th, lo, hi)
+
+
+# ---------------------------------------------------------------------------------------------
+# models
+# ---------------------------------------------------------------------------------------------
+def check_model_parameters(model: Model) -> None:
+    """``parameters`` is a ParameterSet with unique names; free values finite and inside bounds."""
+    who = _who(model)
+    ps = model.parameters
+    assert isinstance(ps, ParameterSet), f"{who}: parameters is {type(ps).__name__}, not a ParameterSet"
+    names = ps.names
+    assert len(names) == len(set(names)), f"{who}: duplicate parameter names"
+    assert all(isinstance(n, str) and n for n in names), f"{who}: parameter names must be strings"
+    free = model.free_names
+    assert free == [n for n in names if ps[n].free], f"{who}: free_names out of declaration order"
+    th = model.theta0
+    assert th.shape == (len(free),), f"{who}: theta0 has shape {th.shape}, expected ({len(free)},)"
+    assert np.all(np.isfinite(th)), f"{who}: theta0 is not finite"
+    lo, hi = ps.bounds
+    assert np.all((lo <= th) & (th <= hi)), f"{who}: theta0 outside the parameter bounds"
+
+
+def check_model_statespace(model: Model) -> None:
+    """``statespace()`` returns consistent, finite, real A, B, C, D and matching name lists."""
+    who = _who(model)
+    ss = model.statespace()
+    A, B, C, D = (np.asarray(getattr(ss, m)) for m in "ABCD")
+    n = A.shape[0]
+    assert A.shape == (n, n), f"{who}: A has shape {A.shape}, not square"
+    ny, nu = C.shape[0], B.shape[1] if B.ndim == 2 else -1
+    assert B.shape == (n, nu), f"{who}: B has shape {B.shape}, expected ({n}, n_in)"
+    assert C.shape == (ny, n), f"{who}: C has shape {C.shape}, expected (n_out, {n})"
+    assert D.shape == (ny, nu), f"{who}: D has shape {D.shape}, expected ({ny}, {nu})"
+    for m, x in zip("ABCD", (A, B, C, D), strict=True):
+        assert np.isrealobj(x) and np.all(np.isfinite(x)), f"{who}: {m} must be real and finite"
+    assert len(ss.output_names) == ny and len(ss.input_names) == nu, \
+        f"{who}: {len(ss.output_names)} output / {len(ss.input_names)} input names for a " \
+        f"{ny}x{nu} system"
+    assert len(set(ss.output_names)) == ny, f"{who}: duplicate output names"
+    assert len(ss.output_units) == ny and len(ss.input_units) == nu, f"{who}: unit lists mis-sized"
+    if ss.state_names:
+        assert len(ss.state_names) == n, f"{who}: {len(ss.state_names)} state names for {n} states"
+    assert model.output_names == list(ss.output_names), f"{who}: output_names != statespace()'s"
+
+
+def check_model_frequency_response(model: Model, omega: np.ndarray = DEFAULT_OMEGA,
+                                   rtol: float = 1e-9) -> None:
+    """``frequency_response`` has shape (n_freq, n_out, n_in) and equals C (jwI - A)^-1 B + D
+    of the model's own ``statespace()``, solved frequency by frequency."""
+    who = _who(model)
+    ss = model.statespace()
+    H = model.frequency_response(omega)
+    ny, nu = ss.C.shape[0], ss.B.shape[1]
+    assert H.shape == (omega.size, ny, nu), \
+        f"{who}: frequency_response has shape {H.shape}, expected {(omega.size, ny, nu)}"
+    assert np.iscomplexobj(H), f"{who}: frequency_response must be complex"
+    n = ss.A.shape[0]
+    ref = np.stack([ss.C @ np.linalg.solve(1j * w * np.eye(n) - ss.A, ss.B) + ss.D for w in omega])
+    _close(H, ref, rtol, "frequency_response vs statespace()", who)
+    _close(model.frequency_response(omega, model.theta0), H, 1e-12,
+           "frequency_response(theta0) vs frequency_response()", who)
+
+
+def check_model_batch(model: Model, omega: np.ndarray = DEFAULT_OMEGA, rtol: float = 1e-10) -> None:
+    """Batched ``theta`` (b, n_free) gives (b, n_freq, n_out, n_in) equal to single calls, and
+    ``statespace_batch`` equals ``statespace`` member by member."""
+    who = _who(model)
+    if not model.free_names:
+        return
+    theta = _perturbed_theta(model, 3)
+    H = model.frequency_response(omega, theta)
+    single = [model.frequency_response(omega, t) for t in theta]
+    assert H.shape == (3,) + single[0].shape, f"{who}: batched response has shape {H.shape}"
+    A, B, C, D = model.statespace_batch(theta)
+    for b, t in enumerate(theta):
+        _close(H[b], single[b], rtol, f"batched frequency_response member {b}", who)
+        ss = model.statespace(t)
+        for m, x in zip("ABCD", (A, B, C, D), strict=True):
+            _close(x[b], getattr(ss, m), rtol, f"statespace_batch {m} member {b}", who)
+        n = ss.A.shape[0]
+        ref = np.stack([ss.C @ np.linalg.solve(1j * w * np.eye(n) - ss.A, ss.B) + ss.D
+                        for w in omega[::8]])
+        _close(H[b, ::8], ref, 1e-9, f"batched response member {b} vs its statespace", who)
+
+
+def check_model_sensitivities(model: Model, omega: np.ndarray = DEFAULT_OMEGA,
+                              rtol: float = 1e-5) -> None:
+    """``sensitivities`` returns the response and dH/dtheta equal to central finite differences
+    of ``frequency_response`` (single and batched)."""
+    who = _who(model)
+    k = len(model.free_names)
+    if not k:
+        return
+    theta = _perturbed_theta(model, 2, seed=1)
+    H, dH = model.sensitivities(omega, theta[0])
+    assert dH.shape == H.shape + (k,), f"{who}: sensitivities dH has shape {dH.shape}"
+    _close(H, model.frequency_response(omega, theta[0]), 1e-10, "sensitivities H", who)
+    for i, name in enumerate(model.free_names):
+        h = 1e-6 * max(abs(theta[0, i]), 1.0)
+        tp, tm = theta[0].copy(), theta[0].copy()
+        tp[i] += h
+        tm[i] -= h
+        fd = (model.frequency_response(omega, tp) - model.frequency_response(omega, tm)) / (2 * h)
+        scale = max(np.max(np.abs(fd)), np.max(np.abs(dH[..., i])))
+        err = np.max(np.abs(dH[..., i] - fd))
+        assert err <= rtol * scale + 1e-12 * np.max(np.abs(H)) / h, \
+            f"{who}: dH/d{name} differs from central differences by {err:.3g} (scale {scale:.3g})"
+    Hb, dHb = model.sensitivities(omega, theta)
+    assert dHb.shape == (2,) + dH.shape, f"{who}: batched sensitivities have shape {dHb.shape}"
+    _close(dHb[0], dH, 1e-8, "batched sensitivities member 0", who)
+
+
+def check_model_rejects_bad_theta(model: Model, omega: np.ndarray = DEFAULT_OMEGA) -> None:
+    """A ``theta`` of the wrong length raises ParameterError (not a numpy error)."""
+    who = _who(model)
+    bad = np.ones(len(model.free_names) + 1)
+    try:
+        model.frequency_response(omega, bad)
+    except ParameterError:
+        pass
+    else:
+        raise AssertionError(f"{who}: frequency_response accepted theta of length {bad.size} for "
+                             f"{len(model.free_names)} free parameters")
+
+
+def check_model_no_side_effects(model: Model, omega: np.ndarray = DEFAULT_OMEGA) -> None:
+    """Evaluating at other parameter values leaves the model's parameters unchanged."""
+    who = _who(model)
+    before = model.parameters.full_vector().copy(), list(model.free_names)
+    if model.free_names:
+        th = _perturbed_theta(model, 2, seed=2)
+        model.frequency_response(omega, th)
+        model.sensitivities(omega, th[0])
+        model.statespace(th[0])
+    after = model.parameters.full_vector(), list(model.free_names)
+    assert np.array_equal(before[0], after[0]) and before[1] == after[1], \
+        f"{who}: evaluating at theta changed the model's parameter values or free set"
+
+
+def model_checks() -> list[Callable[[Model], None]]:
+    """Every model check, each a function of the model only."""
+    return [check_model_parameters, check_model_statespace, check_model_frequency_response,
+            check_model_batch, check_model_sensitivities, check_model_rejects_bad_theta,
+            check_model_no_side_effects]
+
+
+def _as_model(model: Model | type | str, aircraft: Aircraft | str | None) -> Model:
+    if isinstance(model, Model):
+        return model
+    ac = load_aircraft(aircraft if aircraft is not None else "c2")
+    if isinstance(model, str):
+        return REGISTRY.create("model", model, ac)
+    if inspect.isclass(model) and issubclass(model, Model):
+        return model(ac)
+    raise TypeError(f"expected a Model instance, a Model subclass or a registry name, got {model!r}")
+
+
+def check_model(model: Model | type | str, aircraft: Aircraft | str | None = None) -> None:
+    """Run every model check.
+
+    Parameters
+    ----------
+    model
+        A :class:`~aeframe.model.Model` instance, a subclass (instantiated as ``cls(aircraft)``),
+        or a registered model name.
+    aircraft
+        Aircraft for a class or name (default ``"c2"``).
+
+    Raises
+    ------
+    AssertionError
+        Naming the model and the failed check.
+    """
+    m = _as_model(model, aircraft)
+    for check in model_checks():
+        check(m)
+
+
+# ---------------------------------------------------------------------------------------------
+# estimators
+# ---------------------------------------------------------------------------------------------
+def _accepts(estimator: Estimator, kind: str) -> bool:
+    return any(kind in a for a in getattr(estimator, "accepts", ()))
+
+
+def default_estimation_case(estimator: Estimator) -> tuple[Model, Any, dict[str, float]]:
+    """A simple noise-free case for ``estimator``: the rigid model of ``c2`` with three free
+    derivatives, and its own response (frequency data with a stated noise level of 0.1 % of each
+    output's RMS, so estimators that need a noise scale have one) or, for time-domain-only
+    estimators, the ``simulated-time`` data source's default record of the same model."""
+    ac = load_aircraft("c2")
+    model = REGISTRY.create("model", "rigid", ac, free=["Cz_alpha", "Cm_alpha", "Cm_delta"])
+    truth = dict(zip(model.free_names, model.theta0, strict=True))
+    if _accepts(estimator, "FrequencyResponseData") or not _accepts(estimator, "TimeSeriesData"):
+        w = np.logspace(-1, 1.5, 60)
+        H = model.frequency_response(w)
+        ss = model.statespace()
+        std = 1e-3 * np.sqrt(np.mean(np.abs(H) ** 2, axis=(0, 2)))
+        data = FrequencyResponseData(w, H, ss.output_names, ss.input_names, ss.output_units,
+                                     ss.input_units, noise_std=np.broadcast_to(std[None, :, None],
+                                                                               H.shape),
+                                     metadata={"source": "aeframe.testing default case"})
+        return model, data, truth
+    cls = REGISTRY.get("datasource", "simulated-time")
+    accepted = inspect.signature(cls).parameters
+    opts = {k: v for k, v in (("aircraft", ac), ("model", "rigid"), ("seed", 0)) if k in accepted}
+    return model, cls(**opts).load(), truth
+
+
+def check_estimator(estimator: Estimator | type | str, model: Model | None = None,
+                    data: Any = None, truth: dict[str, float] | None = None,
+                    rtol: float = 0.05) -> None:
+    """Run the estimator checks on a simple case.
+
+    Checks that ``get_params``/``set_params`` round-trip and that the class can be rebuilt from
+    them; that ``fit`` returns an :class:`~aeframe.result.EstimationResult` with finite estimates,
+    a symmetric positive semi-definite covariance and a std for every free parameter, in the
+    model's order; that the estimates are near the truth (within ``rtol`` relative or five
+    stds); that ``summary()`` and ``to_dict()`` work (JSON-serializable); and that ``fit`` leaves
+    the model's parameters unchanged.
+
+    Parameters
+    ----------
+    estimator
+        Instance, class (built with its defaults) or registered name.
+    model, data, truth
+        The case; default :func:`default_estimation_case`. ``truth`` defaults to the model's
+        current free values (the data must then be generated at those values).
+    rtol
+        Relative tolerance on the estimates.
+    """
+    if isinstance(estimator, str):
+        estimator = REGISTRY.create("estimator", estimator)
+    elif inspect.isclass(estimator):
+        estimator = estimator()
+    who = _who(estimator)
+    assert isinstance(estimator, Estimator), f"{who}: not an aeframe.Estimator"
+    params = estimator.get_params()
+    rebuilt = type(estimator)(**params)
+    assert rebuilt.get_params().keys() == params.keys(), f"{who}: get_params does not round-trip"
+    estimator.set_params(**params)
+    repr(estimator)
+
+    if model is None:
+        model, data0, truth0 = default_estimation_case(estimator)
+        data = data0 if data is None else data
+        truth = truth0 if truth is None else truth
+    if truth is None:
+        truth = dict(zip(model.free_names, model.theta0, strict=True))
+    assert data is not None, f"{who}: pass data= with a model"
+    before = model.parameters.full_vector().copy(), list(model.free_names)
+    res = estimator.fit(model, data)
+    assert isinstance(res, EstimationResult), \
+        f"{who}: fit returned {type(res).__name__}, not an EstimationResult"
+    names = model.free_names
+    assert list(res.parameter_names) == names, \
+        f"{who}: result parameters {res.parameter_names} != model.free_names {names}"
+    assert set(res.estimates) == set(names) == set(res.std), f"{who}: estimates/std keys"
+    th = np.asarray(res.theta, dtype=float)
+    assert th.shape == (len(names),) and np.all(np.isfinite(th)), f"{who}: theta {th}"
+    cov = np.asarray(res.covariance, dtype=float)
+    assert cov.shape == (len(names),) * 2, f"{who}: covariance has shape {cov.shape}"
+    assert np.all(np.isfinite(cov)), f"{who}: covariance is not finite"
+    _close(cov, cov.T, 1e-8, "covariance symmetry", who)
+    if names:
+        assert np.linalg.eigvalsh(0.5 * (cov + cov.T)).min() >= -1e-10 * np.abs(cov).max(), \
+            f"{who}: covariance is not positive semi-definite"
+    for n in names:
+        s = res.std[n]
+        assert np.isfinite(s) and s >= 0, f"{who}: std of {n} is {s}"
+        if n in truth:
+            err = abs(res.estimates[n] - truth[n])
+            assert err <= max(rtol * abs(truth[n]), 5 * s), \
+                f"{who}: estimate of {n} = {res.estimates[n]:.6g}, truth {truth[n]:.6g}"
+    text = res.summary()
+    assert isinstance(text, str) and all(n in text for n in names), f"{who}: summary() incomplete"
+    json.dumps(res.to_dict())
+    after = model.parameters.full_vector(), list(model.free_names)
+    assert np.array_equal(before[0], after[0]) and before[1] == after[1], \
+        f"{who}: fit changed the model's parameters (return estimates in the result instead)"
+
+
+def estimator_checks() -> list[Callable[[Estimator], None]]:
+    return [check_estimator]
+
+
+# ---------------------------------------------------------------------------------------------
+# data sources
+# ---------------------------------------------------------------------------------------------
+def _data_equal(a: Any, b: Any) -> bool:
+    if isinstance(a, FrequencyResponseData):
+        return (np.array_equal(a.omega, b.omega) and np.array_equal(a.response, b.response)
+                and a.output_names == b.output_names)
+    return (np.array_equal(a.t, b.t) and np.array_equal(a.inputs, b.inputs)
+            and np.array_equal(a.outputs, b.outputs))
+
+
+def check_datasource(datasource: DataSource | str, **options: Any) -> None:
+    """Run the data-source checks.
+
+    ``load()`` returns :class:`~aeframe.data.FrequencyResponseData` or
+    :class:`~aeframe.data.TimeSeriesData` with unique channel names and a ``metadata['source']``;
+    ``get_params`` round-trips (the rebuilt source loads the same data); loading twice gives the
+    same data unless the source draws unseeded noise.
+
+    Parameters
+    ----------
+    datasource
+        Instance or registered name (built with ``options``).
+    """
+    if isinstance(datasource, str):
+        datasource = REGISTRY.create("datasource", datasource, **options)
+    who = _who(datasource)
+    assert isinstance(datasource, DataSource), f"{who}: not an aeframe.DataSource"
+    data = datasource.load()
+    assert isinstance(data, FrequencyResponseData | TimeSeriesData), \
+        f"{who}: load() returned {type(data).__name__}"
+    outs, ins = data.output_names, data.input_names
+    assert len(set(outs)) == len(outs) and len(set(ins)) == len(ins), f"{who}: duplicate channels"
+    assert data.metadata.get("source"), f"{who}: data.metadata has no 'source' (provenance)"
+    if isinstance(data, FrequencyResponseData):
+        assert data.response.shape == (data.omega.size, len(outs), len(ins)), f"{who}: shape"
+    params = datasource.get_params()
+    unseeded = "seed" in params and params["seed"] is None
+    if not unseeded:
+        assert _data_equal(datasource.load(), data), f"{who}: load() is not repeatable"
+        assert _data_equal(type(datasource)(**params).load(), data), \
+            f"{who}: a source rebuilt from get_params() loads different data"
+
+
+def datasource_checks() -> list[Callable[[DataSource], None]]:
+    return [check_datasource]
+
+
+# ---------------------------------------------------------------------------------------------
+# dispatch and pytest integration
+# ---------------------------------------------------------------------------------------------
+def check_plugin(kind: str, name: str, aircraft: Aircraft | str | None = None,
+                 **options: Any) -> None:
+    """Load the registered plugin ``name`` of ``kind`` and run its checks."""
+    if kind == "model":
+        check_model(REGISTRY.create("model", name, load_aircraft(aircraft or "c2"), **options))
+    elif kind == "estimator":
+        check_estimator(REGISTRY.create("estimator", name, **options))
+    elif kind == "datasource":
+        check_datasource(name, **options)
+    else:
+        raise ValueError(f"unknown plugin kind {kind!r}")
+
+
+def _checks_for(obj: Any) -> list[Callable[[Any], None]]:
+    if isinstance(obj, Model):
+        return model_checks()
+    if isinstance(obj, Estimator):
+        return estimator_checks()
+    if isinstance(obj, DataSource):
+        return datasource_checks()
+    raise TypeError(f"{obj!r} is not an aeframe Model, Estimator or DataSource")
+
+
+def parametrize_with_checks(objects: Iterable[Any]):
+    """A ``pytest.mark.parametrize("obj, check", ...)`` over every check of every object.
+
+    Examples
+    --------
+    >>> @parametrize_with_checks([MyModel("c2")])          # doctest: +SKIP
+    ... def test_aeframe_compatible(obj, check):
+    ...     check(obj)
+    """
+    import pytest
+
+    pairs, ids = [], []
+    for obj in objects:
+        for check in _checks_for(obj):
+            pairs.append((obj, check))
+            base = check.func if isinstance(check, partial) else check
+            ids.append(f"{_who(obj)}-{base.__name__}")
+    return pytest.mark.parametrize("obj, check", pairs, ids=ids)
