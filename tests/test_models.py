@@ -91,13 +91,14 @@ def test_truncated_equals_modred_truncate(keep, c2, omega):
     assert_close(tr.frequency_response(omega), control_response(ref, omega))
 
 
-@pytest.mark.parametrize("keep", [[], [1], [2], [1, 2], [2, 3], [1, 2, 3, 4]])
-@pytest.mark.parametrize("which", ["tiny", "c2", "c3"])
+MATCHDC_CASES = ([("tiny", k) for k in ([], [1], [2], [1, 2])]
+                 + [(ac, k) for ac in ("c2", "c3") for k in ([], [1], [2], [1, 2], [2, 3], [1, 2, 3, 4])])
+
+
+@pytest.mark.parametrize("which,keep", MATCHDC_CASES)
 def test_residualized_equals_modred_matchdc(keep, which, request, omega):
     ac = request.getfixturevalue("tiny") if which == "tiny" else aeframe.load_aircraft(which)
     n = ac.n_modes
-    if any(k > n for k in keep):
-        pytest.skip(f"{which} has {n} modes")
     full = aeframe.get_model("full", ac).statespace()
     elim = elastic_states(n, [m for m in range(1, n + 1) if m not in keep])
     ref = control.modred(control.ss(full.A, full.B, full.C, full.D), elim, "matchdc")

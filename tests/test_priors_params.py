@@ -102,13 +102,13 @@ def test_model_options_set_priors_bounds_and_freedom(tiny):
 # priors against scipy.stats
 # ---------------------------------------------------------------------------------------------
 PRIORS = [
-    (Uniform(-3.0, 1.0), stats.uniform(loc=-3.0, scale=4.0)),
-    (Normal(-2.9, 0.3), stats.norm(loc=-2.9, scale=0.3)),
-    (LogNormal(15.0, 0.2), stats.lognorm(s=0.2, scale=15.0)),
+    pytest.param(Uniform(-3.0, 1.0), stats.uniform(loc=-3.0, scale=4.0), id="uniform"),
+    pytest.param(Normal(-2.9, 0.3), stats.norm(loc=-2.9, scale=0.3), id="normal"),
+    pytest.param(LogNormal(15.0, 0.2), stats.lognorm(s=0.2, scale=15.0), id="lognormal"),
 ]
 
 
-@pytest.mark.parametrize("prior,ref", PRIORS, ids=lambda p: type(p).__name__)
+@pytest.mark.parametrize("prior,ref", PRIORS)
 def test_logpdf_equals_scipy(prior, ref):
     x = np.linspace(-5.0, 30.0, 707).reshape(7, 101)     # any shape, inside and outside support
     got = prior.logpdf(x)
@@ -119,7 +119,7 @@ def test_logpdf_equals_scipy(prior, ref):
     assert np.all(got[~inside] == -np.inf)
 
 
-@pytest.mark.parametrize("prior,ref", PRIORS, ids=lambda p: type(p).__name__)
+@pytest.mark.parametrize("prior,ref", PRIORS)
 def test_samples_follow_the_distribution(prior, ref):
     x = prior.sample(np.random.default_rng(0), 20000)
     assert x.shape == (20000,)
@@ -129,7 +129,7 @@ def test_samples_follow_the_distribution(prior, ref):
     assert prior.sample(np.random.default_rng(1), (3, 4)).shape == (3, 4)
 
 
-@pytest.mark.parametrize("prior", [p for p, _ in PRIORS], ids=lambda p: type(p).__name__)
+@pytest.mark.parametrize("prior", [pytest.param(p.values[0], id=p.id) for p in PRIORS])
 def test_prior_dict_round_trip(prior):
     again = prior_from_dict(prior.to_dict())
     assert type(again) is type(prior) and again == prior

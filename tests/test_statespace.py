@@ -219,9 +219,10 @@ def test_equivalent_derivatives_tend_to_rigid_like_inverse_omega_squared(tiny):
 
 def test_flexibility_index_closed_form(tiny_spec, to_toml):
     ac = aeframe.parse_aircraft(to_toml(tiny_spec))
+    u, rho = val(tiny_spec["flight"]["airspeed"]), val(tiny_spec["flight"]["density"])
+    S, c = val(tiny_spec["geometry"]["wing_area"]), val(tiny_spec["geometry"]["chord"])
     for i, md in enumerate(tiny_spec["modes"]):
-        u, rho = 100.0, 1.2
-        K = 2 * md["generalized_mass"][0] * md["omega"][0] ** 2 / (rho * u**2 * 50.0 * 3.0)
+        K = 2 * val(md["generalized_mass"]) * val(md["omega"]) ** 2 / (rho * u**2 * S * c)
         F = 1.0 / (K - md["C_eta"][i])
         assert ac.flexibility_index()[i] == pytest.approx(F, rel=RTOL)
         assert aeframe.modal_system(ac).flexibility_index()[i] == pytest.approx(F, rel=RTOL)
