@@ -19,7 +19,7 @@ from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
-from .errors import InputError, PluginError
+from .errors import AeframeError, InputError, PluginError
 
 EXECUTORS = ("local", "dask", "serial")
 
@@ -35,7 +35,10 @@ class Executor(ABC):
                        ) -> Iterator[tuple[int, Any]]:
         """Yield ``(index into items, result or exception)`` in completion order."""
 
-    def close(self) -> None:
+    def start(self) -> None:  # noqa: B027 - optional hook, a no-op for executors without workers
+        """Start workers now rather than at the first job (before a progress bar starts threads)."""
+
+    def close(self) -> None:  # noqa: B027 - optional hook, a no-op for executors without workers
         """Release workers (idempotent)."""
 
     def describe(self) -> str:
@@ -80,9 +83,11 @@ class LocalExecutor(Executor):
     workers
         Number of worker processes (default: the cores this process may use).
     start_method
-        ``multiprocessing`` start method. The default, ``"forkserver"`` where available, starts
-        workers from a clean server process that has already imported aeframe: nearly as quick as
-        ``fork`` and safe when the calling process runs threads (a progress bar, a Dask client).
+        ``multiprocessing`` start method. Default: ``"fork"`` when the calling process runs no
+        other thread (quickest; workers also see plugins registered at run time), otherwise
+        ``"forkserver"`` (forking a process with threads can deadlock), whose workers fork from a
+        server that has imported aeframe already. With ``forkserver``/``spawn`` a calling script
+        needs the usual ``if __name__ == "__main__":`` guard.
     window
         Jobs in flight per worker.
     """
@@ -97,18 +102,27 @@ class LocalExecutor(Executor):
                              field="--workers", fix="e.g. --workers 2")
         self.workers = workers or _default_workers()
         methods = multiprocessing.get_all_start_methods()
-        if start_method is None:
-            start_method = "forkserver" if "forkserver" in methods else methods[0]
-        if start_method not in methods:
+        if start_method is not None and start_method not in methods:
             raise InputError(f"start method {start_method!r} is not available here",
                              field="start_method", fix=f"use one of {methods}")
         self.start_method = start_method
         self.window = max(1, int(window))
         self._pool = None
 
+    def _choose_start_method(self) -> str:
+        import threading
+        methods = multiprocessing.get_all_start_methods()
+        if "fork" in methods and threading.active_count() == 1:
+            return "fork"
+        return "forkserver" if "forkserver" in methods else methods[0]
+
+    def start(self) -> None:
+        self._ensure_pool()
+
     def _ensure_pool(self):
         if self._pool is None:
             from concurrent.futures import ProcessPoolExecutor
+            self.start_method = self.start_method or self._choose_start_method()
             ctx = multiprocessing.get_context(self.start_method)
             if self.start_method == "forkserver":
                 # workers fork from a server that has numpy, scipy and aeframe imported already
@@ -131,15 +145,26 @@ class LocalExecutor(Executor):
                     return
                 pending[pool.submit(fn, item)] = i
 
+        from concurrent.futures.process import BrokenProcessPool
         try:
-            top_up()
-            while pending:
-                done, _ = wait(pending, return_when=FIRST_COMPLETED)
-                for fut in done:
-                    i = pending.pop(fut)
-                    exc = fut.exception()
-                    yield i, (exc if exc is not None else fut.result())
+            try:
                 top_up()
+                while pending:
+                    done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                    for fut in done:
+                        i = pending.pop(fut)
+                        exc = fut.exception()
+                        yield i, (exc if exc is not None else fut.result())
+                    top_up()
+            except BrokenProcessPool as exc:
+                for fut in list(pending):        # in-flight jobs are recorded as failed
+                    yield pending.pop(fut), exc
+                self._pool = None
+                raise AeframeError(
+                    f"the local worker pool broke ({exc}): a worker process died (out of memory, "
+                    "killed) or could not start (a script run without the "
+                    "'if __name__ == \"__main__\":' guard). Finished jobs are saved; fix the "
+                    "cause and rerun with --resume") from None
         finally:
             for fut in pending:
                 fut.cancel()
@@ -150,7 +175,7 @@ class LocalExecutor(Executor):
             self._pool = None
 
     def describe(self) -> str:
-        return f"local ({self.workers} worker processes, {self.start_method})"
+        return f"local ({self.workers} worker processes, {self.start_method or 'fork/forkserver'})"
 
 
 class DaskExecutor(Executor):
@@ -206,9 +231,12 @@ class DaskExecutor(Executor):
                                          "or omit --scheduler for a local cluster") from None
             else:
                 self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1,
-                                             processes=self.processes, dashboard_address=None)
+                                             processes=self.processes, dashboard_address=":0")
                 self._client = Client(self._cluster)
         return self._client
+
+    def start(self) -> None:
+        self._ensure_client()
 
     def _cores(self) -> int:
         try:

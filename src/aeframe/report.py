@@ -505,7 +505,8 @@ def render_html(title: str, description: str, summary: Sequence[dict], errors: S
     return "\n".join(parts)
 
 
-def write_report(out_dir: str | Path, jobs: Sequence[Any], spec: Any = None) -> Report:
+def write_report(out_dir: str | Path, jobs: Sequence[Any], spec: Any = None, *,
+                 figures: bool = True) -> Report:
     """Write the tables, plots and ``report.html`` of the study in ``out_dir`` (module docstring).
 
     Parameters
@@ -517,6 +518,8 @@ def write_report(out_dir: str | Path, jobs: Sequence[Any], spec: Any = None) -> 
         the study and the row order.
     spec
         The :class:`~aeframe.study.StudySpec`, for the title, description and interval.
+    figures
+        Draw the plots (``False``: tables and an HTML page without figures, much quicker).
     """
     from .io import atomic_write_text
     out = Path(out_dir)
@@ -540,7 +543,7 @@ def write_report(out_dir: str | Path, jobs: Sequence[Any], spec: Any = None) -> 
                                         ("job_id", "phase", "error_type", "message")),
                  notes=notes, rows=rows, summary=summary)
     figs: dict[str, Path | None] = {}
-    if summary:
+    if summary and figures:
         figs["forest"] = plot_forest(summary, rows, out / "forest.png", interval)
         figs["coverage"] = plot_coverage(summary, out / "coverage.png", interval)
         figs["bias_vs_flexibility"] = plot_bias_vs_flexibility(summary,

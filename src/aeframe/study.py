@@ -42,7 +42,7 @@ import typing
 import warnings
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import MISSING, dataclass, field
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -73,6 +73,8 @@ class StudySection:
     interval: float = _key(0.9, "Probability content of the credible/confidence interval whose "
                                 "coverage the report gives (0 < p < 1).")
     netcdf: bool = _key(True, "Also write each job's InferenceData as netCDF (`jobs/<id>.nc`).")
+    netcdf_draws: int = _key(1000, "Draws stored per job for point estimators (their Gaussian "
+                                   "approximation; 1000 draws ~ 0.1 MB per job).")
 
 
 @dataclass(kw_only=True)
@@ -221,7 +223,8 @@ def schema_markdown() -> str:
     for key, (cls, array, required) in SECTIONS.items():
         head = f"[[{key}]]" if array else f"[{key}]"
         out.append(f"### `{head}`{' (required)' if required else ''}\n")
-        out.append(inspect.cleandoc(cls.__doc__ or "").split("--", 1)[-1].strip() + "\n")
+        text = " ".join(inspect.cleandoc(cls.__doc__ or "").split("--", 1)[-1].split())
+        out.append(text[:1].upper() + text[1:].replace("``", "`") + "\n")
         out.append("| key | type | default | meaning |")
         out.append("|---|---|---|---|")
         hints = typing.get_type_hints(cls)
@@ -339,6 +342,9 @@ def parse_spec(doc: Mapping[str, Any], *, source: str = "<spec>", base_dir: str 
     if st.replicates < 1:
         raise err(f"must be >= 1, got {st.replicates}", "study.replicates",
                   "give the number of noisy replicates, e.g. 100")
+    if st.netcdf_draws < 16:
+        raise err(f"must be >= 16, got {st.netcdf_draws}", "study.netcdf_draws",
+                  "e.g. netcdf_draws = 1000, or netcdf = false for no netCDF files")
     if not 0.0 < st.interval < 1.0:
         raise err(f"must lie in (0, 1), got {st.interval}", "study.interval", "e.g. interval = 0.9")
     if not parsed["data"]:
@@ -584,6 +590,7 @@ class Job:
     estimator_seed: int | None
     interval: float = 0.9
     netcdf: bool = True
+    netcdf_draws: int = 1000
 
     def record(self) -> dict[str, Any]:
         """The job's identity as plain data (for JSON records and the manifest)."""
@@ -598,6 +605,8 @@ def expand_jobs(spec: StudySpec) -> list[Job]:
     from .registry import REGISTRY
     st = spec.study
     jobs: list[Job] = []
+    takes_seed = {e.label: "seed" in (_init_params(REGISTRY.get("estimator", e.name)) or ())
+                  and "seed" not in e.settings for e in spec.estimators}
     for a in spec.aircraft:
         base_ac = spec.resolved_aircraft[a.label]
         toml = base_ac.to_toml()
@@ -625,10 +634,8 @@ def expand_jobs(spec: StudySpec) -> list[Job]:
                                          "settings": e.settings, "seed": st.seed,
                                          "interval": st.interval}
                                 h = _sha(json.dumps(ident, sort_keys=True, default=str))[:10]
-                                params = _init_params(REGISTRY.get("estimator", e.name))
-                                est_seed = None
-                                if params is not None and "seed" in params and "seed" not in e.settings:
-                                    est_seed = derive_seed(st.seed, "estimator", h)
+                                est_seed = (derive_seed(st.seed, "estimator", h)
+                                            if takes_seed[e.label] else None)
                                 noise_txt = "default" if lvl is None else f"{lvl:g}"
                                 jid = "_".join(_slug(x) for x in (
                                     a.label, f"s{scale:g}", d.label, f"n{noise_txt}", f"r{rep:03d}",
@@ -642,7 +649,8 @@ def expand_jobs(spec: StudySpec) -> list[Job]:
                                     model_name=m.name, model_options=dict(m.options),
                                     estimator=e.label, estimator_name=e.name,
                                     estimator_settings=dict(e.settings), estimator_seed=est_seed,
-                                    interval=st.interval, netcdf=st.netcdf))
+                                    interval=st.interval, netcdf=st.netcdf,
+                                    netcdf_draws=st.netcdf_draws))
     return jobs
 
 
@@ -721,7 +729,8 @@ def run_job(job: Job) -> dict[str, Any]:
                "netcdf_bytes": None, "netcdf_note": ""}
         if job.netcdf:
             phase = "netcdf"
-            out["netcdf_bytes"], out["netcdf_note"] = _netcdf_bytes(result)
+            out["netcdf_bytes"], out["netcdf_note"] = _netcdf_bytes(
+                result, truth, out["eq4"], derive_seed(job.id, "netcdf"), job.netcdf_draws)
         out["elapsed"] = time.perf_counter() - t0
         return out
     except BaseException as exc:   # noqa: BLE001 - a failing job is data, not a crash
@@ -733,39 +742,43 @@ def run_job(job: Job) -> dict[str, Any]:
 
 
 def _intervals(result: Any, p: float) -> tuple[dict[str, list[float]], str]:
-    """Equal-tailed ``p`` intervals: sample quantiles if the result carries samples, else the
-    Gaussian ``theta +- z sigma``."""
+    """Equal-tailed ``p`` intervals: sample quantiles if the result carries posterior samples,
+    else the Gaussian ``theta +- z sigma``."""
     import numpy as np
     lo_q, hi_q = (1 - p) / 2, (1 + p) / 2
-    idata = getattr(result, "idata", None)
-    post = getattr(idata, "posterior", None) if idata is not None else None
-    if post is not None and all(n in post for n in result.parameter_names):
-        out = {}
-        for n in result.parameter_names:
-            s = np.asarray(post[n].values, dtype=float).ravel()
-            out[n] = [float(np.quantile(s, lo_q)), float(np.quantile(s, hi_q))]
-        return out, "samples"
+    names = list(result.parameter_names)
+    if getattr(result, "idata", None) is not None:
+        from .inference import posterior_draws
+        draws = posterior_draws(result.idata, names)
+        return ({n: [float(np.quantile(draws[n], lo_q)), float(np.quantile(draws[n], hi_q))]
+                 for n in names}, "samples")
     from statistics import NormalDist
     z = NormalDist().inv_cdf(hi_q)
     return ({n: [result.estimates[n] - z * result.std[n], result.estimates[n] + z * result.std[n]]
-             for n in result.parameter_names}, "gaussian")
+             for n in names}, "gaussian")
 
 
-def _netcdf_bytes(result: Any) -> tuple[bytes | None, str]:
-    """The result's InferenceData as netCDF bytes, or ``None`` and the reason."""
+def _netcdf_bytes(result: Any, truth: Mapping[str, float], eq4: Mapping[str, float], seed: int,
+                  draws: int) -> tuple[bytes | None, str]:
+    """The result's InferenceData as netCDF bytes (or ``None`` and the reason).
+
+    Point estimators get the Gaussian approximation as ``draws`` seeded draws (4 chains); the
+    pointwise log-likelihood and predictive groups are left out on purpose (they would make each
+    file tens of MB; refit a single job with :mod:`aeframe.inference` when they are wanted).
+    """
     import importlib.util
     import tempfile
     if importlib.util.find_spec("aeframe.inference") is None:
         return None, "aeframe.inference is not available: netCDF not written"
-    from . import inference
-    save = getattr(inference, "save_inference_data", None) or getattr(inference, "save", None)
-    idata = result.to_inference_data()
+    from .inference import result_to_inference_data, save_netcdf
+    if getattr(result, "idata", None) is not None:
+        idata = result.idata
+    else:
+        idata = result_to_inference_data(result, n_chains=4, n_draws=max(4, draws // 4),
+                                         seed=seed, true_values=dict(truth),
+                                         eq4_prediction=dict(eq4))
     with tempfile.TemporaryDirectory() as tmp:
-        path = Path(tmp) / "result.nc"
-        if save is not None:
-            save(idata, path)
-        else:       # pragma: no cover - inference module without a save helper
-            idata.to_netcdf(str(path))
+        path = save_netcdf(idata, Path(tmp) / "result.nc")
         return path.read_bytes(), ""
 
 
@@ -839,7 +852,7 @@ def _write_outcome(out_dir: Path, job: Job, outcome: Any) -> dict[str, Any]:
 
 
 def _now() -> str:
-    return datetime.now(timezone.utc).isoformat(timespec="milliseconds")
+    return datetime.now(UTC).isoformat(timespec="milliseconds")
 
 
 def _log(out_dir: Path, entry: dict[str, Any]) -> None:
@@ -856,7 +869,8 @@ def read_run_log(out_dir: str | Path) -> list[dict[str, Any]]:
 
 
 def run(spec: StudySpec, out_dir: str | Path, executor: Any = None, *, resume: bool = False,
-        max_jobs: int | None = None, progress: bool = True, report: bool = True) -> StudyRun:
+        max_jobs: int | None = None, progress: bool = True, report: bool = True,
+        figures: bool = True) -> StudyRun:
     """Run (or resume) a study and write its results and report under ``out_dir``.
 
     Parameters
@@ -878,7 +892,9 @@ def run(spec: StudySpec, out_dir: str | Path, executor: Any = None, *, resume: b
     progress
         Show a tqdm progress bar.
     report
-        Write the tables, plots and ``report.html`` at the end.
+        Write the tables and ``report.html`` at the end.
+    figures
+        Include the plots in the report.
     """
     from .executors import LocalExecutor
     from .io import atomic_write_json, atomic_write_text
@@ -894,6 +910,8 @@ def run(spec: StudySpec, out_dir: str | Path, executor: Any = None, *, resume: b
         raise InputError(f"max_jobs must be a non-negative integer, got {max_jobs!r}",
                          field="--max-jobs", fix="e.g. --max-jobs 100")
     jobs_dir.mkdir(parents=True, exist_ok=True)
+    for tmp in jobs_dir.glob(".*.tmp"):      # left by a run killed while writing
+        tmp.unlink(missing_ok=True)
     if spec.text:
         atomic_write_text(out / "spec.toml", spec.text)
     atomic_write_json(out / "jobs.json", {"study": spec.study.name, "source": spec.source,
@@ -909,6 +927,8 @@ def run(spec: StudySpec, out_dir: str | Path, executor: Any = None, *, resume: b
     t0 = time.perf_counter()
     n_ok = n_failed = 0
     bar = None
+    if todo:
+        ex.start()
     if progress and todo:
         from tqdm.auto import tqdm
         bar = tqdm(total=len(todo), desc=spec.study.name, unit="job", dynamic_ncols=True)
@@ -943,7 +963,7 @@ def run(spec: StudySpec, out_dir: str | Path, executor: Any = None, *, resume: b
                    elapsed=elapsed)
     if report:
         from .report import write_report
-        rep = write_report(out, jobs, spec)
+        rep = write_report(out, jobs, spec, figures=figures)
         res.report = rep.html
         res.notes += rep.notes
     return res
