@@ -388,6 +388,7 @@ def _fast_settings(cls) -> dict:
     return {k: v for k, v in wanted.items() if k in accepted}
 
 
+@pytest.mark.filterwarnings("ignore::aeframe.errors.EstimationWarning")   # short runs, on purpose
 @pytest.mark.parametrize("name", aeframe.available("estimator"))
 def test_estimator_plugin_conforms(name):
     cls = _plugin_class("estimator", name)
