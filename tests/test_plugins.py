@@ -363,9 +363,6 @@ def test_declared_entry_points_resolve_to_plugin_classes():
 # ---------------------------------------------------------------------------------------------
 # conformance suite over every registered plugin
 # ---------------------------------------------------------------------------------------------
-FLIGHT_DATA = Path(__file__).resolve().parents[2] / "shared" / "data" / "flight"
-
-
 def _plugin_class(kind: str, name: str):
     try:
         return REGISTRY.get(kind, name)
@@ -405,10 +402,8 @@ def _datasource_options(name: str, tmp_path: Path) -> dict:
         data = aeframe.get_datasource("simulated-frequency", n_freq=20).load()
         return {"path": write_frequency_file(data, tmp_path / "resp.csv")}
     if name == "flight-file":
-        files = sorted(FLIGHT_DATA.glob("*")) if FLIGHT_DATA.is_dir() else []
-        if not files:
-            pytest.skip(f"no flight data in {FLIGHT_DATA}")
-        return {"path": files[0]}
+        pytest.skip("flight-file reads a recording through its own channel map; the time-domain "
+                    "tests run it on the shared flight data")
     return {}
 
 
