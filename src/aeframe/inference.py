@@ -1,0 +1,554 @@
+"""InferenceData for every estimator: the one module of aeframe that imports arviz.
+
+Everything else in aeframe (diagnostics, plots, the estimators) asks this module for plain numpy
+arrays and dicts, so a move to arviz 1.x (where ``InferenceData`` becomes an xarray ``DataTree`` and
+``from_dict``/``loo``/``compare`` change signature) touches only this file.
+
+Layout of aeframe's InferenceData
+---------------------------------
+``posterior``
+    One variable per free parameter, dims ``(chain, draw)``; for MCMC the chains are emcee's
+    walkers. Noise parameters ``sigma_<output>`` (std of the complex noise) when the noise was
+    sampled or marginalized (then drawn from its conditional posterior).
+``sample_stats``
+    ``lp`` (log posterior), ``log_lik`` (total log-likelihood), ``acceptance_rate`` (MCMC: fraction of
+    accepted moves of that walker over the thinning window ending at the draw).
+``log_likelihood``
+    ``response``: pointwise log-likelihood, dims ``(chain, draw, omega, output, input)``, one term per
+    complex frequency-response point, so PSIS-LOO treats each point as an observation.
+``posterior_predictive``
+    netCDF cannot store complex numbers, so every complex array is split into real variables
+    ``<name>_re`` and ``<name>_im``: ``response_*`` are replicated data (model response plus a noise
+    draw), ``model_*`` the noise-free model response (for Bode credible bands). Stored as float32.
+``observed_data``
+    ``response_re``, ``response_im``, dims ``(omega, output, input)``; ``constant_data`` holds
+    ``noise_std`` when the data carry it.
+``attrs``
+    ``model``, ``estimator``, ``aircraft``, ``posterior_kind`` (``"mcmc"`` or ``"laplace"``),
+    ``approximation``, ``noise_mode``, ``aeframe_version``, and JSON-encoded ``settings``,
+    ``parameter_names``, ``units``, ``true_values``, ``eq4_prediction`` (Eq. 4 equivalent rigid
+    derivatives of the aircraft, the note's prediction of a rigid model's estimates). Decode with
+    :func:`get_attrs`.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import warnings
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .data import FrequencyResponseData
+from .errors import DataError, InputError, ParameterError
+
+#: attrs stored as JSON text (netCDF attributes hold only strings and numbers)
+JSON_ATTRS = ("settings", "parameter_names", "units", "true_values", "eq4_prediction", "tau",
+              "acceptance_fraction", "output_names", "noise_variance", "warnings", "fdmle")
+_DIMS = ["omega", "output", "input"]
+
+
+def _az():
+    """arviz, imported on first use with its 'undergoing a major refactor' notice silenced."""
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", category=FutureWarning)
+        import arviz
+    return arviz
+
+
+def is_inference_data(obj: Any) -> bool:
+    """Whether ``obj`` is an arviz InferenceData."""
+    return type(obj).__name__ in ("InferenceData", "DataTree") and hasattr(obj, "groups")
+
+
+# -- attrs --------------------------------------------------------------------------------------
+def _attr_value(v: Any) -> Any:
+    if isinstance(v, bool):
+        return int(v)
+    if isinstance(v, np.generic):
+        return v.item()
+    if isinstance(v, str | int | float):
+        return v
+    from .io import _jsonable
+    return json.dumps(_jsonable(v))
+
+
+def encode_attrs(attrs: Mapping[str, Any]) -> dict[str, Any]:
+    """netCDF-safe attrs: containers become JSON strings, ``None`` values are dropped."""
+    return {k: _attr_value(v) for k, v in attrs.items() if v is not None}
+
+
+def get_attrs(idata: Any) -> dict[str, Any]:
+    """The attrs of aeframe's InferenceData, JSON fields decoded."""
+    raw = dict(getattr(idata, "attrs", {}) or {})
+    if not raw and has_group(idata, "posterior"):
+        raw = dict(idata.posterior.attrs)
+    out: dict[str, Any] = {}
+    for k, v in raw.items():
+        if isinstance(v, np.generic):
+            v = v.item()
+        if k in JSON_ATTRS and isinstance(v, str):
+            try:
+                v = json.loads(v)
+            except ValueError:
+                pass
+        out[k] = v
+    return out
+
+
+def model_context(model: Any = None, data: FrequencyResponseData | None = None,
+                  names: Sequence[str] | None = None) -> dict[str, Any]:
+    """Aircraft name, true values (simulated data) and Eq. (4) prediction for the attrs."""
+    ctx: dict[str, Any] = {}
+    ac = getattr(model, "aircraft", None)
+    if ac is not None:
+        ctx["aircraft"] = ac.name
+        try:
+            from .aeroelastic import equivalent_derivatives
+            eq4 = equivalent_derivatives(ac)
+            ctx["eq4_prediction"] = {k: v for k, v in eq4.items() if names is None or k in names}
+        except Exception:     # a custom aircraft without modes: no Eq. (4) prediction
+            pass
+    if data is not None:
+        meta = data.metadata
+        if "aircraft" in meta and "aircraft" not in ctx:
+            ctx["aircraft"] = str(meta["aircraft"])
+        tv = meta.get("true_values")
+        if isinstance(tv, Mapping):
+            ctx["true_values"] = {k: float(v) for k, v in tv.items() if names is None or k in names}
+        if "noise_std" in meta:
+            ctx["data_noise_std"] = json.dumps(meta["noise_std"])
+        ctx["data_source"] = str(meta.get("source", ""))
+    return ctx
+
+
+# -- building -----------------------------------------------------------------------------------
+def _split(name: str, arr: np.ndarray, dtype=None) -> dict[str, np.ndarray]:
+    arr = np.asarray(arr)
+    re, im = arr.real, arr.imag
+    if dtype is not None:
+        re, im = re.astype(dtype), im.astype(dtype)
+    return {f"{name}_re": re, f"{name}_im": im}
+
+
+def build_inference_data(posterior: Mapping[str, np.ndarray], *,
+                         sample_stats: Mapping[str, np.ndarray] | None = None,
+                         pointwise_loglik: np.ndarray | None = None,
+                         model_response: np.ndarray | None = None,
+                         replicate: np.ndarray | None = None,
+                         observed: FrequencyResponseData | None = None,
+                         attrs: Mapping[str, Any] | None = None) -> Any:
+    """Assemble aeframe's InferenceData (layout in the module docstring).
+
+    Parameters
+    ----------
+    posterior
+        ``{name: array (chain, draw)}``.
+    sample_stats
+        ``{name: array (chain, draw)}``.
+    pointwise_loglik
+        ``(chain, draw, n_freq, n_out, n_in)``.
+    model_response, replicate
+        Complex ``(chain, draw, n_freq, n_out, n_in)``.
+    observed
+        The data the posterior conditions on (gives the ``omega``/``output``/``input`` coords).
+    attrs
+        Metadata; containers are JSON-encoded.
+    """
+    az = _az()
+    coords: dict[str, Any] = {}
+    dims: dict[str, list[str]] = {}
+    obs = const = ppc = None
+    if observed is not None:
+        coords = {"omega": np.asarray(observed.omega), "output": list(observed.output_names),
+                  "input": list(observed.input_names)}
+        obs = _split("response", observed.response)
+        if observed.noise_std is not None:
+            const = {"noise_std": np.asarray(observed.noise_std, dtype=float)}
+    elif any(x is not None for x in (pointwise_loglik, model_response, replicate)):
+        raise InputError("pointwise or predictive arrays need the observed data for their coords",
+                         field="observed", fix="pass observed=FrequencyResponseData")
+    ll = None if pointwise_loglik is None else {"response": np.asarray(pointwise_loglik, float)}
+    if model_response is not None or replicate is not None:
+        ppc = {}
+        if replicate is not None:
+            ppc.update(_split("response", replicate, np.float32))
+        if model_response is not None:
+            ppc.update(_split("model", model_response, np.float32))
+    for group in (obs, const, ppc, ll):
+        for k in group or {}:
+            dims[k] = list(_DIMS)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", category=FutureWarning)
+        warnings.filterwarnings("ignore", message=".*More chains.*than draws.*")
+        idata = az.from_dict(
+            posterior={k: np.asarray(v, dtype=float) for k, v in posterior.items()},
+            sample_stats=None if sample_stats is None else
+            {k: np.asarray(v) for k, v in sample_stats.items()},
+            log_likelihood=ll, posterior_predictive=ppc, observed_data=obs, constant_data=const,
+            coords=coords or None, dims=dims or None, attrs=encode_attrs(attrs or {}))
+    return idata
+
+
+def _psd_sqrt(cov: np.ndarray) -> np.ndarray:
+    w, v = np.linalg.eigh(0.5 * (cov + cov.T))
+    if w.min() < -1e-8 * max(w.max(), 0.0):
+        raise ParameterError("covariance is not positive semi-definite", field="covariance",
+                             fix="check the estimator's uncertainty output")
+    return v * np.sqrt(np.clip(w, 0.0, None))
+
+
+def result_to_inference_data(result: Any, model: Any = None, data: Any = None, *,
+                             n_chains: int = 4, n_draws: int = 1000, seed: int = 0,
+                             true_values: Mapping[str, float] | None = None,
+                             eq4_prediction: Mapping[str, float] | None = None) -> Any:
+    r"""InferenceData of any :class:`~aeframe.result.EstimationResult`.
+
+    A result that carries samples (``result.idata``, e.g. from ``mcmc``) is returned as is. For a
+    point estimator (fd-mle, Kalman filters) the posterior is the Gaussian (Laplace) approximation
+    :math:`N(\hat\theta, \mathrm{cov})` (the Cramér-Rao bound for fd-mle), represented by
+    ``n_chains x n_draws`` seeded draws and marked ``posterior_kind = "laplace"`` in the attrs, so
+    every estimator's result can go into the same forest plot or model comparison.
+
+    Parameters
+    ----------
+    result
+        The estimation result.
+    model, data
+        Optional: the model and frequency data that were fitted. With both, the pointwise
+        log-likelihood (for PSIS-LOO), posterior-predictive responses and observed data are added,
+        using the noise variance the estimator reported (``info["noise_variance"]``) or, for known
+        noise, the data's ``noise_std``; ``attrs`` gain the aircraft, its Eq. (4) prediction and the
+        data's true values.
+    n_chains, n_draws, seed
+        Size and seed of the Gaussian draws.
+    true_values, eq4_prediction
+        Reference values to record in the attrs (override what ``model``/``data`` provide).
+    """
+    if getattr(result, "idata", None) is not None:
+        return result.idata
+    names = list(result.parameter_names)
+    theta = np.asarray(result.theta, dtype=float)
+    cov = np.asarray(result.covariance, dtype=float)
+    if cov.shape != (theta.size, theta.size) or not np.all(np.isfinite(cov)):
+        raise ParameterError("the result has no finite covariance, so it has no Gaussian "
+                             "approximation", field=f"{result.estimator_name}.covariance",
+                             fix="fix the estimation problem (identifiability, convergence) first")
+    if not (isinstance(n_chains, int) and isinstance(n_draws, int) and n_chains > 0 and n_draws > 3):
+        raise InputError("n_chains must be >= 1 and n_draws >= 4", field="n_draws",
+                         fix="e.g. n_chains=4, n_draws=1000")
+    rng = np.random.default_rng(seed)
+    L = _psd_sqrt(cov)
+    z = rng.standard_normal((n_chains * n_draws, theta.size))
+    th = theta + z @ L.T
+    posterior = {n: th[:, i].reshape(n_chains, n_draws) for i, n in enumerate(names)}
+    info = result.info or {}
+    attrs: dict[str, Any] = {
+        "model": result.model_name, "estimator": result.estimator_name,
+        "posterior_kind": "laplace",
+        "approximation": f"Gaussian (Laplace) approximation N(theta_hat, covariance) of the "
+                         f"{result.estimator_name} estimate; draws, not posterior samples",
+        "noise_mode": info.get("noise_mode"), "parameter_names": names,
+        "units": dict(result.units), "settings": info.get("settings"),
+        "point_estimate": json.dumps(dict(zip(names, theta.tolist(), strict=True))),
+        "converged": bool(result.converged), "log_likelihood_at_estimate": result.log_likelihood,
+        "warnings": list(result.warnings),
+    }
+    from . import __version__
+    attrs["aeframe_version"] = __version__
+    ll = model_resp = rep = None
+    observed = None
+    sample_stats = None
+    if model is not None and data is not None:
+        from .likelihood import FrequencyLikelihood
+        if list(model.free_names) != names:
+            raise ParameterError(f"the model's free parameters {model.free_names} differ from the "
+                                 f"result's {names}", field="model",
+                                 fix="pass the model the result was fitted with")
+        if not isinstance(data, FrequencyResponseData):
+            conv = getattr(data, "to_frequency_data", None)
+            if conv is None:
+                raise DataError(f"got {type(data).__name__}; need frequency-response data",
+                                field="data", fix="pass FrequencyResponseData")
+            data = conv()
+        outs = info.get("output_names") or [n for n in model.output_names if n in data.output_names]
+        observed = data.select_outputs(list(outs))
+        if info.get("noise_mode") == "known" and observed.noise_std is not None:
+            var = observed.noise_std ** 2
+        elif info.get("noise_variance") is not None:
+            var = np.asarray(info["noise_variance"], dtype=float)[None, :, None]
+        else:
+            var = None
+        like = FrequencyLikelihood(model, observed, noise="known" if var is not None else "auto",
+                                   variance=var)
+        attrs["noise_mode"] = attrs["noise_mode"] or like.noise
+        pred = like.predictive(th, rng)
+        shp = (n_chains, n_draws) + observed.response.shape
+        ll = pred["log_likelihood"].reshape(shp)
+        model_resp = pred["model"].reshape(shp)
+        rep = pred["replicate"].reshape(shp)
+        sample_stats = {"log_lik": ll.sum(axis=(2, 3, 4))}
+        attrs.update(model_context(model, observed, names))
+    elif result.predicted is not None and result.residuals is not None:
+        p = result.predicted
+        observed = FrequencyResponseData(p.omega, p.response + result.residuals, p.output_names,
+                                         p.input_names, p.output_units, p.input_units,
+                                         metadata={"source": "data reconstructed from the result"})
+    if true_values is not None:
+        attrs["true_values"] = {k: float(v) for k, v in true_values.items() if k in names}
+    if eq4_prediction is not None:
+        attrs["eq4_prediction"] = {k: float(v) for k, v in eq4_prediction.items() if k in names}
+    return build_inference_data(posterior, sample_stats=sample_stats, pointwise_loglik=ll,
+                                model_response=model_resp, replicate=rep, observed=observed,
+                                attrs=attrs)
+
+
+def as_inference_data(obj: Any, **kwargs: Any) -> Any:
+    """InferenceData from an InferenceData, a result, or a netCDF path."""
+    if is_inference_data(obj):
+        return obj
+    if isinstance(obj, str | Path):
+        return load_netcdf(obj)
+    if hasattr(obj, "parameter_names") and hasattr(obj, "covariance"):
+        return obj.to_inference_data(**kwargs)
+    raise InputError(f"cannot make InferenceData from {type(obj).__name__}", field="idata",
+                     fix="pass an EstimationResult, an InferenceData or a .nc path")
+
+
+# -- persistence --------------------------------------------------------------------------------
+def save_netcdf(obj: Any, path: str | Path) -> Path:
+    """Write a result's (or an InferenceData's) InferenceData to netCDF (h5netcdf), atomically."""
+    from .io import atomic_write
+    idata = as_inference_data(obj)
+    path = Path(path)
+
+    def write(tmp: Path) -> None:
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", category=FutureWarning)
+            idata.to_netcdf(str(tmp), engine="h5netcdf")
+    return atomic_write(path, write)
+
+
+def load_netcdf(path: str | Path) -> Any:
+    """Read an InferenceData written by :func:`save_netcdf` (fully into memory)."""
+    path = Path(path)
+    if not path.exists():
+        raise DataError("file not found", source=str(path), fix="check the path")
+    az = _az()
+    try:
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", category=FutureWarning)
+            idata = az.from_netcdf(str(path))
+            for g in idata.groups():
+                getattr(idata, g).load()
+    except Exception as exc:
+        raise DataError(f"not a readable InferenceData netCDF file ({type(exc).__name__}: {exc})",
+                        source=str(path), fix="write it with aeframe.inference.save_netcdf") from None
+    if not has_group(idata, "posterior"):
+        raise DataError("the file has no posterior group", source=str(path), field="posterior",
+                        fix="save the InferenceData of an estimation result")
+    return idata
+
+
+# -- access as numpy ----------------------------------------------------------------------------
+def groups(idata: Any) -> list[str]:
+    return list(idata.groups())
+
+
+def has_group(idata: Any, name: str) -> bool:
+    return name in idata.groups()
+
+
+def parameter_names(idata: Any) -> list[str]:
+    """Estimated parameters in result order (noise parameters excluded)."""
+    names = get_attrs(idata).get("parameter_names")
+    if isinstance(names, list):
+        return [str(n) for n in names]
+    return [str(n) for n in idata.posterior.data_vars if not str(n).startswith("sigma_")]
+
+
+def posterior_draws(idata: Any, var_names: Sequence[str] | None = None,
+                    group: str = "posterior") -> dict[str, np.ndarray]:
+    """``{name: array (chain, draw)}`` of the named scalar variables."""
+    if not has_group(idata, group):
+        raise InputError(f"the InferenceData has no {group} group", field=group,
+                         fix=f"groups present: {groups(idata)}")
+    ds = getattr(idata, group)
+    names = list(var_names) if var_names is not None else (
+        parameter_names(idata) if group == "posterior" else [str(n) for n in ds.data_vars])
+    missing = [n for n in names if n not in ds.data_vars]
+    if missing:
+        raise ParameterError(f"not in the {group} group: {missing}", field="var_names",
+                             fix=f"use some of {[str(n) for n in ds.data_vars]}")
+    return {n: np.asarray(ds[n].transpose("chain", "draw", ...).values) for n in names}
+
+
+def observed_data(idata: Any) -> FrequencyResponseData | None:
+    """The observed frequency responses, or ``None`` when the group is absent."""
+    if not has_group(idata, "observed_data"):
+        return None
+    ds = idata.observed_data
+    H = ds["response_re"].transpose(*_DIMS).values + 1j * ds["response_im"].transpose(*_DIMS).values
+    std = None
+    if has_group(idata, "constant_data") and "noise_std" in idata.constant_data:
+        std = idata.constant_data["noise_std"].transpose(*_DIMS).values
+    at = get_attrs(idata)
+    meta = {"source": f"observed data of {at.get('model', '?')}/{at.get('estimator', '?')}"}
+    if "aircraft" in at:
+        meta["aircraft"] = at["aircraft"]
+    return FrequencyResponseData(ds["omega"].values, H, [str(x) for x in ds["output"].values],
+                                 [str(x) for x in ds["input"].values], noise_std=std, metadata=meta)
+
+
+def predictive(idata: Any, kind: str = "model") -> np.ndarray | None:
+    """Complex posterior-predictive array ``(chain, draw, n_freq, n_out, n_in)``: ``kind="model"``
+    (noise-free model response) or ``"replicate"`` (replicated data); ``None`` if absent."""
+    if kind not in ("model", "replicate"):
+        raise InputError(f"unknown predictive kind {kind!r}", field="kind",
+                         fix="use 'model' or 'replicate'")
+    if not has_group(idata, "posterior_predictive"):
+        return None
+    name = "model" if kind == "model" else "response"
+    ds = idata.posterior_predictive
+    if f"{name}_re" not in ds:
+        return None
+    order = ("chain", "draw", *_DIMS)
+    return (ds[f"{name}_re"].transpose(*order).values.astype(float)
+            + 1j * ds[f"{name}_im"].transpose(*order).values.astype(float))
+
+
+def pointwise_log_likelihood(idata: Any) -> np.ndarray | None:
+    """``(chain, draw, n_freq, n_out, n_in)`` pointwise log-likelihood, or ``None``."""
+    if not has_group(idata, "log_likelihood"):
+        return None
+    return idata.log_likelihood["response"].transpose("chain", "draw", *_DIMS).values
+
+
+# -- statistics (arviz wrappers returning plain dicts) ------------------------------------------
+def _per_var(ds: Any) -> dict[str, float]:
+    return {str(k): float(v.values) for k, v in ds.data_vars.items()}
+
+
+def rhat(idata: Any, var_names: Sequence[str] | None = None) -> dict[str, float]:
+    """Rank-normalized split R-hat per parameter."""
+    return _per_var(_az().rhat(idata, var_names=_vars(idata, var_names)))
+
+
+def ess(idata: Any, var_names: Sequence[str] | None = None, method: str = "bulk") -> dict[str, float]:
+    """Effective sample size per parameter (``method`` ``"bulk"`` or ``"tail"``)."""
+    return _per_var(_az().ess(idata, var_names=_vars(idata, var_names), method=method))
+
+
+def mcse(idata: Any, var_names: Sequence[str] | None = None, method: str = "mean") -> dict[str, float]:
+    """Monte-Carlo standard error per parameter (``method`` ``"mean"``, ``"sd"``, ...)."""
+    return _per_var(_az().mcse(idata, var_names=_vars(idata, var_names), method=method))
+
+
+def hdi(idata: Any, var_names: Sequence[str] | None = None, prob: float = 0.94
+        ) -> dict[str, tuple[float, float]]:
+    """Highest-density interval per parameter."""
+    ds = _az().hdi(idata, hdi_prob=prob, var_names=_vars(idata, var_names))
+    return {str(k): (float(v.values[0]), float(v.values[1])) for k, v in ds.data_vars.items()}
+
+
+def hdi_of(samples: np.ndarray, prob: float = 0.94) -> tuple[float, float]:
+    """Highest-density interval of a plain 1-D sample."""
+    lo, hi = _az().hdi(np.ravel(np.asarray(samples, dtype=float)), hdi_prob=prob)
+    return float(lo), float(hi)
+
+
+def chain_diagnostics(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """R-hat, bulk ESS and tail ESS of plain draws ``(chain, draw, k)``, each ``(k,)``."""
+    az = _az()
+    x = np.asarray(x, dtype=float)
+    out = np.empty((3, x.shape[-1]))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        for i in range(x.shape[-1]):
+            xi = x[..., i]
+            out[0, i] = az.rhat(xi)
+            out[1, i] = az.ess(xi, method="bulk")
+            out[2, i] = az.ess(xi, method="tail")
+    return out[0], out[1], out[2]
+
+
+def _vars(idata: Any, var_names: Sequence[str] | None) -> list[str]:
+    return list(var_names) if var_names is not None else parameter_names(idata)
+
+
+def summary(idata: Any, var_names: Sequence[str] | None = None, hdi_prob: float = 0.94
+            ) -> dict[str, dict[str, float]]:
+    """Per parameter: mean, median, sd, hdi_low, hdi_high, mcse_mean, mcse_sd, ess_bulk, ess_tail,
+    r_hat."""
+    names = _vars(idata, var_names)
+    d = posterior_draws(idata, names)
+    h = hdi(idata, names, hdi_prob)
+    r, eb, et = rhat(idata, names), ess(idata, names, "bulk"), ess(idata, names, "tail")
+    mm, ms = mcse(idata, names, "mean"), mcse(idata, names, "sd")
+    out = {}
+    for n in names:
+        x = d[n].ravel()
+        out[n] = {"mean": float(x.mean()), "median": float(np.median(x)),
+                  "sd": float(x.std(ddof=1)) if x.size > 1 else math.nan,
+                  "hdi_low": h[n][0], "hdi_high": h[n][1], "mcse_mean": mm[n], "mcse_sd": ms[n],
+                  "ess_bulk": eb[n], "ess_tail": et[n], "r_hat": r[n]}
+    return out
+
+
+@dataclass
+class LooResult:
+    """PSIS-LOO of one InferenceData."""
+
+    elpd: float
+    se: float
+    p_loo: float
+    pareto_k: np.ndarray
+    good_k: float
+    n_bad: int
+    warnings: list[str] = field(default_factory=list)
+
+
+def _captured(fn, *args, **kwargs):
+    with warnings.catch_warnings(record=True) as rec:
+        warnings.simplefilter("always")
+        out = fn(*args, **kwargs)
+    msgs = [str(w.message) for w in rec
+            if not issubclass(w.category, FutureWarning | DeprecationWarning)]
+    return out, list(dict.fromkeys(msgs))
+
+
+def _need_loglik(idata: Any, label: str) -> None:
+    if not has_group(idata, "log_likelihood"):
+        raise InputError(f"{label} has no log_likelihood group, so PSIS-LOO is undefined",
+                         field="log_likelihood",
+                         fix="for a point estimator, convert with to_inference_data(model=..., data=...)")
+
+
+def loo(idata: Any, label: str = "InferenceData") -> LooResult:
+    """PSIS-LOO (``az.loo``) with arviz's warnings captured, not printed."""
+    _need_loglik(idata, label)
+    res, msgs = _captured(_az().loo, idata, pointwise=True)
+    k = np.asarray(res.pareto_k).ravel()
+    good = float(getattr(res, "good_k", 0.7))
+    return LooResult(float(res.elpd_loo), float(res.se), float(res.p_loo), k, good,
+                     int(np.sum(k > good)), msgs)
+
+
+def compare(idatas: Mapping[str, Any]) -> tuple[Any, list[str]]:
+    """``az.compare`` (PSIS-LOO, stacking weights) of several InferenceData.
+
+    Returns
+    -------
+    table : pandas.DataFrame
+        arviz's comparison table (rank, elpd_loo, p_loo, elpd_diff, weight, se, dse, warning).
+    warnings : list of str
+        arviz's warnings, captured.
+    """
+    for k, v in idatas.items():
+        _need_loglik(v, repr(k))
+    table, msgs = _captured(_az().compare, dict(idatas), ic="loo")
+    return table, msgs

@@ -1,0 +1,271 @@
+r"""The complex-Gaussian frequency-domain likelihood shared by ``fd-mle`` and ``mcmc``.
+
+The residual at frequency :math:`\omega_k`, output *j*, input *u*,
+:math:`e_{kju} = z_{kju} - H_{ju}(j\omega_k;\theta)`, is modelled as circular complex Gaussian
+noise with variance :math:`R_{kju}` (``E|n|^2 = R``; real and imaginary parts each ``R/2``), independent
+between points. The log-likelihood is
+
+.. math::
+
+    \log L(\theta, R) = -\sum_{k,j,u} \left( \frac{|e_{kju}|^2}{R_{kju}} + \log(\pi R_{kju}) \right).
+
+Three ways to treat the noise, per output *j* (aeframe's noise modes):
+
+``known``
+    :math:`R` from the data's ``noise_std`` (any shape broadcastable to the response).
+``sampled``
+    :math:`R_j = \sigma_j^2` constant over frequency, with :math:`\log\sigma_j` as extra parameters.
+``marginal``
+    :math:`R_j` constant over frequency, integrated out under the Jeffreys prior
+    :math:`p(R_j) \propto 1/R_j`. With :math:`S_j = \sum_{k,u} |e_{kju}|^2` and :math:`N_j` complex
+    points for output *j*,
+
+    .. math::
+
+        \log L_j(\theta) = \log\Gamma(N_j) - N_j \log(\pi S_j),
+
+    a Student-like term whose maximizer is the same as that of the profile likelihood fd-mle's
+    relaxation maximizes (:math:`-N_j\log(S_j/N_j) - N_j`): with flat priors, fd-mle's optimum is the
+    posterior mode. Given :math:`\theta`, the noise has the conditional posterior
+    :math:`R_j \mid \theta, z \sim \mathrm{InvGamma}(N_j, S_j)`, which
+    :meth:`FrequencyLikelihood.draw_variance` samples so that pointwise log-likelihoods (for
+    PSIS-LOO) and posterior-predictive replicates come from exact joint posterior draws of
+    :math:`(\theta, R)`.
+
+Every function is vectorized over leading batch axes (a batch of parameter sets): arrays are
+``(..., n_freq, n_out, n_in)``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import numpy as np
+from scipy.special import gammaln
+
+from .data import FrequencyResponseData
+from .errors import DataError, InputError
+
+NOISE_MODES = ("auto", "known", "sampled", "marginal")
+
+_POINT_AXES = (-3, -1)          # frequency and input axes; the output axis is -2
+
+
+def _abs2(e: np.ndarray) -> np.ndarray:
+    e = np.asarray(e)
+    if np.iscomplexobj(e):
+        return e.real * e.real + e.imag * e.imag
+    return e * e
+
+
+def pointwise_loglik(residuals: np.ndarray, variance: np.ndarray) -> np.ndarray:
+    """Log density of every complex residual under ``CN(0, variance)``.
+
+    Parameters
+    ----------
+    residuals
+        Complex residuals, shape ``(..., n_freq, n_out, n_in)``.
+    variance
+        ``E|n|^2`` per point, broadcastable to ``residuals``.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``-|e|^2 / R - log(pi R)``, the shape of ``residuals`` (broadcast with ``variance``).
+    """
+    var = np.asarray(variance, dtype=float)
+    return -_abs2(residuals) / var - np.log(np.pi * var)
+
+
+def complex_gaussian_loglik(residuals: np.ndarray, variance: np.ndarray, *,
+                            per_output: bool = False) -> np.ndarray:
+    """Complex-Gaussian log-likelihood with known variance, summed over points.
+
+    Parameters
+    ----------
+    residuals
+        ``(..., n_freq, n_out, n_in)`` complex residuals.
+    variance
+        ``E|n|^2``, broadcastable to ``residuals``.
+    per_output
+        Return one value per output (``(..., n_out)``) instead of the total (``(...)``).
+    """
+    lp = pointwise_loglik(residuals, variance)
+    lp = np.broadcast_to(lp, np.broadcast_shapes(np.shape(residuals), np.shape(variance)))
+    out = lp.sum(axis=_POINT_AXES)
+    return out if per_output else out.sum(axis=-1)
+
+
+def marginal_loglik(residuals: np.ndarray, *, per_output: bool = False) -> np.ndarray:
+    r"""Log-likelihood with each output's constant noise variance integrated out (Jeffreys prior).
+
+    :math:`\log\Gamma(N_j) - N_j \log(\pi S_j)` per output, :math:`S_j = \sum |e|^2` over that
+    output's :math:`N_j` points. Shapes as :func:`complex_gaussian_loglik`.
+    """
+    e = np.asarray(residuals)
+    n = e.shape[-3] * e.shape[-1]
+    s = _abs2(e).sum(axis=_POINT_AXES)
+    with np.errstate(divide="ignore"):
+        out = gammaln(n) - n * np.log(np.pi * s)
+    return out if per_output else out.sum(axis=-1)
+
+
+class FrequencyLikelihood:
+    """Log-likelihood of a model's free parameters given frequency-response data.
+
+    Parameters
+    ----------
+    model
+        An :class:`aeframe.Model`.
+    data
+        :class:`~aeframe.data.FrequencyResponseData` whose outputs are among the model's (in any
+        order; use :func:`aeframe_plugins.fdmle.as_frequency_data` to match them).
+    noise
+        ``"auto"`` (``"known"`` when the data carry ``noise_std``, else ``"marginal"``), ``"known"``,
+        ``"sampled"`` or ``"marginal"`` (see the module docstring).
+    variance
+        Override the known noise variance ``E|n|^2`` (broadcastable to the response), e.g. the
+        residual variance an fd-mle fit estimated; implies ``noise="known"``.
+    """
+
+    def __init__(self, model: Any, data: FrequencyResponseData, noise: str = "auto",
+                 variance: np.ndarray | None = None) -> None:
+        if noise not in NOISE_MODES:
+            raise InputError(f"unknown noise mode {noise!r}", field="noise",
+                             fix=f"use one of {list(NOISE_MODES)}")
+        src = str(data.metadata.get("source", "data"))
+        missing = [n for n in data.output_names if n not in model.output_names]
+        if missing:
+            raise DataError(f"data outputs {missing} are not outputs of the model "
+                            f"({model.output_names})", source=src, field="output_names",
+                            fix="select the outputs the model has")
+        self.model = model
+        self.data = data
+        self.omega = data.omega
+        self.z = data.response
+        idx = [model.output_names.index(n) for n in data.output_names]
+        self._out_idx = None if idx == list(range(len(model.output_names))) else idx
+        if variance is not None:
+            noise = "known"
+            var = np.broadcast_to(np.asarray(variance, dtype=float), self.z.shape)
+            if not (np.all(np.isfinite(var)) and np.all(var > 0)):
+                raise InputError("noise variance must be finite and > 0", field="variance",
+                                 fix="give positive variances")
+        elif noise in ("known", "auto") and data.noise_std is not None:
+            noise = "known"
+            var = np.asarray(data.noise_std, dtype=float) ** 2
+        elif noise == "known":
+            raise InputError("noise='known' but the data carry no noise_std", source=src,
+                             field="noise", fix="use noise='marginal' or 'sampled', or give "
+                             "noise_std with the data")
+        else:
+            noise = "marginal" if noise == "auto" else noise
+            var = None
+        self.noise = noise
+        self.variance = None if var is None else np.ascontiguousarray(var)
+        if var is not None:      # hot path: weights and the normalizing constant once
+            full = np.broadcast_to(var, self.z.shape)
+            self._weight = 1.0 / full
+            self._const = -np.log(np.pi * full).sum(axis=_POINT_AXES)      # (n_out,)
+        #: complex points per output (frequencies x inputs)
+        self.n_points = self.z.shape[0] * self.z.shape[2]
+
+    @property
+    def output_names(self) -> list[str]:
+        return list(self.data.output_names)
+
+    @property
+    def n_outputs(self) -> int:
+        return self.z.shape[1]
+
+    # -- responses --------------------------------------------------------------------------
+    def response(self, theta: np.ndarray) -> np.ndarray:
+        """Model response at the data's outputs, ``(batch, n_freq, n_out, n_in)``."""
+        th = np.atleast_2d(np.asarray(theta, dtype=float))
+        H = self.model.frequency_response(self.omega, th)
+        return H if self._out_idx is None else H[:, :, self._out_idx]
+
+    def residuals(self, theta: np.ndarray) -> np.ndarray:
+        return self.z - self.response(theta)
+
+    # -- log-likelihood ---------------------------------------------------------------------
+    def from_residuals(self, e: np.ndarray, log_sigma: np.ndarray | None = None, *,
+                       per_output: bool = False) -> np.ndarray:
+        """Log-likelihood of given residuals ``(..., n_freq, n_out, n_in)``.
+
+        ``log_sigma`` (``(..., n_out)``, natural log of the noise std per output) is required in
+        ``"sampled"`` mode and ignored otherwise.
+        """
+        if self.noise == "known":     # == complex_gaussian_loglik(e, self.variance)
+            out = self._const - (_abs2(e) * self._weight).sum(axis=_POINT_AXES)
+            return out if per_output else out.sum(axis=-1)
+        if self.noise == "marginal":
+            return marginal_loglik(e, per_output=per_output)
+        if log_sigma is None:
+            raise InputError("noise='sampled' needs log_sigma", field="log_sigma",
+                             fix="pass one log noise std per output")
+        ls = np.asarray(log_sigma, dtype=float)
+        var = np.exp(2.0 * ls)[..., None, :, None]
+        return complex_gaussian_loglik(e, var, per_output=per_output)
+
+    def __call__(self, theta: np.ndarray, log_sigma: np.ndarray | None = None, *,
+                 per_output: bool = False) -> np.ndarray:
+        """Log-likelihood for a batch ``theta (batch, n_free)``; returns ``(batch,)`` (or
+        ``(batch, n_out)`` with ``per_output``)."""
+        return self.from_residuals(self.residuals(theta), log_sigma, per_output=per_output)
+
+    # -- noise draws and pointwise terms -----------------------------------------------------
+    def draw_variance(self, e: np.ndarray, rng: np.random.Generator,
+                      log_sigma: np.ndarray | None = None) -> np.ndarray:
+        """Noise variance for each residual set, broadcastable to ``e``: the known variance, the
+        sampled one, or a draw from the conditional posterior ``InvGamma(N_j, S_j)``."""
+        if self.noise == "known":
+            return self.variance
+        if self.noise == "sampled":
+            return np.exp(2.0 * np.asarray(log_sigma, dtype=float))[..., None, :, None]
+        s = _abs2(e).sum(axis=_POINT_AXES)                         # (..., n_out)
+        r = s / rng.gamma(self.n_points, 1.0, size=s.shape)
+        return r[..., None, :, None]
+
+    def predictive(self, theta: np.ndarray, rng: np.random.Generator,
+                   log_sigma: np.ndarray | None = None, chunk: int = 256) -> dict[str, np.ndarray]:
+        """Pointwise log-likelihood and posterior-predictive quantities at posterior draws.
+
+        Parameters
+        ----------
+        theta
+            Draws ``(n, n_free)``.
+        rng
+            Generator for the noise draws (conditional variance, replicate noise).
+        log_sigma
+            ``(n, n_out)`` in ``"sampled"`` mode.
+
+        Returns
+        -------
+        dict
+            ``"log_likelihood"`` ``(n, n_freq, n_out, n_in)``; ``"model"`` (complex model response),
+            ``"replicate"`` (model response plus a noise draw: replicated data), both the same shape;
+            ``"sigma"`` ``(n, n_out)`` the noise std used for each draw (RMS over points when the
+            known noise varies with frequency).
+        """
+        theta = np.atleast_2d(theta)
+        n = theta.shape[0]
+        shape = (n,) + self.z.shape
+        ll = np.empty(shape)
+        model = np.empty(shape, complex)
+        rep = np.empty(shape, complex)
+        sig = np.empty((n, self.n_outputs))
+        for a in range(0, n, chunk):
+            b = min(a + chunk, n)
+            H = self.response(theta[a:b])
+            e = self.z - H
+            var = np.broadcast_to(self.draw_variance(
+                e, rng, None if log_sigma is None else log_sigma[a:b]), e.shape)
+            ll[a:b] = pointwise_loglik(e, var)
+            model[a:b] = H
+            std = np.sqrt(var)
+            rep[a:b] = H + std * (rng.standard_normal(e.shape) + 1j * rng.standard_normal(e.shape)) \
+                / math.sqrt(2.0)
+            sig[a:b] = np.sqrt(np.mean(var, axis=_POINT_AXES))
+        return {"log_likelihood": ll, "model": model, "replicate": rep, "sigma": sig}
