@@ -10,6 +10,7 @@ import numpy as np
 from aeframe.data import FrequencyResponseData
 from aeframe.errors import DataError, EstimationWarning, InputError
 from aeframe.estimator import Estimator
+from aeframe.likelihood import complex_gaussian_loglik
 from aeframe.model import Model
 from aeframe.result import EstimationResult
 
@@ -210,7 +211,7 @@ class FrequencyDomainMLE(Estimator):
             warnings.warn(n, EstimationWarning, stacklevel=2)
 
         var = 1.0 / W
-        loglik = float(-np.sum(W * np.abs(e) ** 2) - np.sum(np.log(np.pi * var)))
+        loglik = float(complex_gaussian_loglik(e, var))    # the likelihood mcmc samples
         predicted = FrequencyResponseData(
             w, H, data.output_names, data.input_names, data.output_units, data.input_units,
             metadata={"source": f"{model.name or type(model).__name__} at fd-mle estimate"})
