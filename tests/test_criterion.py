@@ -125,6 +125,7 @@ def test_crossings_are_consistent_with_the_sweep_points(sweep):
     assert f"is {expect}" in verdict
 
 
+@pytest.mark.slow
 def test_criterion_cli(tmp_path, tiny1_spec, to_toml, capsys):
     from aeframe.cli import main
     path = tmp_path / "tiny1.toml"

@@ -146,6 +146,7 @@ def test_schema_table_in_docs_is_generated_from_the_schema():
         "docs/studies.md is out of date: paste aeframe.study.schema_markdown() into it"
 
 
+@pytest.mark.slow
 def test_example_specs_validate():
     ex = Path(__file__).resolve().parents[1] / "examples" / "studies"
     for name in ("table1_montecarlo.toml", "flexibility_sweep.toml"):
@@ -194,6 +195,7 @@ def test_noise_free_level_runs_once(tmp_path, ac_path):
 # ---------------------------------------------------------------------------------------------
 # executors agree; the runner adds nothing to the plugins' numbers
 # ---------------------------------------------------------------------------------------------
+@pytest.mark.slow
 def test_local_and_dask_executors_give_identical_tables(small_spec, tmp_path):
     pytest.importorskip("distributed")
     r1 = _run(small_spec, tmp_path / "local", LocalExecutor(workers=2))
@@ -201,6 +203,8 @@ def test_local_and_dask_executors_give_identical_tables(small_spec, tmp_path):
         warnings.simplefilter("ignore")
         r2 = _run(small_spec, tmp_path / "dask", DaskExecutor(workers=2, processes=True))
     assert r1.n_ok == r2.n_ok == 12 and r1.n_failed == r2.n_failed == 0
+    pids = {json.loads(p.read_text())["pid"] for p in (tmp_path / "local" / "jobs").glob("*.json")}
+    assert len(pids) == 2 and os.getpid() not in pids        # both workers took jobs
     for name in ("results.csv", "summary.csv"):
         assert (tmp_path / "local" / name).read_bytes() == (tmp_path / "dask" / name).read_bytes()
     # and each number is what the public API gives for that job's seed, computed here
@@ -225,6 +229,7 @@ def _job_events(out: Path) -> list[dict]:
     return [e for e in study.read_run_log(out) if e["event"] == "job"]
 
 
+@pytest.mark.slow
 def test_interrupted_study_resumes_to_the_same_table(small_spec, tmp_path):
     ref = tmp_path / "ref"
     _run(small_spec, ref)
@@ -249,6 +254,7 @@ def test_interrupted_study_resumes_to_the_same_table(small_spec, tmp_path):
     assert third.n_run == 0 and len(_job_events(out)) == 12
 
 
+@pytest.mark.slow
 def test_killed_subprocess_resumes_without_rerunning(tmp_path, ac_path):
     text = SMALL.format(ac=ac_path.name).replace("replicates = 3", "replicates = 12")
     spec_path = _spec_file(tmp_path, text)
@@ -281,7 +287,6 @@ def test_killed_subprocess_resumes_without_rerunning(tmp_path, ac_path):
 # ---------------------------------------------------------------------------------------------
 # failures
 # ---------------------------------------------------------------------------------------------
-@aeframe.register("estimator", "test-explodes", replace=True)
 class _Explodes(aeframe.Estimator):
     def __init__(self, when: str = "always") -> None:
         self.when = when
@@ -290,7 +295,18 @@ class _Explodes(aeframe.Estimator):
         raise RuntimeError("boom: deliberately broken test estimator")
 
 
-def test_failing_jobs_are_recorded_and_do_not_stop_the_others(tmp_path, ac_path):
+@pytest.fixture
+def exploding_estimator():
+    """A deliberately broken estimator, registered for one test only (serial executor)."""
+    from aeframe.registry import REGISTRY
+    aeframe.register("estimator", "test-explodes", replace=True)(_Explodes)
+    yield "test-explodes"
+    REGISTRY.unregister("estimator", "test-explodes")
+
+
+@pytest.mark.slow
+def test_failing_jobs_are_recorded_and_do_not_stop_the_others(tmp_path, ac_path,
+                                                              exploding_estimator):
     bad_csv = tmp_path / "bad.csv"
     bad_csv.write_text("omega,alpha_re,alpha_im\n1.0,0.1,zero\n2.0,0.2,0.1\n", encoding="utf-8")
     text = SMALL.format(ac=ac_path.name) + f"""
@@ -364,6 +380,7 @@ def _eq4_one_mode(spec: dict, scale: float) -> tuple[dict[str, float], float]:
     return out, F
 
 
+@pytest.mark.slow
 def test_summary_statistics_and_eq4(small_spec, tmp_path, tiny1_spec):
     out = tmp_path / "out"
     _run(small_spec, out, figures=True)
@@ -403,6 +420,7 @@ def test_summary_statistics_and_eq4(small_spec, tmp_path, tiny1_spec):
         assert next(csv.reader(fh))[:3] == ["job_id", "aircraft", "scale"]
 
 
+@pytest.mark.slow
 def test_netcdf_per_job_and_resume_checks_it(tmp_path, ac_path):
     inference = pytest.importorskip("aeframe.inference")
     text = SMALL.format(ac=ac_path.name).replace("netcdf = false", "netcdf = true\nnetcdf_draws = 400") \
@@ -426,6 +444,7 @@ def test_netcdf_per_job_and_resume_checks_it(tmp_path, ac_path):
     assert res.n_run == 1 and (out / "jobs" / f"{jobs[0].id}.nc").exists()
 
 
+@pytest.mark.slow
 def test_mcmc_job_in_a_study(tmp_path, ac_path):
     if "mcmc" not in aeframe.available("estimator"):
         pytest.skip("no mcmc estimator registered")

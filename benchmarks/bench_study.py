@@ -1,0 +1,93 @@
+"""Study throughput: jobs per minute on 1 and 2 local workers, and the Dask executor's overhead.
+
+    /work/venv/bin/python benchmarks/bench_study.py [--replicates 30] [--netcdf] [--out bench.json]
+
+A small fd-mle study (C2 at two frequency scales, rigid and truncated models, ``replicates`` noisy
+replicates each) runs on: the serial executor (the in-process baseline), a local process pool of
+1 and of 2 workers, and a Dask LocalCluster of 2 single-threaded worker processes. Executor start-up
+(process pool, cluster) is timed separately from the jobs. Reported:
+
+* ``jobs_per_minute`` per executor and ``scaling_local_2_over_1`` (ideal 2 on 2 free cores);
+* ``dask_overhead_per_job_s``: (Dask time - local-2 time) / jobs, both with 2 workers, and the
+  ratio of their throughputs;
+* ``startup_s`` per executor.
+
+Timings are wall-clock on a possibly shared machine: compare ratios measured in the same run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+from aeframe import study
+from aeframe.executors import DaskExecutor, LocalExecutor, SerialExecutor
+
+
+def make_spec(replicates: int, netcdf: bool) -> study.StudySpec:
+    doc = {
+        "study": {"name": "bench", "seed": 3, "replicates": replicates, "netcdf": netcdf},
+        "aircraft": [{"source": "c2", "frequency_scale": [1.0, 0.8]}],
+        "data": [{"label": "sim", "noise": [0.02],
+                  "options": {"n_freq": 100, "omega_min": 0.5, "omega_max": 60.0}}],
+        "models": [{"name": "rigid"}, {"name": "truncated", "options": {"keep": [1, 2]}}],
+        "estimators": [{"name": "fd-mle"}],
+    }
+    return study.parse_spec(doc, source="bench_study.py")
+
+
+def time_executor(spec: study.StudySpec, make, root: Path, name: str) -> dict:
+    ex = make()
+    t0 = time.perf_counter()
+    ex.start()
+    startup = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    res = study.run(spec, root / name, ex, progress=False, report=False)
+    jobs_s = time.perf_counter() - t1
+    ex.close()
+    assert res.n_failed == 0, f"{name}: {res.n_failed} jobs failed"
+    return {"executor": ex.describe(), "jobs": res.n_run, "startup_s": startup,
+            "jobs_s": jobs_s, "jobs_per_minute": 60.0 * res.n_run / jobs_s}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--replicates", type=int, default=30, help="replicates per condition")
+    ap.add_argument("--netcdf", action="store_true", help="also write the netCDF files")
+    ap.add_argument("--no-dask", action="store_true", help="skip the Dask executor")
+    ap.add_argument("--out", default=None, help="write the JSON here as well")
+    args = ap.parse_args()
+    spec = make_spec(args.replicates, args.netcdf)
+    n_jobs = len(study.expand_jobs(spec))
+    out: dict = {"benchmark": "bench_study", "n_jobs": n_jobs, "netcdf": args.netcdf,
+                 "cpu_count": os.cpu_count(), "results": {}}
+    with tempfile.TemporaryDirectory() as tmp, warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        root = Path(tmp)
+        r = out["results"]
+        r["serial"] = time_executor(spec, SerialExecutor, root, "serial")
+        r["local-1"] = time_executor(spec, lambda: LocalExecutor(workers=1), root, "local1")
+        r["local-2"] = time_executor(spec, lambda: LocalExecutor(workers=2), root, "local2")
+        if not args.no_dask:
+            r["dask-2"] = time_executor(spec, lambda: DaskExecutor(workers=2, processes=True),
+                                        root, "dask2")
+    r = out["results"]
+    out["scaling_local_2_over_1"] = r["local-2"]["jobs_per_minute"] / r["local-1"]["jobs_per_minute"]
+    out["local_1_over_serial"] = r["local-1"]["jobs_per_minute"] / r["serial"]["jobs_per_minute"]
+    if "dask-2" in r:
+        out["dask_overhead_per_job_s"] = (r["dask-2"]["jobs_s"] - r["local-2"]["jobs_s"]) / n_jobs
+        out["dask_over_local_2_throughput"] = (r["dask-2"]["jobs_per_minute"]
+                                               / r["local-2"]["jobs_per_minute"])
+    text = json.dumps(out, indent=2)
+    print(text)
+    if args.out:
+        Path(args.out).write_text(text + "\n", encoding="utf-8")
+
+
+if __name__ == "__main__":
+    main()
