@@ -1,0 +1,554 @@
+"""Time-domain data sources: simulated flight tests of any model, and recorded flight-data files.
+
+``simulated-time`` flies a maneuver (doublet, 3-2-1-1, sweeps, multisine, or a sequence of them)
+through any model of any aircraft with exact sampled-data simulation, optional Dryden turbulence
+and seeded sensor noise. ``flight-file`` reads a recording (CSV, whitespace text, NPZ, MATLAB
+``.mat`` with named variables or a SIDPAC-style ``fdata`` matrix) through a *channel map* that
+says which column is which signal and in which unit, converts to aeframe's SI channels
+(``delta`` rad; ``alpha`` rad, ``q`` rad/s, ``a_z`` g) and removes trims.
+
+Both produce :class:`~aeframe.data.TimeSeriesData`; ``fd-mle`` (and every estimator using the
+frequency-data path) accepts it through ``TimeSeriesData.to_frequency_data()``, the Kalman
+filters directly.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import tomllib
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from aeframe import signals
+from aeframe.aircraft import Aircraft, load_aircraft
+from aeframe.data import TimeSeriesData
+from aeframe.errors import DataError, InputError
+from aeframe.estimator import DataSource
+from aeframe.registry import get_model
+from aeframe.units import G0, UNITS
+
+#: the default simulated flight test: a 3-2-1-1, then a Schroeder multisine
+DEFAULT_INPUT: tuple[dict[str, Any], ...] = (
+    {"kind": "3211", "amplitude": 0.02, "unit_time": 0.4, "delay": 1.0, "rest": 4.0},
+    {"kind": "multisine", "amplitude": 0.02, "omega_min": 0.5, "omega_max": 30.0,
+     "duration": 20.0, "rest": 4.0},
+)
+
+
+class SimulatedTime(DataSource):
+    """A simulated flight test: a maneuver flown through any model of any aircraft.
+
+    Parameters
+    ----------
+    aircraft
+        Built-in name, TOML path or :class:`~aeframe.aircraft.Aircraft`.
+    model
+        Model plugin that generates the data (default ``"full"``: every elastic mode).
+    model_options
+        Options for that model (``{"keep": [1, 2]}``, ...).
+    input
+        Maneuver: a design name, a spec dict or a list of specs played in sequence (see
+        :func:`aeframe.signals.design_input`), or an array of input samples (rad). Default
+        :data:`DEFAULT_INPUT` (3-2-1-1 then multisine).
+    sample_rate
+        Samples per second.
+    duration
+        Total record length, s (default: the maneuver's length); the input is zero after it.
+    hold
+        How the command is held between samples: ``"zoh-mid"`` (default; it changes halfway
+        between samples, so no output is sampled at a jump) or ``"zoh"`` (it changes at the
+        samples); see :func:`aeframe.signals.hold_matrices`.
+    noise_std
+        Sensor noise standard deviation: one value or ``{channel: std}`` in channel units
+        (rad, rad/s, g).
+    noise_snr
+        Amplitude signal-to-noise ratio per channel (``RMS / std``) for channels ``noise_std``
+        leaves unset.
+    turbulence
+        Dryden vertical turbulence ``{"sigma": m/s, "length": m}`` as a process disturbance
+        (entering through the aerodynamic angle of attack as ``w_g / u``).
+    initial_state
+        ``None`` (trim) or ``"periodic"`` (periodic steady state of a repeated input).
+    seed
+        Seed of every random draw (noise, turbulence).
+    values
+        Override aircraft quantities by parameter name.
+    outputs
+        Output channels to record (default all the model's).
+    """
+
+    def __init__(self, aircraft: Aircraft | str = "c2", model: str = "full",
+                 model_options: Mapping[str, Any] | None = None,
+                 input: Any = None, sample_rate: float = 100.0, duration: float | None = None,
+                 hold: str = "zoh-mid", noise_std: float | Mapping[str, float] | None = None,
+                 noise_snr: float | Mapping[str, float] | None = None,
+                 turbulence: Mapping[str, float] | None = None, initial_state: str | None = None,
+                 seed: int | None = None, values: Mapping[str, float] | None = None,
+                 outputs: Sequence[str] | None = None) -> None:
+        self.aircraft = aircraft
+        self.model = model
+        self.model_options = model_options
+        self.input = input
+        self.sample_rate = sample_rate
+        self.duration = duration
+        self.hold = hold
+        self.noise_std = noise_std
+        self.noise_snr = noise_snr
+        self.turbulence = turbulence
+        self.initial_state = initial_state
+        self.seed = seed
+        self.values = values
+        self.outputs = outputs
+
+    def load(self) -> TimeSeriesData:
+        fs = float(self.sample_rate)
+        if not (np.isfinite(fs) and fs > 0):
+            raise InputError(f"sample_rate must be > 0 Hz, got {self.sample_rate!r}",
+                             field="sample_rate", fix="e.g. sample_rate=100")
+        dt = 1.0 / fs
+        ac = load_aircraft(self.aircraft)
+        opts = dict(self.model_options or {})
+        if self.values:
+            opts["values"] = {**opts.get("values", {}), **self.values}
+        model = get_model(self.model, ac, **opts)
+        ss = model.statespace()
+        spec = DEFAULT_INPUT if self.input is None else self.input
+        if isinstance(spec, np.ndarray) or (isinstance(spec, list | tuple) and spec
+                                            and all(np.isscalar(v) for v in spec)):
+            u = np.asarray(spec, dtype=float).ravel()
+            parts: list = [{"kind": "samples", "start": 0, "stop": u.size}]
+        else:
+            u, parts = signals.design_input(spec, dt)
+        if self.duration is not None:
+            n = int(round(float(self.duration) * fs))
+            if n < 2:
+                raise InputError("duration too short", field="duration", fix="give >= 2 samples")
+            u = np.r_[u, np.zeros(max(0, n - u.size))][:n]
+        rng = np.random.default_rng(self.seed)
+        names = list(ss.output_names)
+        alpha_index = ss.state_names.index("alpha") if "alpha" in ss.state_names else 0
+        sim = signals.simulate_flight(ss.A, ss.B, ss.C, ss.D, u, dt, hold=self.hold,
+                                      airspeed=ac.airspeed, turbulence=self.turbulence, rng=rng,
+                                      x0=self.initial_state, alpha_index=alpha_index)
+        y, std = sim["y"], None
+        if self.noise_std is not None or self.noise_snr is not None:
+            y, std = signals.sensor_noise(y, rng, names, self.noise_std, self.noise_snr)
+            std = np.maximum(std, 0.0)
+        outs = list(self.outputs) if self.outputs is not None else names
+        bad = [o for o in outs if o not in names]
+        if bad:
+            raise InputError(f"unknown output(s) {bad}", field="outputs", fix=f"choose from {names}")
+        idx = [names.index(o) for o in outs]
+        bands = []
+        for p in parts:
+            if p.get("frequencies"):
+                bands.append((min(p["frequencies"]), max(p["frequencies"])))
+            elif p["stop"] - p["start"] > 2:
+                bands.append(signals.excited_band(u[p["start"]:p["stop"]], dt, 0.1))
+        band = (min(b[0] for b in bands), max(b[1] for b in bands)) if bands else None
+        t = np.arange(u.size) * dt
+        noise = None
+        if std is not None:
+            noise = std[idx]
+            if np.any(noise <= 0):
+                noise = None if np.all(noise <= 0) else np.where(noise > 0, noise, 1e-12)
+        meta = {
+            "source": f"simulated-time ({ac.name}, model {self.model})", "aircraft": ac.name,
+            "model": self.model, "seed": self.seed, "input_hold": self.hold, "band": band,
+            "true_values": dict(zip(model.parameters.names, model.parameters.full_vector().tolist(),
+                                    strict=True)),
+            "free_names": model.free_names, "state_names": list(ss.state_names),
+            "true_states": sim["x"], "w_g": sim["w_g"], "input_parts": parts,
+            "airspeed": ac.airspeed, "turbulence": dict(self.turbulence or {}),
+            "sample_rate": fs,
+        }
+        return TimeSeriesData(t, u[:, None], y[:, idx], list(ss.input_names), outs,
+                              list(ss.input_units), [ss.output_units[i] for i in idx],
+                              noise_std=noise, metadata=meta)
+
+
+# ---------------------------------------------------------------------------------------------
+# recorded flight data
+# ---------------------------------------------------------------------------------------------
+
+#: aeframe channels a channel map may name: canonical name -> (physical dimension, SI unit)
+CHANNELS: dict[str, tuple[str, str]] = {
+    "time": ("time", "s"),
+    "delta": ("angle", "rad"),
+    "alpha": ("angle", "rad"),
+    "q": ("angular_rate", "rad/s"),
+    "a_z": ("acceleration", "g"),
+}
+INPUT_CHANNELS = ("delta",)
+OUTPUT_CHANNELS = ("alpha", "q", "a_z")
+_TIME_UNITS = {"s": 1.0, "ms": 1e-3, "min": 60.0}
+_RATE_UNITS = {k: v for k, v in UNITS["angular_rate"].items() if k != "Hz"}
+
+CHANNEL_MAP_DOC = (
+    "a channel map is {channel: column} or {channel: {column = ..., unit = ..., scale = ...}} "
+    "with channels time, delta, alpha, q, a_z; column is a 1-based column number or a name "
+    "(CSV header, NPZ/MAT variable); unit as recorded (deg, rad, deg/s, rad/s, m/s^2, ft/s^2, g, "
+    "s, ms); scale multiplies after the unit conversion (e.g. -1 to flip a sign)")
+
+
+def _unit_factor(channel: str, unit: str, src: str, gravity: float) -> float:
+    dim, _ = CHANNELS[channel]
+    key = str(unit).strip().replace(" ", "").replace("²", "^2")
+    if dim == "time":
+        table = _TIME_UNITS
+    elif dim == "angular_rate":
+        table = _RATE_UNITS
+    elif dim == "acceleration":
+        table = {k: v / gravity for k, v in UNITS["acceleration"].items()}
+        table["g"] = 1.0
+    else:
+        table = UNITS[dim]
+    if key not in table:
+        raise DataError(f"unknown unit '{unit}' for channel '{channel}' ({dim})", source=src,
+                        field=f"channels.{channel}.unit",
+                        fix=f"use one of {', '.join(repr(u) for u in table)}")
+    return float(table[key])
+
+
+def parse_channel_map(spec: Mapping[str, Any] | str | Path | None, src: str
+                      ) -> dict[str, dict[str, Any]]:
+    """Normalize a channel map (dict, or a TOML file with a ``[channels]`` table) to
+    ``{channel: {"column": int | str, "unit": str, "scale": float}}``."""
+    where = src
+    if spec is None:
+        spec = {c: c for c in ("time", *INPUT_CHANNELS, *OUTPUT_CHANNELS)}
+        spec["_optional"] = True
+    elif isinstance(spec, str | Path):
+        where = str(spec)
+        try:
+            doc = tomllib.loads(Path(spec).read_text("utf-8"))
+        except FileNotFoundError:
+            raise DataError("channel-map file not found", source=where,
+                            fix="give the path of a TOML file with a [channels] table") from None
+        except tomllib.TOMLDecodeError as exc:
+            raise DataError(f"invalid TOML ({exc})", source=where, fix="fix the syntax") from None
+        if "channels" not in doc:
+            raise DataError("no [channels] table", source=where, field="channels",
+                            fix=CHANNEL_MAP_DOC)
+        spec = doc["channels"]
+    if not isinstance(spec, Mapping):
+        raise DataError(f"channel map must be a mapping, got {type(spec).__name__}", source=where,
+                        field="channels", fix=CHANNEL_MAP_DOC)
+    optional = bool(spec.get("_optional", False))
+    out: dict[str, dict[str, Any]] = {}
+    for ch, v in spec.items():
+        if ch == "_optional":
+            continue
+        if ch not in CHANNELS:
+            raise DataError(f"unknown channel '{ch}'", source=where, field=f"channels.{ch}",
+                            fix=f"channels are {sorted(CHANNELS)}")
+        entry = dict(v) if isinstance(v, Mapping) else {"column": v}
+        extra = set(entry) - {"column", "unit", "scale"}
+        if extra or "column" not in entry:
+            raise DataError(f"channel '{ch}' entry {dict(entry)} is malformed", source=where,
+                            field=f"channels.{ch}", fix=CHANNEL_MAP_DOC)
+        col = entry["column"]
+        if isinstance(col, bool) or not isinstance(col, int | str) or (isinstance(col, int)
+                                                                       and col < 1):
+            raise DataError(f"column {col!r} of channel '{ch}' is neither a 1-based number nor a "
+                            "name", source=where, field=f"channels.{ch}.column", fix=CHANNEL_MAP_DOC)
+        entry.setdefault("unit", CHANNELS[ch][1])
+        entry["scale"] = float(entry.get("scale", 1.0))
+        entry["optional"] = optional
+        out[ch] = entry
+    return out
+
+
+class _Table:
+    """Columns of a file: by 1-based number (a matrix) and/or by name."""
+
+    def __init__(self, src: str, matrix: np.ndarray | None = None,
+                 named: Mapping[str, np.ndarray] | None = None) -> None:
+        self.src, self.matrix, self.named = src, matrix, dict(named or {})
+
+    def get(self, channel: str, col: int | str) -> np.ndarray | None:
+        if isinstance(col, str):
+            if col in self.named:
+                v = np.asarray(self.named[col])
+                if v.ndim > 1 and 1 in v.shape:
+                    v = v.ravel()
+                if v.ndim != 1:
+                    raise DataError(f"variable '{col}' has shape {v.shape}; a channel needs a "
+                                    "vector", source=self.src, field=f"channels.{channel}",
+                                    fix="map the channel to a matrix column by number")
+                return v
+            return None
+        if self.matrix is None:
+            raise DataError(f"channel '{channel}' is mapped to column {col}, but the file has no "
+                            "matrix", source=self.src, field=f"channels.{channel}.column",
+                            fix="name the variable, or give variable= for the data matrix")
+        if col > self.matrix.shape[1]:
+            raise DataError(f"channel '{channel}' is mapped to column {col}, but the data have "
+                            f"{self.matrix.shape[1]} columns", source=self.src,
+                            field=f"channels.{channel}.column", fix="check the channel map")
+        return self.matrix[:, col - 1]
+
+    def names(self) -> list[str]:
+        return sorted(self.named)
+
+
+def _to_float(a: Any, src: str, what: str) -> np.ndarray:
+    try:
+        return np.asarray(a, dtype=float)
+    except (TypeError, ValueError):
+        raise DataError(f"'{what}' is not numeric", source=src, field=what,
+                        fix="store plain numbers") from None
+
+
+def _read_text(path: Path, delimiter: str | None) -> _Table:
+    src = str(path)
+    try:
+        text = path.read_text("utf-8", errors="replace")
+    except OSError as exc:
+        raise DataError(f"cannot read the file ({exc})", source=src, fix="check the path") from None
+    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith(("#", "%"))]
+    if not lines:
+        raise DataError("no data lines", source=src, fix="write a header and numeric rows")
+    if delimiter is None:
+        delimiter = "," if path.suffix.lower() == ".csv" or "," in lines[0] else None
+    split = ((lambda s: next(csv.reader(io.StringIO(s), delimiter=delimiter)))
+             if delimiter else str.split)
+    first = [c.strip() for c in split(lines[0])]
+    header = None
+    try:
+        [float(c) for c in first]
+    except ValueError:
+        header, lines = first, lines[1:]
+    rows = []
+    width = len(header) if header else len(first)
+    for i, ln in enumerate(lines, start=2 if header else 1):
+        cells = [c.strip() for c in split(ln)]
+        if len(cells) != width:
+            raise DataError(f"data line {i} has {len(cells)} fields, expected {width}", source=src,
+                            field=f"line {i}", fix="give every row the same number of columns")
+        try:
+            rows.append([float(c) if c.lower() not in ("", "nan") else np.nan for c in cells])
+        except ValueError:
+            raise DataError(f"data line {i} holds a non-number", source=src, field=f"line {i}",
+                            fix="use plain decimal numbers") from None
+    if not rows:
+        raise DataError("no data rows", source=src, fix="add numeric rows under the header")
+    M = np.array(rows)
+    named = {h: M[:, j] for j, h in enumerate(header)} if header else {}
+    return _Table(src, M, named)
+
+
+def _read_npz(path: Path, variable: str | None) -> _Table:
+    src = str(path)
+    try:
+        z = np.load(path, allow_pickle=False)
+    except Exception as exc:
+        raise DataError(f"cannot read NPZ ({exc})", source=src, fix="write it with numpy.savez") \
+            from None
+    named = {k: z[k] for k in z.files}
+    matrix = None
+    if variable is not None:
+        if variable not in named:
+            raise DataError(f"no array '{variable}' (arrays: {sorted(named)})", source=src,
+                            field="variable", fix="name the data matrix")
+        matrix = _to_float(named[variable], src, variable)
+        if matrix.ndim != 2:
+            raise DataError(f"'{variable}' is not a 2-D matrix", source=src, field="variable",
+                            fix="store samples x channels")
+    return _Table(src, matrix, named)
+
+
+def _read_mat(path: Path, variable: str | None) -> _Table:
+    import scipy.io
+
+    src = str(path)
+    try:
+        m = scipy.io.loadmat(path)
+    except NotImplementedError:
+        raise DataError("MATLAB v7.3 (HDF5) files are not read here", source=src,
+                        fix="re-save with save(..., '-v7')") from None
+    except Exception as exc:
+        raise DataError(f"cannot read .mat ({exc})", source=src, fix="write it with MATLAB or "
+                        "scipy.io.savemat") from None
+    named = {k: v for k, v in m.items() if not k.startswith("__")}
+    matrix = None
+    if variable is not None:
+        if variable not in named:
+            raise DataError(f"no variable '{variable}' (variables: {sorted(named)})", source=src,
+                            field="variable", fix="name the data matrix")
+        matrix = _to_float(named[variable], src, variable)
+    else:
+        mats = [k for k, v in named.items() if isinstance(v, np.ndarray) and v.ndim == 2
+                and min(v.shape) > 1 and v.dtype.kind in "fiu"]
+        if len(mats) == 1:
+            matrix = _to_float(named[mats[0]], src, mats[0])
+    if matrix is not None and matrix.ndim != 2:
+        raise DataError("the data matrix is not 2-D", source=src, field="variable",
+                        fix="store samples x channels")
+    return _Table(src, matrix, named)
+
+
+def read_flight_file(path: str | Path, channels: Mapping[str, Any] | str | Path | None = None, *,
+                     sample_rate: float | None = None, variable: str | None = None,
+                     delimiter: str | None = None, gravity: float = G0,
+                     start: float | None = None, stop: float | None = None,
+                     noise_std: Mapping[str, float] | None = None) -> TimeSeriesData:
+    """Read a recorded flight-test file into aeframe channels (no trim removal).
+
+    Parameters
+    ----------
+    path
+        ``.csv``/``.txt``/``.asc``/``.dat`` (text; header optional), ``.npz`` or ``.mat``.
+    channels
+        Channel map (see :data:`CHANNEL_MAP_DOC`; a dict or a TOML file with ``[channels]``).
+        Default: variables/columns named ``time, delta, alpha, q, a_z`` in SI units.
+    sample_rate
+        Hz, when the file has no time channel.
+    variable
+        NPZ/MAT variable holding the data matrix whose columns the map numbers (SIDPAC's
+        ``fdata``); for a ``.mat`` with exactly one matrix it is found automatically.
+    gravity
+        g used to express ``a_z`` in g.
+    start, stop
+        Keep samples with ``start <= t <= stop`` (s, the file's time).
+    noise_std
+        Known sensor noise per output channel, in aeframe units.
+    """
+    path = Path(path)
+    src = str(path)
+    if not path.is_file():
+        raise DataError("flight-data file not found", source=src, fix="check the path")
+    suffix = path.suffix.lower()
+    if suffix == ".npz":
+        table = _read_npz(path, variable)
+    elif suffix == ".mat":
+        table = _read_mat(path, variable)
+    elif suffix in (".csv", ".txt", ".asc", ".dat", ".tsv"):
+        table = _read_text(path, "\t" if suffix == ".tsv" and delimiter is None else delimiter)
+    else:
+        raise DataError(f"unknown file type '{suffix}'", source=src,
+                        fix="use .csv, .txt/.asc/.dat, .npz or .mat")
+    cmap = parse_channel_map(channels, src)
+    sig: dict[str, np.ndarray] = {}
+    for ch, e in cmap.items():
+        v = table.get(ch, e["column"])
+        if v is None:
+            if e["optional"] and ch not in ("delta",):
+                continue
+            have = table.names()
+            raise DataError(f"missing channel '{ch}' (column '{e['column']}' not in the file"
+                            + (f"; it has {have})" if have else ")"), source=src,
+                            field=f"channels.{ch}", fix="map the channel to an existing column")
+        v = _to_float(v, src, ch)
+        sig[ch] = v * _unit_factor(ch, e["unit"], src, gravity) * e["scale"]
+    if "delta" not in sig:
+        raise DataError("missing channel 'delta' (the input)", source=src, field="channels.delta",
+                        fix="map the control-surface deflection")
+    outs = [c for c in OUTPUT_CHANNELS if c in sig]
+    if not outs:
+        raise DataError("no output channel (alpha, q, a_z) mapped", source=src, field="channels",
+                        fix="map at least one of alpha, q, a_z")
+    lengths = {c: v.size for c, v in sig.items()}
+    if len(set(lengths.values())) > 1:
+        ref = max(set(lengths.values()), key=list(lengths.values()).count)
+        bad = [c for c, n in lengths.items() if n != ref]
+        raise DataError(f"channel lengths differ: {lengths}", source=src, field=f"channels.{bad[0]}",
+                        fix="give every channel the same number of samples")
+    n = next(iter(lengths.values()))
+    if "time" in sig:
+        t = sig["time"]
+    elif sample_rate:
+        t = np.arange(n) / float(sample_rate)
+    else:
+        raise DataError("no time channel and no sample_rate", source=src, field="channels.time",
+                        fix="map the time column or give sample_rate=")
+    if start is not None or stop is not None:
+        if not np.all(np.isfinite(t)):
+            raise DataError("time contains NaN/inf", source=src, field="t", fix="repair the time")
+        sel = (t >= (start if start is not None else -np.inf)) & \
+              (t <= (stop if stop is not None else np.inf))
+        if sel.sum() < 2:
+            raise DataError(f"no samples between start={start} and stop={stop}", source=src,
+                            field="start", fix="choose a window inside the record")
+        t = t[sel]
+        sig = {c: v[sel] for c, v in sig.items()}
+    std = None
+    if noise_std is not None:
+        std = np.array([float(noise_std.get(c, np.nan)) for c in outs])
+        if np.any(~np.isfinite(std)) or np.any(std <= 0):
+            raise DataError(f"noise_std must give a positive value for every output {outs}",
+                            source=src, field="noise_std", fix="give std in aeframe units")
+    meta = {"source": src, "input_hold": "none", "format": suffix.lstrip("."),
+            "channel_map": {c: {k: v for k, v in e.items() if k != "optional"}
+                            for c, e in cmap.items()}}
+    return TimeSeriesData(t, sig["delta"][:, None], np.column_stack([sig[c] for c in outs]),
+                          ["delta"], outs, ["rad"], [CHANNELS[c][1] for c in outs],
+                          noise_std=std, metadata=meta)
+
+
+class FlightFile(DataSource):
+    """A recorded flight test from a file, through a channel map.
+
+    Parameters
+    ----------
+    path
+        The recording (CSV/text, NPZ or MATLAB ``.mat``).
+    channels
+        Channel map, dict or TOML file (see :data:`CHANNEL_MAP_DOC` and ``docs/time_domain.md``).
+    aircraft
+        Aircraft (TOML path, built-in name or object) the record belongs to: its gravity converts
+        ``a_z`` to g; its name and flight condition go into the metadata.
+    sample_rate, variable, delimiter, start, stop, noise_std
+        See :func:`read_flight_file`.
+    trim
+        ``"initial"`` (default: subtract each channel's mean over the first ``trim_duration``
+        seconds, the trimmed flight before the maneuver), ``"mean"`` or ``None`` (keep; the
+        frequency-domain path ignores constant offsets anyway, the Kalman filters can estimate
+        output biases).
+    trim_duration
+        Window for ``trim="initial"``, s.
+    band
+        Frequency band (rad/s) for the Fourier transform (``metadata["band"]``).
+    """
+
+    def __init__(self, path: str | Path, channels: Mapping[str, Any] | str | Path | None = None,
+                 aircraft: Aircraft | str | Path | None = None, sample_rate: float | None = None,
+                 variable: str | None = None, delimiter: str | None = None,
+                 start: float | None = None, stop: float | None = None,
+                 trim: str | None = "initial", trim_duration: float = 1.0,
+                 band: tuple[float, float] | None = None,
+                 noise_std: Mapping[str, float] | None = None) -> None:
+        self.path = path
+        self.channels = channels
+        self.aircraft = aircraft
+        self.sample_rate = sample_rate
+        self.variable = variable
+        self.delimiter = delimiter
+        self.start = start
+        self.stop = stop
+        self.trim = trim
+        self.trim_duration = trim_duration
+        self.band = band
+        self.noise_std = noise_std
+
+    def load(self) -> TimeSeriesData:
+        ac = load_aircraft(self.aircraft) if self.aircraft is not None else None
+        data = read_flight_file(self.path, self.channels, sample_rate=self.sample_rate,
+                                variable=self.variable, delimiter=self.delimiter,
+                                gravity=ac.gravity if ac is not None else G0, start=self.start,
+                                stop=self.stop, noise_std=self.noise_std)
+        if ac is not None:
+            data.metadata.update({"aircraft": ac.name, "airspeed": ac.airspeed})
+        if self.band is not None:
+            lo, hi = (float(b) for b in self.band)
+            if not 0 <= lo < hi:
+                raise InputError(f"band must be (low, high) rad/s with 0 <= low < high, got "
+                                 f"{self.band}", field="band", fix="e.g. band=(0.6, 10.0)")
+            data.metadata["band"] = (lo, hi)
+        if self.trim is not None:
+            data = data.remove_trim(self.trim, self.trim_duration)
+        return data

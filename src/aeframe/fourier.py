@@ -1,0 +1,451 @@
+r"""From time histories to the frequency domain: finite Fourier transforms and H1 estimates.
+
+Finite Fourier transform
+------------------------
+For a record sampled at :math:`t_n = n\Delta t`, :math:`n = 0..N-1` (time measured from the first
+sample), aeframe evaluates the finite Fourier integral
+
+.. math::
+
+    X(\omega) = \int_0^{T} x(t)\,e^{-j\omega t}\,dt
+
+at arbitrary frequencies from the sum :math:`S(\omega) = \sum_n x_n e^{-j\omega n\Delta t}`,
+computed either *directly* (one matrix product, vectorized over all frequencies) or by the
+*chirp z-transform* (``scipy.signal.czt``, for uniformly spaced frequencies), with one of three
+quadrature rules:
+
+``"cubic"``
+    The signal is interpolated by cubic polynomials and the integral over
+    :math:`[0, (N-1)\Delta t]` is evaluated exactly: :math:`X = \Delta t\,[W(\theta) S +`
+    end corrections from the first and last four samples:math:`]`, :math:`\theta = \omega\Delta t`
+    (Press et al., *Numerical Recipes*, 2nd ed., Sec. 13.9). This is the accuracy improvement
+    SIDPAC's ``fint`` makes over the plain sum (Morelli, NASA TM-110340, 1997): errors fall as
+    :math:`\Delta t^4` for smooth signals instead of :math:`\Delta t` for the rectangle rule of a
+    record that does not start and end at zero. Use it for measured (continuous) signals.
+``"zoh"``
+    Exact for a zero-order-held signal (constant on each :math:`[t_n, t_{n+1})`):
+    :math:`X = S\,(1 - e^{-j\omega\Delta t})/(j\omega)`, integral over :math:`[0, N\Delta t]`.
+``"rectangle"``
+    :math:`X = \Delta t\,S`.
+
+Which rule for which channel
+----------------------------
+For a sampled record of a linear system driven by a held input, the samples obey
+:math:`Y_d = H_d(e^{j\omega\Delta t})U_d` exactly (:math:`U_d, Y_d` the plain sums), and by the
+Poisson sum the sampled transfer function is the alias series
+:math:`H_d U_d = \Delta t^{-1}\sum_k H(j\omega_k)\,U(\omega_k)`,
+:math:`\omega_k = \omega + 2\pi k/\Delta t`, with :math:`U` the exact transform of the held
+input. Its :math:`k = 0` term is the continuous relation, so transforming the outputs with
+``"rectangle"`` and the input with its hold's exact rule gives
+:math:`Z(\omega) = H(j\omega)U(\omega)` up to aliasing: a relative error
+:math:`O((\omega\Delta t)^2/24)` when the command changes halfway between samples (``"zoh-mid"``,
+aeframe's simulations). When it changes *at* the samples (``"zoh"``) the feed-through term
+``D u`` is sampled at its jumps and leaves an :math:`O(\omega\Delta t/2)` error in outputs with
+feed-through (``a_z``) that no transform of the data can remove; prefer ``"zoh-mid"``. For
+measured continuous channels every signal is transformed with ``"cubic"``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from .errors import DataError, InputError
+
+QUADRATURES = ("cubic", "zoh", "zoh-mid", "rectangle")
+METHODS = ("auto", "direct", "czt")
+
+# ---------------------------------------------------------------------------------------------
+# the sum S(omega)
+# ---------------------------------------------------------------------------------------------
+
+
+def _as_columns(x) -> tuple[np.ndarray, bool]:
+    x = np.asarray(x)
+    if x.ndim not in (1, 2) or x.shape[0] < 2:
+        raise InputError(f"signal must be (n,) or (n, channels) with n >= 2, got shape {x.shape}",
+                         field="x", fix="pass samples along the first axis")
+    return (x[:, None], True) if x.ndim == 1 else (x, False)
+
+
+def _check_freqs(omega) -> np.ndarray:
+    w = np.atleast_1d(np.asarray(omega, dtype=float))
+    if w.ndim != 1 or w.size == 0 or not np.all(np.isfinite(w)):
+        raise InputError("frequencies must be a non-empty 1-D array of finite values (rad/s)",
+                         field="omega", fix="pass e.g. numpy.linspace(0.5, 30, 200)")
+    return w
+
+
+def is_uniform(omega: np.ndarray, rtol: float = 1e-9) -> bool:
+    """Whether ``omega`` is uniformly spaced (a chirp z-transform can evaluate it)."""
+    w = np.asarray(omega, dtype=float)
+    if w.size < 2:
+        return True
+    d = np.diff(w)
+    return bool(np.all(np.abs(d - d[0]) <= rtol * max(abs(d[0]), np.max(np.abs(w)) * 1e-12)))
+
+
+def dft_sum(x, dt: float, omega, method: str = "auto") -> np.ndarray:
+    r"""The sum :math:`S(\omega) = \sum_{n=0}^{N-1} x_n e^{-j\omega n \Delta t}` at any frequencies.
+
+    Parameters
+    ----------
+    x
+        Samples, shape ``(N,)`` or ``(N, channels)``.
+    dt
+        Sample interval, s.
+    omega
+        Frequencies, rad/s (any order and spacing for ``"direct"``; uniformly spaced for
+        ``"czt"``).
+    method
+        ``"direct"``: exact evaluation as one blocked matrix product. With
+        :math:`n = pQ + m` the kernel factorizes,
+        :math:`e^{-j\omega n\Delta t} = e^{-j\omega pQ\Delta t}e^{-j\omega m\Delta t}`, so only
+        :math:`n_f(P + Q)` exponentials (:math:`Q \approx \sqrt N`) are computed and the
+        :math:`n_f N` multiply-adds go to BLAS; no loop over frequencies. ``"czt"``: the chirp
+        z-transform along the arc of the uniform grid (:math:`O((N + n_f)\log(N + n_f))`).
+        ``"auto"``: ``"czt"`` for uniform grids, otherwise ``"direct"``.
+
+    Returns
+    -------
+    numpy.ndarray
+        Complex, shape ``(n_freq,)`` or ``(n_freq, channels)``.
+    """
+    xc, squeeze = _as_columns(x)
+    w = _check_freqs(omega)
+    if method not in METHODS:
+        raise InputError(f"unknown method {method!r}", field="method", fix=f"use one of {METHODS}")
+    uniform = is_uniform(w)
+    if method == "auto":
+        method = "czt" if uniform and w.size > 1 else "direct"
+    if method == "czt":
+        if not uniform:
+            raise InputError("the chirp z-transform needs uniformly spaced frequencies",
+                             field="omega", fix="use method='direct' (or 'auto') for this grid")
+        S = _czt_sum(xc, dt, w)
+    else:
+        S = _direct_sum(xc, dt, w)
+    return S[:, 0] if squeeze else S
+
+
+def _direct_sum(x: np.ndarray, dt: float, w: np.ndarray) -> np.ndarray:
+    N, c = x.shape
+    Q = max(1, int(np.ceil(np.sqrt(N))))
+    P = int(np.ceil(N / Q))
+    xp = np.zeros((P * Q, c), dtype=np.result_type(x, float))
+    xp[:N] = x
+    xr = xp.reshape(P, Q, c).transpose(1, 0, 2).reshape(Q, P * c)      # [m, (p, ch)]
+    inner = np.exp(-1j * np.outer(w, np.arange(Q) * dt))              # (nf, Q)
+    outer = np.exp(-1j * np.outer(w, np.arange(P) * (Q * dt)))         # (nf, P)
+    blocks = (inner @ xr).reshape(w.size, P, c)                       # sum over m per block
+    return np.einsum("fp,fpc->fc", outer, blocks)
+
+
+def _czt_sum(x: np.ndarray, dt: float, w: np.ndarray) -> np.ndarray:
+    from scipy.signal import czt
+
+    step = (w[-1] - w[0]) / (w.size - 1) if w.size > 1 else 0.0
+    # z_k = a * W^{-k} = exp(j (w0 + k step) dt); S(w_k) = sum_n x_n z_k^{-n}
+    return czt(x, m=w.size, w=np.exp(-1j * step * dt), a=np.exp(1j * w[0] * dt), axis=0)
+
+
+# ---------------------------------------------------------------------------------------------
+# quadrature rules
+# ---------------------------------------------------------------------------------------------
+
+
+def _cubic_weights(theta: np.ndarray) -> tuple[np.ndarray, ...]:
+    """``W`` and the end-correction coefficients ``alpha_0..3`` of Numerical Recipes Eq. 13.9.13
+    (for the kernel ``exp(+i omega t)``); Taylor series below ``theta = 0.1`` (cancellation)."""
+    th = np.asarray(theta, dtype=float)
+    small = np.abs(th) < 0.1
+    t = np.where(small, 0.5, th)                        # closed form only where it is accurate
+    c, s, c2, s2 = np.cos(t), np.sin(t), np.cos(2 * t), np.sin(2 * t)
+    t2, t4 = t * t, t**4
+    W = (6 + t2) / (3 * t4) * (3 - 4 * c + c2)
+    a0 = ((-42 + 5 * t2 + (6 + t2) * (8 * c - c2)) / (6 * t4)
+          + 1j * (-12 * t + 6 * t2 * t + (6 + t2) * s2) / (6 * t4))
+    a1 = (14 * (3 - t2) - 7 * (6 + t2) * c) / (6 * t4) + 1j * (30 * t - 5 * (6 + t2) * s) / (6 * t4)
+    a2 = (-4 * (3 - t2) + 2 * (6 + t2) * c) / (3 * t4) + 1j * (-12 * t + 2 * (6 + t2) * s) / (3 * t4)
+    a3 = (2 * (3 - t2) - (6 + t2) * c) / (6 * t4) + 1j * (6 * t - (6 + t2) * s) / (6 * t4)
+    if np.any(small):
+        u = th
+        u2 = u * u
+        u4, u6 = u2 * u2, u2 * u2 * u2
+        sW = 1 - 11 * u4 / 720 + 23 * u6 / 15120
+        s0 = ((-2 / 3 + u2 / 45 + 103 * u4 / 15120 - 169 * u6 / 226800)
+              + 1j * u * (2 / 45 + 2 * u2 / 105 - 8 * u4 / 2835 + 86 * u6 / 467775))
+        s1 = ((7 / 24 - 7 * u2 / 180 + 5 * u4 / 3456 - 7 * u6 / 259200)
+              + 1j * u * (7 / 72 - u2 / 168 + 11 * u4 / 72576 - 13 * u6 / 5987520))
+        s2_ = ((-1 / 6 + u2 / 45 - 5 * u4 / 6048 + u6 / 64800)
+               + 1j * u * (-7 / 90 + u2 / 210 - 11 * u4 / 90720 + 13 * u6 / 7484400))
+        s3 = ((1 / 24 - u2 / 180 + 5 * u4 / 24192 - u6 / 259200)
+              + 1j * u * (7 / 360 - u2 / 840 + 11 * u4 / 362880 - 13 * u6 / 29937600))
+        W = np.where(small, sW, W)
+        a0, a1, a2, a3 = (np.where(small, sv, cv) for sv, cv in ((s0, a0), (s1, a1), (s2_, a2),
+                                                                (s3, a3)))
+    return W, a0, a1, a2, a3
+
+
+def fourier_transform(x, dt: float, omega, quadrature: str = "cubic", method: str = "auto"
+                      ) -> np.ndarray:
+    r"""Finite Fourier transform :math:`\int x(t) e^{-j\omega t} dt` of a sampled record.
+
+    Parameters
+    ----------
+    x
+        Samples ``(N,)`` or ``(N, channels)``, real or complex; ``t = 0`` at the first sample.
+    dt
+        Sample interval, s.
+    omega
+        Frequencies, rad/s.
+    quadrature
+        ``"cubic"`` (end-corrected, for smooth measured signals; needs ``N >= 8``), ``"zoh"``
+        (exact for held signals) or ``"rectangle"``; see the module docstring.
+    method
+        How the underlying sum is evaluated: ``"direct"``, ``"czt"`` or ``"auto"``
+        (see :func:`dft_sum`).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(n_freq,)`` or ``(n_freq, channels)``, in signal units times seconds.
+    """
+    if quadrature not in QUADRATURES:
+        raise InputError(f"unknown quadrature {quadrature!r}", field="quadrature",
+                         fix=f"use one of {QUADRATURES}")
+    dt = float(dt)
+    if not (np.isfinite(dt) and dt > 0):
+        raise InputError(f"dt must be > 0, got {dt!r}", field="dt", fix="give the sample interval")
+    xc, squeeze = _as_columns(x)
+    w = _check_freqs(omega)
+    S = dft_sum(xc, dt, w, method)
+    if quadrature == "rectangle":
+        X = dt * S
+    elif quadrature == "zoh-mid":
+        X = (dt * np.sinc(w * dt / (2 * np.pi)))[:, None] * S        # centred pulse: real factor
+    elif quadrature == "zoh":
+        wd = w * dt
+        small = np.abs(wd) < 1e-8
+        hold = np.where(small, dt * (1 - 0.5j * wd),
+                        -np.expm1(-1j * wd) / np.where(small, 1.0, 1j * w))
+        X = hold[:, None] * S
+    else:
+        N = xc.shape[0]
+        if N < 8:
+            raise InputError(f"cubic quadrature needs at least 8 samples, got {N}", field="x",
+                             fix="use quadrature='rectangle' for very short records")
+        W, a0, a1, a2, a3 = _cubic_weights(w * dt)
+        # kernel exp(-i w t): theta -> -theta, i.e. every alpha conjugated (W is even)
+        head = (np.conj(a0)[:, None] * xc[0] + np.conj(a1)[:, None] * xc[1]
+                + np.conj(a2)[:, None] * xc[2] + np.conj(a3)[:, None] * xc[3])
+        tail = (a0[:, None] * xc[-1] + a1[:, None] * xc[-2] + a2[:, None] * xc[-3]
+                + a3[:, None] * xc[-4])
+        X = dt * (W[:, None] * S + head + np.exp(-1j * w * (N - 1) * dt)[:, None] * tail)
+    return X[:, 0] if squeeze else X
+
+
+# ---------------------------------------------------------------------------------------------
+# time-series data -> frequency data
+# ---------------------------------------------------------------------------------------------
+
+
+def record_length(n: int, dt: float, quadrature: str) -> float:
+    """Length of the integration interval: ``(N-1) dt`` for ``"cubic"``, ``N dt`` otherwise."""
+    return (n - 1) * dt if quadrature == "cubic" else n * dt
+
+
+def bin_frequencies(T: float, band: tuple[float, float]) -> np.ndarray:
+    """The record's Fourier bins ``2 pi k / T`` (``k >= 1``) inside ``band`` (rad/s). At these
+    frequencies white noise gives uncorrelated, equal-variance transforms and constant offsets
+    (trims, biases) transform to zero."""
+    lo, hi = float(band[0]), float(band[1])
+    if not (0 <= lo < hi):
+        raise InputError(f"band must satisfy 0 <= low < high, got {band}", field="band",
+                         fix="give (omega_low, omega_high) in rad/s")
+    dw = 2 * np.pi / T
+    k = np.arange(max(1, int(np.ceil(lo / dw - 1e-9))), int(np.floor(hi / dw + 1e-9)) + 1)
+    return k * dw
+
+
+def time_to_frequency(data: Any, omega=None, *, band: tuple[float, float] | None = None,
+                      hold: str | None = None, method: str = "auto",
+                      min_input: float = 1e-3):
+    r"""Fourier-transform a single-input :class:`~aeframe.data.TimeSeriesData` record into
+    :class:`~aeframe.data.FrequencyResponseData` for output-error estimation in the frequency
+    domain.
+
+    The result holds the *empirical transfer function* :math:`Z_j(\omega)/U(\omega)` with
+    per-point noise standard deviations :math:`\sigma_{V_j}/|U(\omega)|`. For any estimator that
+    weights residuals by the inverse noise variance this is exactly output error on the
+    transforms,
+
+    .. math::
+
+        \sum_k \frac{|Z_k/U_k - H(j\omega_k)|^2}{\sigma_V^2/|U_k|^2}
+        = \sum_k \frac{|Z_k - H(j\omega_k)U_k|^2}{\sigma_V^2},
+
+    so the estimate and its Fisher information are those of the output-error formulation, while
+    the estimator only ever compares data with the model's frequency response. Conditions: one
+    input, known exactly (output error); :math:`U \neq 0` where used (points with
+    :math:`|U| <` ``min_input`` :math:`\max|U|` are dropped; they carry almost no information);
+    white measurement noise, for which the transforms at the record's Fourier bins are
+    independent with variance :math:`\sigma_V^2 = N\Delta t^2\sigma^2`; and transients that start
+    and end near trim (or a periodic input in steady state), since the finite transform of
+    :math:`\dot x` adds :math:`x(0) - x(T)e^{-j\omega T}` terms the model does not contain.
+
+    Parameters
+    ----------
+    data
+        The record (``TimeSeriesData``).
+    omega
+        Frequencies, rad/s; default: the Fourier bins inside ``band``.
+    band
+        ``(low, high)`` rad/s for the default grid; default ``data.metadata["band"]``, else the
+        range where the input spectrum is within 10 % of its peak, capped at 20 % (held inputs)
+        or 50 % (measured) of the Nyquist frequency.
+    hold
+        ``"zoh-mid"`` or ``"zoh"`` (held inputs, see :func:`aeframe.signals.hold_matrices`:
+        outputs by the rectangle rule, the input by its exact rule) or ``"none"`` (measured
+        continuous signals: every channel by end-corrected cubic quadrature). Default
+        ``data.metadata.get("input_hold", "none")``.
+    method
+        Evaluation of the transforms: ``"auto"``, ``"direct"`` or ``"czt"``.
+    min_input
+        Relative input-magnitude threshold below which frequencies are dropped.
+
+    Notes
+    -----
+    ``noise_std`` is absolute when the record carries sensor noise levels (``data.noise_std``)
+    and relative (sensor sigma 1) otherwise, flagged by ``metadata["noise_std_relative"]``;
+    ``metadata["noise_profile"]`` tells estimators that the per-point profile matters even when
+    they estimate the noise level.
+    """
+    from .data import FrequencyResponseData
+    from .signals import excited_band
+
+    src = str(data.metadata.get("source", "time-series data"))
+    if data.inputs.shape[1] != 1:
+        raise DataError(f"Fourier output error here handles one input; the record has "
+                        f"{data.inputs.shape[1]} ({data.input_names})", source=src,
+                        field="input_names", fix="select one input channel")
+    hold = hold or str(data.metadata.get("input_hold", "none"))
+    if hold not in ("zoh-mid", "zoh", "none"):
+        raise InputError(f"unknown hold {hold!r}", field="hold",
+                         fix="use 'zoh-mid', 'zoh' or 'none'")
+    q_out, q_in = ("cubic", "cubic") if hold == "none" else ("rectangle", hold)
+    n, dt = data.t.size, data.dt
+    T = record_length(n, dt, q_out)
+    if omega is None:
+        if band is None:
+            band = data.metadata.get("band")
+        if band is None:
+            lo, hi = excited_band(data.inputs[:, 0], dt, 0.1)
+            band = (lo, min(hi, (0.5 if hold == "none" else 0.2) * np.pi / dt))
+        w = bin_frequencies(T, band)
+    else:
+        w = _check_freqs(omega)
+        if np.any(w <= 0):
+            raise DataError("frequencies must be > 0 (omega = 0 carries the trims and biases, not "
+                            "the dynamics)", source=src, field="omega", fix="drop omega <= 0")
+    if w.size < 2:
+        raise DataError(f"only {w.size} frequency point(s) in band {band} for a {T:g} s record",
+                        source=src, field="band", fix="widen the band or use a longer record")
+    U = fourier_transform(data.inputs[:, 0], dt, w, q_in, method)
+    Z = fourier_transform(data.outputs, dt, w, q_out, method)
+    keep = np.abs(U) >= min_input * np.max(np.abs(U))
+    if keep.sum() < 2:
+        raise DataError("the input has (almost) no energy at the requested frequencies",
+                        source=src, field="omega", fix="choose frequencies the maneuver excites")
+    w, U, Z = w[keep], U[keep], Z[keep]
+    relative = data.noise_std is None
+    sigma = (np.ones(data.outputs.shape[1]) if relative
+             else np.broadcast_to(np.asarray(data.noise_std, dtype=float),
+                                  (data.outputs.shape[1],)))
+    sigma_v = np.maximum(sigma, 1e-300) * dt * np.sqrt(n)          # std of each transform
+    H = Z / U[:, None]
+    std = sigma_v[None, :] / np.abs(U)[:, None]
+    meta = {k: v for k, v in data.metadata.items()
+            if k not in ("states", "true_states", "w_g", "band")}
+    meta.update({"source": f"Fourier transform of {src}", "transform": "empirical transfer function",
+                 "input_hold": hold, "quadrature": {"outputs": q_out, "input": q_in},
+                 "record_length": T, "n_samples": n, "noise_profile": True,
+                 "noise_std_relative": relative, "n_dropped": int((~keep).sum()),
+                 "input_transform": U})
+    return FrequencyResponseData(w, H[:, :, None], data.output_names, data.input_names,
+                                 data.output_units, data.input_units, noise_std=std[:, :, None],
+                                 metadata=meta)
+
+
+# ---------------------------------------------------------------------------------------------
+# spectral (H1) estimate
+# ---------------------------------------------------------------------------------------------
+
+
+def h1_estimate(data: Any, nperseg: int | None = None, noverlap: int | None = None,
+                window: str = "hann", band: tuple[float, float] | None = None,
+                min_coherence: float = 0.0):
+    r"""H1 frequency-response estimate with Welch averaging, and the coherence.
+
+    :math:`\hat H_1 = \hat G_{uy}/\hat G_{uu}`, :math:`\gamma^2 = |\hat G_{uy}|^2/(\hat G_{uu}
+    \hat G_{yy})` from ``scipy.signal.csd``/``welch`` (windowed, overlapped segments). The
+    random error of the estimate (Bendat & Piersol) gives the per-point noise level
+    ``noise_std`` :math:`= |\hat H|\sqrt{(1-\gamma^2)/(\gamma^2 n_d)}` (:math:`n_d` segments;
+    aeframe's convention :math:`E|n|^2 = \sigma^2`).
+
+    Parameters
+    ----------
+    data
+        Single-input ``TimeSeriesData``.
+    nperseg, noverlap
+        Segment length (default: an eighth of the record) and overlap (default half).
+    band
+        Keep frequencies in ``(low, high)`` rad/s (default: all but 0).
+    min_coherence
+        Drop points with coherence below this value.
+
+    Returns
+    -------
+    FrequencyResponseData
+        ``metadata["coherence"]`` holds :math:`\gamma^2` per point and output.
+    """
+    from scipy.signal import csd, welch
+
+    from .data import FrequencyResponseData
+
+    src = str(data.metadata.get("source", "time-series data"))
+    if data.inputs.shape[1] != 1:
+        raise DataError("H1 estimation here handles one input", source=src, field="input_names",
+                        fix="select one input channel")
+    n = data.t.size
+    nperseg = int(nperseg or max(16, n // 8))
+    if not 8 <= nperseg <= n:
+        raise InputError(f"nperseg must be between 8 and the record length {n}, got {nperseg}",
+                         field="nperseg", fix="choose a shorter segment")
+    noverlap = nperseg // 2 if noverlap is None else int(noverlap)
+    fs = 1.0 / data.dt
+    u = data.inputs[:, 0]
+    f, Guu = welch(u, fs, window=window, nperseg=nperseg, noverlap=noverlap)
+    _, Guy = csd(u[:, None], data.outputs, fs, window=window, nperseg=nperseg, noverlap=noverlap,
+                 axis=0)
+    _, Gyy = welch(data.outputs, fs, window=window, nperseg=nperseg, noverlap=noverlap, axis=0)
+    w = 2 * np.pi * f
+    lo, hi = band if band is not None else (0.0, np.inf)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        H = Guy / Guu[:, None]
+        coh = np.abs(Guy) ** 2 / (Guu[:, None] * Gyy)
+    keep = (w > 0) & (w >= lo) & (w <= hi) & (Guu > 0) & np.all(np.isfinite(H), axis=1)
+    keep &= np.all(coh >= min_coherence, axis=1)
+    if keep.sum() < 2:
+        raise DataError("fewer than 2 usable frequencies in the H1 estimate", source=src,
+                        field="band", fix="widen the band, lower min_coherence or nperseg")
+    n_d = 1 + (n - nperseg) // (nperseg - noverlap)
+    H, coh, w = H[keep], np.clip(coh[keep], 1e-12, 1.0), w[keep]
+    std = np.abs(H) * np.sqrt(np.maximum(1.0 - coh, 1e-12) / (coh * n_d))
+    std = np.maximum(std, 1e-12 * np.max(np.abs(H)))
+    meta = {"source": f"H1 estimate of {src}", "transform": "H1 (Welch)", "n_segments": n_d,
+            "coherence": coh}
+    return FrequencyResponseData(w, H[:, :, None], data.output_names, data.input_names,
+                                 data.output_units, data.input_units, noise_std=std[:, :, None],
+                                 metadata=meta)
