@@ -90,11 +90,16 @@ class FrequencyDomainMLE(Estimator):
             raise InputError(f"max_iter must be a positive integer, got {self.max_iter!r}",
                              field="fd-mle.max_iter", fix="e.g. max_iter=100")
         mode = self.noise
+        relative = bool(data.metadata.get("noise_std_relative", False))
         if mode == "auto":
-            mode = "known" if data.noise_std is not None else "estimate"
+            mode = "known" if data.noise_std is not None and not relative else "estimate"
         if mode == "known" and data.noise_std is None:
             raise InputError("noise='known' but the data carry no noise_std",
                              field="fd-mle.noise", fix="use noise='estimate' or give noise_std")
+        if mode == "known" and relative:
+            raise InputError("noise='known' but the data's noise_std is only relative (the sensor "
+                             "noise level of the record is unknown)", field="fd-mle.noise",
+                             fix="use noise='estimate' or give the record's noise_std")
         return mode
 
     def fit(self, model: Model, data: Any) -> EstimationResult:
@@ -107,7 +112,11 @@ class FrequencyDomainMLE(Estimator):
         lo, hi = model.parameters.bounds
         theta = np.clip(model.theta0, lo, hi)
         k = theta.size
-        power = np.mean(np.abs(z) ** 2, axis=(0, 2))                      # per output
+        # Data whose noise_std carries a per-point profile (Fourier transforms of time records,
+        # metadata["noise_profile"]) keep that shape when the level is estimated: R_j scales it.
+        profile = (data.noise_std / np.sqrt(np.mean(data.noise_std**2, axis=(0, 2), keepdims=True))
+                   if data.noise_std is not None and data.metadata.get("noise_profile") else None)
+        power = np.mean(np.abs(z if profile is None else z / profile) ** 2, axis=(0, 2))  # per output
         r_floor = np.maximum(self.floor * power, 1e-300)
         notes: list[str] = []
 
@@ -118,6 +127,9 @@ class FrequencyDomainMLE(Estimator):
         def weights_from(e):
             if mode == "known":
                 return 1.0 / data.noise_std**2, None
+            if profile is not None:
+                r = np.maximum(np.mean(np.abs(e / profile) ** 2, axis=(0, 2)), r_floor)
+                return 1.0 / (r[None, :, None] * profile**2), r
             r = np.maximum(np.mean(np.abs(e) ** 2, axis=(0, 2)), r_floor)
             return np.broadcast_to((1.0 / r)[None, :, None], z.shape), r
 

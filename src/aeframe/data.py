@@ -171,3 +171,72 @@ class TimeSeriesData:
     @property
     def dt(self) -> float:
         return float(np.mean(np.diff(self.t)))
+
+    # -- time -> frequency, trims (added with the time-domain path; see aeframe.fourier) ----------
+    @property
+    def n_samples(self) -> int:
+        return self.t.size
+
+    def to_frequency_data(self, omega=None, **options: Any) -> FrequencyResponseData:
+        """Fourier transforms as frequency-response data for output error in the frequency domain
+        (the empirical transfer function with ``|U|``-scaled noise levels; see
+        :func:`aeframe.fourier.time_to_frequency` for the equivalence and its conditions)."""
+        from .fourier import time_to_frequency
+        return time_to_frequency(self, omega, **options)
+
+    def frequency_response_estimate(self, **options: Any) -> FrequencyResponseData:
+        """H1 frequency-response estimate with Welch averaging and coherence
+        (:func:`aeframe.fourier.h1_estimate`)."""
+        from .fourier import h1_estimate
+        return h1_estimate(self, **options)
+
+    def remove_trim(self, method: str = "initial", duration: float = 1.0) -> TimeSeriesData:
+        """The record with each channel's trim value subtracted.
+
+        Parameters
+        ----------
+        method
+            ``"initial"``: mean over the first ``duration`` seconds (the steady flight before the
+            maneuver; the usual choice); ``"mean"``: mean of the whole record.
+        duration
+            Averaging window for ``"initial"``, s.
+
+        Returns
+        -------
+        TimeSeriesData
+            Perturbation record; the removed values are in ``metadata["trim"]``.
+        """
+        src = str(self.metadata.get("source", "time-series data"))
+        if method == "initial":
+            m = max(1, int(round(duration / self.dt)))
+            if m > self.t.size:
+                raise DataError(f"trim window {duration:g} s is longer than the record",
+                                source=src, field="trim_duration", fix="shorten the trim window")
+            sl = slice(0, m)
+        elif method == "mean":
+            sl = slice(None)
+        else:
+            raise DataError(f"unknown trim method {method!r}", source=src, field="trim",
+                            fix="use 'initial', 'mean' or None")
+        ui, yo = self.inputs[sl].mean(axis=0), self.outputs[sl].mean(axis=0)
+        trim = {**dict(zip(self.input_names, ui.tolist(), strict=True)),
+                **dict(zip(self.output_names, yo.tolist(), strict=True))}
+        meta = {**self.metadata, "trim": trim, "trim_method": method}
+        return TimeSeriesData(self.t, self.inputs - ui, self.outputs - yo, self.input_names,
+                              self.output_names, self.input_units, self.output_units,
+                              self.noise_std, meta)
+
+    def select_outputs(self, names: list[str]) -> TimeSeriesData:
+        """The same record restricted (and reordered) to the named outputs."""
+        missing = [n for n in names if n not in self.output_names]
+        if missing:
+            raise DataError(f"missing output channel(s) {missing}; the record has "
+                            f"{self.output_names}", source=str(self.metadata.get("source", "data")),
+                            field="output_names", fix="provide those channels")
+        idx = [self.output_names.index(n) for n in names]
+        std = None if self.noise_std is None else np.broadcast_to(
+            np.asarray(self.noise_std, dtype=float), (len(self.output_names),))[idx]
+        return TimeSeriesData(self.t, self.inputs, self.outputs[:, idx], self.input_names, names,
+                              self.input_units,
+                              None if self.output_units is None else [self.output_units[i] for i in idx],
+                              std, dict(self.metadata))
