@@ -252,6 +252,11 @@ def test_interrupted_study_resumes_to_the_same_table(small_spec, tmp_path):
         assert (out / name).read_bytes() == (ref / name).read_bytes()
     third = _run(small_spec, out, resume=True)
     assert third.n_run == 0 and len(_job_events(out)) == 12
+    from aeframe.cli import main
+    before = (out / "results.csv").read_bytes()
+    (out / "results.csv").unlink()
+    assert main(["study", small_spec.source, "--out", str(out), "--report-only"]) == 0
+    assert (out / "results.csv").read_bytes() == before
 
 
 @pytest.mark.slow

@@ -909,6 +909,16 @@ def run(spec: StudySpec, out_dir: str | Path, executor: Any = None, *, resume: b
                                  or max_jobs < 0):
         raise InputError(f"max_jobs must be a non-negative integer, got {max_jobs!r}",
                          field="--max-jobs", fix="e.g. --max-jobs 100")
+    done = {j.id for j in jobs if is_complete(out, j)} if resume else set()
+    pending = [j for j in jobs if j.id not in done]
+    todo = pending if max_jobs is None else pending[:max_jobs]
+    ex = executor if executor is not None else LocalExecutor()
+    if todo:
+        try:
+            ex.start()           # before anything is written: a bad scheduler address fails here
+        except BaseException:
+            ex.close()
+            raise
     jobs_dir.mkdir(parents=True, exist_ok=True)
     for tmp in jobs_dir.glob(".*.tmp"):      # left by a run killed while writing
         tmp.unlink(missing_ok=True)
@@ -917,18 +927,12 @@ def run(spec: StudySpec, out_dir: str | Path, executor: Any = None, *, resume: b
     atomic_write_json(out / "jobs.json", {"study": spec.study.name, "source": spec.source,
                                           "version": SPEC_VERSION,
                                           "jobs": [j.record() for j in jobs]})
-    done = {j.id for j in jobs if is_complete(out, j)} if resume else set()
-    pending = [j for j in jobs if j.id not in done]
-    todo = pending if max_jobs is None else pending[:max_jobs]
-    ex = executor if executor is not None else LocalExecutor()
     run_id = _sha(f"{_now()}-{os.getpid()}")[:8]
     _log(out, {"event": "start", "run": run_id, "jobs": len(jobs), "done": len(done),
                "to_run": len(todo), "executor": ex.describe()})
     t0 = time.perf_counter()
     n_ok = n_failed = 0
     bar = None
-    if todo:
-        ex.start()
     if progress and todo:
         from tqdm.auto import tqdm
         bar = tqdm(total=len(todo), desc=spec.study.name, unit="job", dynamic_ncols=True)
@@ -952,8 +956,7 @@ def run(spec: StudySpec, out_dir: str | Path, executor: Any = None, *, resume: b
     finally:
         if bar is not None:
             bar.close()
-        if executor is None or executor is ex:
-            ex.close()
+        ex.close()
     elapsed = time.perf_counter() - t0
     remaining = len(pending) - len(todo) + n_failed
     _log(out, {"event": "end", "run": run_id, "ok": n_ok, "failed": n_failed,
