@@ -10,7 +10,9 @@ replicates each) runs on: the serial executor (the in-process baseline), a local
 * ``jobs_per_minute`` per executor and ``scaling_local_2_over_1`` (ideal 2 on 2 free cores);
 * ``dask_overhead_per_job_s``: (Dask time - local-2 time) / jobs, both with 2 workers, and the
   ratio of their throughputs;
-* ``startup_s`` per executor.
+* ``startup_s`` per executor, and ``cores_busy``: CPU seconds of this process and its workers over
+  wall seconds -- on a shared machine a scaling ratio below 2 with ``cores_busy`` well below 2
+  means the cores were taken by other work, not that the pool did not run in parallel.
 
 Timings are wall-clock on a possibly shared machine: compare ratios measured in the same run.
 """
@@ -32,7 +34,7 @@ from aeframe.executors import DaskExecutor, LocalExecutor, SerialExecutor
 def make_spec(replicates: int, netcdf: bool) -> study.StudySpec:
     doc = {
         "study": {"name": "bench", "seed": 3, "replicates": replicates, "netcdf": netcdf},
-        "aircraft": [{"source": "c2", "frequency_scale": [1.0, 0.8]}],
+        "aircraft": [{"source": "c2", "frequency_scale": [1.0, 1.25]}],
         "data": [{"label": "sim", "noise": [0.02],
                   "options": {"n_freq": 100, "omega_min": 0.5, "omega_max": 60.0}}],
         "models": [{"name": "rigid"}, {"name": "truncated", "options": {"keep": [1, 2]}}],
@@ -41,18 +43,25 @@ def make_spec(replicates: int, netcdf: bool) -> study.StudySpec:
     return study.parse_spec(doc, source="bench_study.py")
 
 
+def _cpu() -> float:
+    t = os.times()
+    return t.user + t.system + t.children_user + t.children_system
+
+
 def time_executor(spec: study.StudySpec, make, root: Path, name: str) -> dict:
     ex = make()
+    c0 = _cpu()
     t0 = time.perf_counter()
     ex.start()
     startup = time.perf_counter() - t0
     t1 = time.perf_counter()
-    res = study.run(spec, root / name, ex, progress=False, report=False)
+    res = study.run(spec, root / name, ex, progress=False, report=False)   # closes ex
     jobs_s = time.perf_counter() - t1
-    ex.close()
+    cpu = _cpu() - c0       # this process + its joined workers
     assert res.n_failed == 0, f"{name}: {res.n_failed} jobs failed"
     return {"executor": ex.describe(), "jobs": res.n_run, "startup_s": startup,
-            "jobs_s": jobs_s, "jobs_per_minute": 60.0 * res.n_run / jobs_s}
+            "jobs_s": jobs_s, "jobs_per_minute": 60.0 * res.n_run / jobs_s,
+            "cpu_s": cpu, "cores_busy": cpu / (startup + jobs_s)}
 
 
 def main() -> None:

@@ -47,10 +47,12 @@ def test_default_scales_stay_clear_of_divergence(tiny_spec, to_toml):
     tiny_spec["modes"][0]["C_eta"][0] = 2.0          # K_1 = 5 > 2: diverges below s = sqrt(2/5)
     ac = aeframe.parse_aircraft(to_toml(tiny_spec), source="div.toml")
     K = ac.stiffness_ratios()[0]
-    s = default_scales(ac)
+    s = default_scales(ac, margin=0.05)
     assert 1.0 in s and np.all(np.diff(s) < 0)
-    assert s.min() >= 1.1 * np.sqrt(2.0 / K) - 1e-12
-    assert np.all(ac.with_frequency_scale(s.min()).flexibility_index() > 0)
+    assert K * s.min() ** 2 - 2.0 >= 0.05 * K - 1e-9        # kept clear of divergence
+    assert s.min() < 1.2 * np.sqrt(2.05 / K ** 1) + 0.01     # ... but the sweep goes close
+    F = ac.with_frequency_scale(s.min()).flexibility_index()
+    assert np.all(F > 0) and F[0] <= 1 / (0.05 * K) + 1e-9
 
 
 def test_crossing_interpolation_closed_form():

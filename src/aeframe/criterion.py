@@ -280,17 +280,24 @@ class CriterionResult:
         return fig
 
 
-def default_scales(aircraft: Any, n: int = 16, stiff: float = 10.0, flexible: float = 0.4
-                   ) -> np.ndarray:
-    """Geometric scale factors from ``stiff`` to ``flexible`` (kept clear of static divergence)
-    plus 1 (the aircraft itself), sorted from stiff to flexible."""
+def default_scales(aircraft: Any, n: int = 16, stiff: float = 10.0, flexible: float = 0.4,
+                   margin: float = 0.05) -> np.ndarray:
+    """Geometric scale factors from ``stiff`` to ``flexible`` plus 1 (the aircraft itself), sorted
+    from stiff to flexible.
+
+    The flexible end stops short of static divergence: every mode keeps
+    ``K_i s^2 - C_ii >= margin * K_i`` (so ``F_i <= 1 / (margin K_i)``).
+    """
     K = aircraft.stiffness_ratios()
     cii = np.array([m.C_eta[i] for i, m in enumerate(aircraft.modes)])
-    # divergence where K s^2 <= C_ii; stay 10 % above the highest such scale
-    s_div = float(np.max(np.sqrt(np.clip(cii, 0.0, None) / K))) if aircraft.n_modes else 0.0
-    lo = max(flexible, 1.1 * s_div)
+    s_min = float(np.max(np.sqrt(np.clip(cii + margin * K, 0.0, None) / K))) if aircraft.n_modes \
+        else 0.0
+    lo = max(flexible, s_min)
+    if lo >= stiff:
+        raise InputError(f"no room for a sweep: the aircraft's modes diverge statically below "
+                         f"scale {s_min:.3g}", field="--scales", fix="give --scales explicitly")
     s = np.ceil(np.geomspace(stiff, lo, n) * 1e4) / 1e4      # rounded away from divergence
-    s = s[np.abs(np.log(s)) > 0.03]          # 1 itself is added exactly
+    s = s[np.abs(np.log(s)) > 0.01]          # 1 itself is added exactly
     return np.array(sorted(set(s.tolist()) | {1.0}, reverse=True))
 
 
