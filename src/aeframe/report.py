@@ -440,6 +440,7 @@ def _pivot(summary: Sequence[dict], vary: Sequence[str]) -> tuple[list[dict], li
     seen: dict[tuple, None] = {}
     for s in summary:
         seen.setdefault((s["aircraft"], s["scale"]), None)
+    sweep = len({sc for _, sc in seen}) > 1
     for ac, sc in seen:
         k = f"eq4 {ac} x{sc:g}"
         for row in rows:
@@ -448,7 +449,7 @@ def _pivot(summary: Sequence[dict], vary: Sequence[str]) -> tuple[list[dict], li
             if s is not None and np.isfinite(s["eq4"]):
                 row[k] = f"{s['eq4']:.4g} ({100 * s['eq4_rel']:+.1f} %)"
         if any(k in r for r in rows):
-            cols.append((k, f"Eq. (4) {ac}" + (f" x{sc:g}" if len(seen) > 1 else "")))
+            cols.append((k, f"Eq. (4) {ac}" + (f" x{sc:g}" if sweep else "")))
     return rows, cols
 
 
