@@ -80,7 +80,7 @@ def as_time_data(data: Any, model: Model) -> tuple[TimeSeriesData, list[int]]:
     return data, [model.output_names.index(n) for n in outs]
 
 
-def expm_small(M: np.ndarray, degree: int = 12) -> np.ndarray:
+def expm_small(M: np.ndarray, degree: int = 12, norm: float | None = None) -> np.ndarray:
     r"""Matrix exponential of a small matrix (or a stack) by scaling and squaring of the Taylor
     series: :math:`X = M/2^s` with :math:`\|X\|_1 \le 1/2`, degree 12 (truncation
     :math:`\le 2^{-13}/13! \approx 2\times10^{-14}` relative), then :math:`s` squarings.
@@ -90,7 +90,9 @@ def expm_small(M: np.ndarray, degree: int = 12) -> np.ndarray:
     ``scipy.linalg.expm`` (Pade with LU solves), with the same accuracy for these norms.
     """
     M = np.asarray(M, dtype=float)
-    nrm = float(np.max(np.sum(np.abs(M), axis=-2)))
+    # for block-triangular [[X, W], [0, 0]] the series converges as that of X: callers may pass
+    # the norm of X alone (the powers are [[X^j, X^(j-1) W], [0, 0]])
+    nrm = float(np.max(np.sum(np.abs(M), axis=-2))) if norm is None else float(norm)
     s = max(0, int(np.ceil(np.log2(nrm / 0.5)))) if nrm > 0.5 else 0
     X = M / 2.0**s if s else M
     n = M.shape[-1]
@@ -106,10 +108,6 @@ def expm_small(M: np.ndarray, degree: int = 12) -> np.ndarray:
     for _ in range(s):
         E = E @ E
     return E
-
-
-def _expm_stack(M: np.ndarray) -> np.ndarray:
-    return expm_small(M)
 
 
 class AugmentedModel:
@@ -146,6 +144,15 @@ class AugmentedModel:
             self.affine = all(np.allclose(a, b, rtol=1e-9, atol=1e-12 * (np.max(np.abs(a)) + 1e-300))
                               for a, b in zip(jac, jac1, strict=True))
         self.jac = (jac[0], jac[1], jac[2][:, self.out_idx], jac[3][:, self.out_idx])
+        # affine evaluation as one matrix product: flat(A, B, C, D) = flat0 + d @ flat_jac
+        sizes = [m.size for m in self.base]
+        ends = np.cumsum(sizes)
+        self._slices = [(int(e - n), int(e), m.shape) for e, n, m in zip(ends, sizes, self.base,
+                                                                         strict=True)]
+        self._flat_base = np.concatenate([m.ravel() for m in self.base])
+        self._flat_jac = (np.concatenate([m.reshape(self.k, -1) for m in self.jac], axis=1)
+                          if self.k else np.zeros((0, self._flat_base.size)))
+        self._last: tuple = (None, None)
 
     # -- pieces of z -----------------------------------------------------------------------------
     def split(self, z: np.ndarray):
@@ -154,13 +161,22 @@ class AugmentedModel:
     def matrices(self, theta: np.ndarray):
         """``A, B, C, D`` (measured outputs only) for one ``(k,)`` or a batch ``(b, k)`` of theta."""
         theta = np.asarray(theta, dtype=float)
+        if theta.ndim == 1:
+            key = theta.tobytes()
+            if key == self._last[0]:          # h, H and the next step often share one theta
+                return self._last[1]
         if self.affine:
             d = theta - self.theta0
-            return tuple(m0 + (d @ dm.reshape(self.k, -1)).reshape(d.shape[:-1] + m0.shape)
-                         for m0, dm in zip(self.base, self.jac, strict=True))
-        A, B, C, D = self.model.statespace_batch(np.atleast_2d(theta))
-        out = (A, B, C[:, self.out_idx], D[:, self.out_idx])
-        return out if theta.ndim == 2 else tuple(m[0] for m in out)
+            flat = self._flat_base + d @ self._flat_jac
+            out = tuple(flat[..., a:b].reshape(d.shape[:-1] + shp) for a, b, shp in self._slices)
+        else:
+            A, B, C, D = self.model.statespace_batch(np.atleast_2d(theta))
+            out = (A, B, C[:, self.out_idx], D[:, self.out_idx])
+            if theta.ndim == 1:
+                out = tuple(m[0] for m in out)
+        if theta.ndim == 1:
+            self._last = (key, out)
+        return out
 
     def derivatives(self, theta: np.ndarray):
         if self.affine:
@@ -220,7 +236,7 @@ class AugmentedModel:
             if k:
                 M[:ns, ns:ns + k] = self._G(x, ubar, th) * h
             M[:ns, ns + k:] = B * h
-            E = _expm_stack(M)
+            E = expm_small(M, norm=h * float(np.max(np.sum(np.abs(A), axis=0))))
             Phi, Psi, Gam = E[:ns, :ns], E[:ns, ns:ns + k], E[:ns, ns + k:]
             xn = x
             for _, uu in steps:
@@ -271,7 +287,7 @@ class AugmentedModel:
             M = np.zeros((Z.shape[0], ns + self.nu, ns + self.nu))
             M[:, :ns, :ns] = A * h
             M[:, :ns, ns:] = B * h
-            E = _expm_stack(M)
+            E = expm_small(M, norm=h * float(np.max(np.sum(np.abs(A), axis=-2))))
             Phi, Gam = E[:, :ns, :ns], E[:, :ns, ns:]
             Xn = X
             for _, uu in steps:
@@ -365,10 +381,12 @@ def _scaled_solve(P: np.ndarray, b: np.ndarray) -> np.ndarray:
     return sol / dd
 
 
-def _nees(e: np.ndarray, P: np.ndarray) -> float:
-    """``e^T P^-1 e`` with P scaled to unit diagonal first (states and parameters differ by many
-    orders of magnitude)."""
-    return float(e @ _scaled_solve(P, e))
+def _nees_batch(e: np.ndarray, P: np.ndarray) -> np.ndarray:
+    """``e_n^T P_n^-1 e_n`` for stacks ``(N, k)``, ``(N, k, k)``, each P scaled to unit diagonal."""
+    d = np.sqrt(np.clip(np.diagonal(P, axis1=1, axis2=2), 1e-300, None))
+    Pn = P / (d[:, :, None] * d[:, None, :])
+    en = e / d
+    return np.einsum("nk,nk->n", en, np.linalg.solve(Pn, en[..., None])[..., 0])
 
 
 # ---------------------------------------------------------------------------------------------
@@ -547,7 +565,6 @@ class _AugmentedKalman(Estimator):
         s_diag = np.empty((N, ny))
         nis = np.empty(N)
         loglik = 0.0
-        nees_th = np.full(N, np.nan)
         keep_full = bool(self.smoother)
         Ps_f = np.empty((N, L, L)) if keep_full else None
         zs_p = np.empty((N, L)) if keep_full else None
@@ -579,16 +596,12 @@ class _AugmentedKalman(Estimator):
             S = np.asarray(f.S, dtype=float)
             zs[n], Pdiag[n], Pth[n] = z, np.diag(P), P[ns:ns + k, ns:ns + k]
             innov[n], s_diag[n] = nu, np.diag(S)
-            try:
-                cS = scipy.linalg.cho_factor(S)
-            except np.linalg.LinAlgError:
+            sign, logdet = np.linalg.slogdet(S)
+            if sign <= 0:
                 diverged = f"innovation covariance not positive definite at t = {data.t[n]:g} s"
                 break
-            nis[n] = float(nu @ scipy.linalg.cho_solve(cS, nu))
-            loglik -= 0.5 * (nis[n] + 2 * np.sum(np.log(np.diag(cS[0]))) + log2pi)
-            if th_true is not None and k:
-                e = z[ns:ns + k] - th_true
-                nees_th[n] = _nees(e, Pth[n])
+            nis[n] = float(nu @ np.linalg.solve(S, nu))
+            loglik -= 0.5 * (nis[n] + logdet + log2pi)
             if keep_full:
                 Ps_f[n] = P
             if n < N - 1:
@@ -640,8 +653,9 @@ class _AugmentedKalman(Estimator):
             info["bias_std"] = dict(zip(data.output_names,
                                         np.sqrt(Pdiag[n_done - 1, ns + k:]).tolist(), strict=True))
         if th_true is not None and k:
-            info["nees_theta"] = float(nees_th[n_done - 1])
-            info["nees_theta_history"] = nees_th[sl]
+            nees_th = _nees_batch(zs[sl, ns:ns + k] - th_true, Pth[sl])
+            info["nees_theta"] = float(nees_th[-1])
+            info["nees_theta_history"] = nees_th
             info["true_values"] = dict(zip(names, th_true.tolist(), strict=True))
         if keep_full and n_done > 1:
             zsm, Psm = rts_smooth(zs[sl], Ps_f[sl], zs_p[1:n_done], Ps_p[1:n_done], Cs[:n_done - 1])
@@ -793,9 +807,8 @@ class UnscentedKalman(_AugmentedKalman):
 
     def _predict(self, f, u0, u1):
         x_prev = f.x.copy()
-        f.predict(u0=u0, u1=u1)
+        f.predict(u0=u0, u1=u1)        # also redraws sigmas_f from the prior, for the update
         f.P = _sym(f.P)
-        f.sigmas_f = f.points_fn.sigma_points(f.x, f.P)
         return ((f._sig_in - x_prev) * f.Wc[:, None]).T @ (f._sig_out - f.x)
 
 

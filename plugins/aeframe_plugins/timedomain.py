@@ -147,7 +147,7 @@ class SimulatedTime(DataSource):
         for p in parts:
             if p.get("frequencies"):
                 bands.append((min(p["frequencies"]), max(p["frequencies"])))
-            elif p["stop"] - p["start"] > 2:
+            elif p["stop"] - p["start"] > 2 and np.ptp(u[p["start"]:p["stop"]]) > 0:
                 bands.append(signals.excited_band(u[p["start"]:p["stop"]], dt, 0.1))
         band = (min(b[0] for b in bands), max(b[1] for b in bands)) if bands else None
         t = np.arange(u.size) * dt

@@ -1,0 +1,192 @@
+"""ekf and ukf on the parameter-augmented state. References: the truth of seeded simulations,
+fd-mle's Cramér-Rao bound on the same record, finite differences, chi-square statistics."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+import aeframe
+from aeframe.errors import DataError, InputError
+from aeframe_plugins.kalman import AugmentedModel, chi2_quantile, expm_small
+
+NOISE = {"alpha": 3e-4, "q": 6e-4, "a_z": 6e-3}
+
+
+@pytest.fixture(scope="module")
+def record():
+    from conftest import TINY_SPEC, aircraft_toml
+
+    ac = aeframe.parse_aircraft(aircraft_toml(TINY_SPEC), source="tiny.toml")
+    data = aeframe.get_datasource("simulated-time", aircraft=ac, model="full", sample_rate=50.0,
+                                  noise_std=NOISE, seed=21).load()
+    return ac, data
+
+
+def _start(ac, factor=1.15, name="full", **options):
+    truth = aeframe.get_model(name, ac).theta0
+    values = dict(zip(aeframe.RIGID_DERIVATIVES, truth * factor, strict=True))
+    return aeframe.get_model(name, ac, values=values, **options), truth
+
+
+def _fit(est, model, data, **settings):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", aeframe.EstimationWarning)
+        return aeframe.get_estimator(est, **settings).fit(model, data)
+
+
+@pytest.mark.parametrize("name", ["ekf", "ukf"])
+def test_filters_converge_to_truth_within_3_sigma(record, name):
+    ac, data = record
+    model, truth = _start(ac, 1.15)
+    r = _fit(name, model, data, initial_std=0.3)
+    assert r.converged and r.parameter_names == list(aeframe.RIGID_DERIVATIVES)
+    z = (r.theta - truth) / np.sqrt(np.diag(r.covariance))
+    assert np.all(np.abs(z) < 3), z
+    # the start was 15 % off: the estimate is far closer
+    assert np.all(np.abs(r.theta / truth - 1) < 0.03)
+    # a correct model with the right noise: NIS averages near the number of outputs
+    assert 0.8 * 3 < r.info["mean_nis"] < 1.2 * 3
+    assert r.info["theta_history"].shape == (data.n_samples, 6)
+
+
+def test_ekf_covariance_matches_fd_mle_cramer_rao_bound(record):
+    """Two estimators, two domains, one record: the filter's final covariance and the
+    frequency-domain Cramér-Rao bound agree (both approximate the same information)."""
+    ac, data = record
+    model, truth = _start(ac, 1.0)
+    ekf = _fit("ekf", model, data, initial_std=1.0)
+    fdm = _fit("fd-mle", _start(ac, 1.0)[0], data, noise="known")
+    ratio = np.sqrt(np.diag(ekf.covariance) / np.diag(fdm.covariance))
+    assert np.all((ratio > 0.7) & (ratio < 1.3)), ratio
+    assert np.all(np.abs(ekf.theta - fdm.theta) < 2 * np.sqrt(np.diag(fdm.covariance)))
+
+
+def test_rk4_and_expm_propagation_agree(record):
+    ac, data = record
+    a = _fit("ekf", _start(ac)[0], data, propagation="expm")
+    b = _fit("ekf", _start(ac)[0], data, propagation="rk4")
+    sd = np.sqrt(np.diag(a.covariance))
+    # RK4's truncation error at 50 Hz (omega h = 0.25 for the 25 rad/s mode) shifts the estimate
+    # by a fraction of its uncertainty; the exact propagation has none
+    assert np.all(np.abs(a.theta - b.theta) < 0.5 * sd)
+
+
+def test_jacobians_against_finite_differences(record):
+    ac, data = record
+    model, _ = _start(ac, 1.1)
+    rng = np.random.default_rng(0)
+    for prop in ("expm", "rk4"):
+        sys = AugmentedModel(model, [0, 1, 2], "zoh-mid", 0.02, 3, prop)
+        z = np.r_[1e-2 * rng.standard_normal(sys.ns), model.theta0, 1e-3 * rng.standard_normal(3)]
+        u0, u1 = np.array([0.01]), np.array([-0.02])
+        H = sys.H(z, u0)
+        _, F = sys.propagate(z, u0, u1)
+        Hn, Fn = np.zeros_like(H), np.zeros_like(F)
+        for i in range(z.size):
+            h = 1e-6 * max(abs(z[i]), 1e-2)
+            zp, zm = z.copy(), z.copy()
+            zp[i] += h
+            zm[i] -= h
+            Hn[:, i] = (sys.h(zp, u0) - sys.h(zm, u0)) / (2 * h)
+            Fn[:, i] = (sys.propagate(zp, u0, u1)[0] - sys.propagate(zm, u0, u1)[0]) / (2 * h)
+        np.testing.assert_allclose(H, Hn, rtol=1e-6, atol=1e-9 * np.max(np.abs(H)))
+        ns = sys.ns
+        # state block: exact for both; parameter block: exact for rk4, the local linearization
+        # (O(dt^2) relative) for expm
+        np.testing.assert_allclose(F[:, :ns], Fn[:, :ns], rtol=1e-6, atol=1e-9)
+        tol = 1e-6 if prop == "rk4" else 5e-2
+        blk, ref = F[:ns, ns:ns + sys.k], Fn[:ns, ns:ns + sys.k]
+        assert np.max(np.abs(blk - ref)) < tol * np.max(np.abs(ref))
+
+
+def test_expm_small_matches_scipy():
+    import scipy.linalg
+
+    rng = np.random.default_rng(4)
+    for scale in (1e-3, 0.3, 4.0, 40.0):
+        M = scale * rng.standard_normal((9, 9))
+        ref = scipy.linalg.expm(M)
+        assert np.max(np.abs(expm_small(M) - ref)) < 1e-12 * np.max(np.abs(ref))
+
+
+def test_smoother(record):
+    ac, data = record
+    r = _fit("ekf", _start(ac)[0], data, smoother=True, parameter_noise=1e-6)
+    info = r.info
+    xt = data.metadata["true_states"]
+    filt = np.sqrt(np.mean((info["state_history"] - xt) ** 2, axis=0))
+    smth = np.sqrt(np.mean((info["smoothed_state_history"] - xt) ** 2, axis=0))
+    assert np.all(smth[:2] < filt[:2])                            # alpha, q better smoothed
+    assert np.all(info["smoothed_theta_std_history"] <= info["theta_std_history"] * (1 + 1e-6))
+    np.testing.assert_allclose(info["smoothed_theta_history"][-1], r.theta)
+
+
+def test_biases_are_estimated(record):
+    ac, data = record
+    shifted = aeframe.TimeSeriesData(data.t, data.inputs, data.outputs + [2e-3, 0.0, 0.05],
+                                     data.input_names, data.output_names, noise_std=data.noise_std,
+                                     metadata=dict(data.metadata))
+    r = _fit("ekf", _start(ac, 1.0)[0], shifted, biases=True, bias_std=0.1)
+    b, sb = r.info["biases"], r.info["bias_std"]
+    for name, true in (("alpha", 2e-3), ("q", 0.0), ("a_z", 0.05)):
+        assert abs(b[name] - true) < 4 * sb[name]
+
+
+def test_bad_inputs_are_named_errors(record):
+    ac, data = record
+    model = aeframe.get_model("rigid", ac)
+    fd = data.to_frequency_data()
+    with pytest.raises(DataError, match="time histories"):
+        aeframe.get_estimator("ekf").fit(model, fd)
+    with pytest.raises(InputError, match="propagation"):
+        aeframe.get_estimator("ekf", propagation="euler").fit(model, data)
+    with pytest.raises(InputError, match="measurement noise"):
+        aeframe.get_estimator("ukf", measurement_noise={"alpha": -1.0}).fit(model, data)
+    with pytest.raises(InputError, match="unknown item"):
+        aeframe.get_estimator("ekf", initial_std={"Cz_beta": 1.0}).fit(model, data)
+    other = aeframe.TimeSeriesData(data.t, data.inputs, data.outputs[:, :1], ["delta"], ["beta"])
+    with pytest.raises(DataError, match="share none"):
+        aeframe.get_estimator("ekf").fit(model, other)
+
+
+def test_history_plot_and_summary(record, tmp_path):
+    from aeframe_plugins.kalman import plot_history, plot_innovations
+
+    ac, data = record
+    r = _fit("ekf", _start(ac, 1.1, name="rigid")[0], data)
+    fig, ax = plot_history(r, true_values=dict(zip(r.parameter_names,
+                                                   aeframe.get_model("rigid", ac).theta0,
+                                                   strict=True)))
+    fig.savefig(tmp_path / "hist.png")
+    fig2, _ = plot_innovations(r)
+    fig2.savefig(tmp_path / "innov.png")
+    assert (tmp_path / "hist.png").stat().st_size > 1000
+    assert "Cm_q" in r.summary()
+
+
+@pytest.mark.slow
+def test_averaged_nees_inside_chi_square_band():
+    """Seeded runs, each from an initial guess drawn from the filter's own initial distribution:
+    the final parameter NEES, averaged over runs, lies in its 95 % chi-square band."""
+    from conftest import TINY_SPEC, aircraft_toml
+
+    ac = aeframe.parse_aircraft(aircraft_toml(TINY_SPEC), source="tiny.toml")
+    truth = aeframe.get_model("rigid", ac).theta0
+    init_sd = 0.05 * np.abs(truth)
+    runs, nees = 24, []
+    rng = np.random.default_rng(123)
+    for seed in range(runs):
+        data = aeframe.get_datasource("simulated-time", aircraft=ac, model="rigid",
+                                      sample_rate=25.0, noise_std=NOISE, seed=1000 + seed).load()
+        start = truth + init_sd * rng.standard_normal(truth.size)
+        model = aeframe.get_model("rigid", ac, values=dict(zip(aeframe.RIGID_DERIVATIVES, start,
+                                                               strict=True)))
+        r = _fit("ekf", model, data,
+                 initial_std=dict(zip(aeframe.RIGID_DERIVATIVES, init_sd, strict=True)))
+        nees.append(r.info["nees_theta"])
+    k = truth.size
+    lo, hi = chi2_quantile(0.025, runs * k) / runs, chi2_quantile(0.975, runs * k) / runs
+    assert lo < np.mean(nees) < hi, (np.mean(nees), lo, hi)
