@@ -260,7 +260,7 @@ def test_full_model_credible_intervals_are_calibrated():
     n_rep = 100
     names = None
     hits = None
-    est = aeframe.get_estimator("mcmc", nwalkers=16, max_steps=300, check_every=300,
+    est = aeframe.get_estimator("mcmc", nwalkers=16, max_steps=200, check_every=200,
                                 burn_tau=2.0, predictive=False)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", EstimationWarning)

@@ -203,7 +203,7 @@ def _psd_sqrt(cov: np.ndarray) -> np.ndarray:
 
 
 def result_to_inference_data(result: Any, model: Any = None, data: Any = None, *,
-                             n_chains: int = 4, n_draws: int = 1000, seed: int = 0,
+                             n_chains: int = 4, n_draws: int = 500, seed: int = 0,
                              true_values: Mapping[str, float] | None = None,
                              eq4_prediction: Mapping[str, float] | None = None) -> Any:
     r"""InferenceData of any :class:`~aeframe.result.EstimationResult`.
@@ -456,9 +456,16 @@ def hdi(idata: Any, var_names: Sequence[str] | None = None, prob: float = 0.94
 
 
 def hdi_of(samples: np.ndarray, prob: float = 0.94) -> tuple[float, float]:
-    """Highest-density interval of a plain 1-D sample."""
-    lo, hi = _az().hdi(np.ravel(np.asarray(samples, dtype=float)), hdi_prob=prob)
-    return float(lo), float(hi)
+    """Highest-density interval of a plain 1-D sample (the shortest interval holding ``prob`` of
+    the sorted draws; arviz's algorithm for unimodal samples)."""
+    x = np.sort(np.ravel(np.asarray(samples, dtype=float)))
+    n = x.size
+    if n < 2:
+        return (float(x[0]), float(x[0])) if n else (math.nan, math.nan)
+    m = max(1, int(math.floor(prob * n)))
+    widths = x[m:] - x[: n - m]
+    i = int(np.argmin(widths))
+    return float(x[i]), float(x[i + m])
 
 
 def chain_diagnostics(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -97,17 +97,28 @@ def complex_gaussian_loglik(residuals: np.ndarray, variance: np.ndarray, *,
     return out if per_output else out.sum(axis=-1)
 
 
-def marginal_loglik(residuals: np.ndarray, *, per_output: bool = False) -> np.ndarray:
-    r"""Log-likelihood with each output's constant noise variance integrated out (Jeffreys prior).
+def marginal_loglik(residuals: np.ndarray, profile: np.ndarray | None = None, *,
+                    per_output: bool = False) -> np.ndarray:
+    r"""Log-likelihood with each output's noise level integrated out (Jeffreys prior).
 
-    :math:`\log\Gamma(N_j) - N_j \log(\pi S_j)` per output, :math:`S_j = \sum |e|^2` over that
-    output's :math:`N_j` points. Shapes as :func:`complex_gaussian_loglik`.
+    The variance of point *k* of output *j* is :math:`R_j p_{kj}` with a known relative profile
+    :math:`p` (default 1) and unknown level :math:`R_j`; integrating :math:`R_j` out under
+    :math:`p(R_j) \propto 1/R_j` gives
+    :math:`\log\Gamma(N_j) - N_j \log(\pi S_j) - \sum_k \log p_{kj}`,
+    :math:`S_j = \sum_k |e_{kj}|^2 / p_{kj}` over that output's :math:`N_j` points. Shapes as
+    :func:`complex_gaussian_loglik`.
     """
     e = np.asarray(residuals)
     n = e.shape[-3] * e.shape[-1]
-    s = _abs2(e).sum(axis=_POINT_AXES)
+    a2 = _abs2(e)
+    const = gammaln(n)
+    if profile is not None:
+        p = np.broadcast_to(np.asarray(profile, dtype=float), e.shape[-3:])
+        a2 = a2 / p
+        const = const - np.log(p).sum(axis=_POINT_AXES)
+    s = a2.sum(axis=_POINT_AXES)
     with np.errstate(divide="ignore"):
-        out = gammaln(n) - n * np.log(np.pi * s)
+        out = const - n * np.log(np.pi * s)
     return out if per_output else out.sum(axis=-1)
 
 
@@ -122,8 +133,11 @@ class FrequencyLikelihood:
         :class:`~aeframe.data.FrequencyResponseData` whose outputs are among the model's (in any
         order; use :func:`aeframe_plugins.fdmle.as_frequency_data` to match them).
     noise
-        ``"auto"`` (``"known"`` when the data carry ``noise_std``, else ``"marginal"``), ``"known"``,
-        ``"sampled"`` or ``"marginal"`` (see the module docstring).
+        ``"auto"`` (``"known"`` when the data carry an absolute ``noise_std``, else ``"marginal"``),
+        ``"known"``, ``"sampled"`` or ``"marginal"`` (see the module docstring). Data flagged
+        ``metadata["noise_std_relative"]`` or ``metadata["noise_profile"]`` (Fourier transforms of
+        time records) keep their ``noise_std`` shape over frequency in the marginal and sampled
+        modes; only the level per output is unknown.
     variance
         Override the known noise variance ``E|n|^2`` (broadcastable to the response), e.g. the
         residual variance an fd-mle fit estimated; implies ``noise="known"``.
@@ -146,13 +160,26 @@ class FrequencyLikelihood:
         self.z = data.response
         idx = [model.output_names.index(n) for n in data.output_names]
         self._out_idx = None if idx == list(range(len(model.output_names))) else idx
+        meta = data.metadata
+        relative = bool(meta.get("noise_std_relative", False))
+        profile = None
+        if data.noise_std is not None and (relative or meta.get("noise_profile")):
+            # the data's noise_std has a meaningful per-point shape (Fourier transforms of a time
+            # record: std ~ 1/|U|) even when its level is unknown: keep the shape, R_j scales it
+            std = np.asarray(data.noise_std, dtype=float)
+            p = std**2
+            profile = p / np.mean(p, axis=_POINT_AXES, keepdims=True)
         if variance is not None:
             noise = "known"
             var = np.broadcast_to(np.asarray(variance, dtype=float), self.z.shape)
             if not (np.all(np.isfinite(var)) and np.all(var > 0)):
                 raise InputError("noise variance must be finite and > 0", field="variance",
                                  fix="give positive variances")
-        elif noise in ("known", "auto") and data.noise_std is not None:
+        elif noise == "known" and relative:
+            raise InputError("noise='known' but the data's noise_std is only relative (the noise "
+                             "level of the record is unknown)", source=src, field="noise",
+                             fix="use noise='marginal' or 'sampled', or give the record's noise_std")
+        elif noise in ("known", "auto") and data.noise_std is not None and not relative:
             noise = "known"
             var = np.asarray(data.noise_std, dtype=float) ** 2
         elif noise == "known":
@@ -163,6 +190,9 @@ class FrequencyLikelihood:
             noise = "marginal" if noise == "auto" else noise
             var = None
         self.noise = noise
+        #: relative per-point variance profile (mean 1 per output) used by the marginal and
+        #: sampled modes, or None (constant over frequency)
+        self.profile = None if noise == "known" else profile
         self.variance = None if var is None else np.ascontiguousarray(var)
         if var is not None:      # hot path: weights and the normalizing constant once
             full = np.broadcast_to(var, self.z.shape)
@@ -201,12 +231,14 @@ class FrequencyLikelihood:
             out = self._const - (_abs2(e) * self._weight).sum(axis=_POINT_AXES)
             return out if per_output else out.sum(axis=-1)
         if self.noise == "marginal":
-            return marginal_loglik(e, per_output=per_output)
+            return marginal_loglik(e, self.profile, per_output=per_output)
         if log_sigma is None:
             raise InputError("noise='sampled' needs log_sigma", field="log_sigma",
                              fix="pass one log noise std per output")
         ls = np.asarray(log_sigma, dtype=float)
         var = np.exp(2.0 * ls)[..., None, :, None]
+        if self.profile is not None:
+            var = var * self.profile
         return complex_gaussian_loglik(e, var, per_output=per_output)
 
     def __call__(self, theta: np.ndarray, log_sigma: np.ndarray | None = None, *,
@@ -220,13 +252,14 @@ class FrequencyLikelihood:
                       log_sigma: np.ndarray | None = None) -> np.ndarray:
         """Noise variance for each residual set, broadcastable to ``e``: the known variance, the
         sampled one, or a draw from the conditional posterior ``InvGamma(N_j, S_j)``."""
+        p = 1.0 if self.profile is None else self.profile
         if self.noise == "known":
             return self.variance
         if self.noise == "sampled":
-            return np.exp(2.0 * np.asarray(log_sigma, dtype=float))[..., None, :, None]
-        s = _abs2(e).sum(axis=_POINT_AXES)                         # (..., n_out)
+            return np.exp(2.0 * np.asarray(log_sigma, dtype=float))[..., None, :, None] * p
+        s = (_abs2(e) / p).sum(axis=_POINT_AXES)                   # (..., n_out)
         r = s / rng.gamma(self.n_points, 1.0, size=s.shape)
-        return r[..., None, :, None]
+        return r[..., None, :, None] * p
 
     def predictive(self, theta: np.ndarray, rng: np.random.Generator,
                    log_sigma: np.ndarray | None = None, chunk: int = 256) -> dict[str, np.ndarray]:
