@@ -88,7 +88,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, help="also write the JSON here")
     args = p.parse_args(argv)
     t0 = time.perf_counter()
-    import emcee   # noqa: F401  (import time outside the measurements)
+    import emcee  # noqa: F401  (import time outside the measurements)
+
     from aeframe import inference
     inference._az()
     res = {"benchmark": "bench_mcmc", "aeframe_version": aeframe.__version__,

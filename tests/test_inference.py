@@ -97,7 +97,7 @@ def test_marginal_loglik_is_the_jeffreys_integral_over_the_noise_variance(with_p
         r_hat = np.mean(a2 / p)
         peak = ll(r_hat)
         # integrate exp(ll(R) - peak) / R dR over log R (Jeffreys prior), then add the peak back
-        val, _ = integrate.quad(lambda t: math.exp(ll(math.exp(t)) - peak), math.log(r_hat) - 8,
+        val, _ = integrate.quad(lambda t, pk=peak: math.exp(ll(math.exp(t)) - pk), math.log(r_hat) - 8,
                                 math.log(r_hat) + 8, limit=200)
         assert got[j] == pytest.approx(peak + math.log(val), rel=1e-8)
 
