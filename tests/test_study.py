@@ -107,6 +107,8 @@ BAD_SPECS = [
      "does not exist"),
     (('name = "rigid"', 'name = "truncated"\noptions = { kep = [1] }'), "models[2].options",
      "kep"),
+    (('name = "rigid"', 'name = "rigid"\noptions = { priors = { Cz_alpha = { kind = "gauss" } } }'),
+     "models[2].options", "unknown prior kind"),
     (("seed = 11", "seed = 1.5"), "study.seed", "must be an integer"),
     (("netcdf = false", "netcdf = 0"), "study.netcdf", "true or false"),
     (("netcdf = false", "netcdf = false\ninterval = 1.5"), "study.interval", "(0, 1)"),
@@ -183,6 +185,17 @@ def test_jobs_and_seeds_depend_on_identity_not_order(tmp_path, ac_path):
                                                                             "seed = 12"), "c.toml")))
     assert not {j.data_seed for j in a} & {j.data_seed for j in c}
     assert not {j.id for j in a} & {j.id for j in c}
+
+
+def test_model_priors_and_bounds_from_tables(tmp_path, ac_path):
+    text = SMALL.format(ac=ac_path.name).replace(
+        'name = "rigid"', 'name = "rigid"\noptions = { priors = { Cz_alpha = { kind = "normal", '
+        'mean = -4.0, std = 0.5 } }, bounds = { Cm_q = [-30.0, -5.0] } }')
+    spec = study.load_spec(_spec_file(tmp_path, text))
+    job = next(j for j in study.expand_jobs(spec) if j.model == "rigid")
+    model = study._build_model(job.model_name, aeframe.load_aircraft(ac_path), job.model_options)
+    assert model.parameters["Cz_alpha"].prior == aeframe.Normal(mean=-4.0, std=0.5)
+    assert (model.parameters["Cm_q"].lower, model.parameters["Cm_q"].upper) == (-30.0, -5.0)
 
 
 def test_noise_free_level_runs_once(tmp_path, ac_path):

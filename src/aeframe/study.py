@@ -125,8 +125,9 @@ class EstimatorSection:
 
     name: str = _key(MISSING, "Estimator plugin name (`fd-mle`, `mcmc`, `ekf`, `ukf`, ...).")
     label: str = _key("", "Name in tables and job ids (default: `name`).")
-    settings: dict[str, Any] = _key({}, "Estimator settings; a `seed` setting, if the estimator has "
-                                        "one, is derived per job unless given here.")
+    settings: dict[str, Any] = _key({}, "Estimator settings. Unless given here, a `seed` setting "
+                                        "is derived per job and `progress` is set to false (if the "
+                                        "estimator has them).")
     models: list[str] = _key([], "Only with these model labels (default: all).")
     data: list[str] = _key([], "Only on these data labels (default: all).")
 
@@ -605,8 +606,13 @@ def expand_jobs(spec: StudySpec) -> list[Job]:
     from .registry import REGISTRY
     st = spec.study
     jobs: list[Job] = []
-    takes_seed = {e.label: "seed" in (_init_params(REGISTRY.get("estimator", e.name)) or ())
-                  and "seed" not in e.settings for e in spec.estimators}
+    est_params = {e.label: _init_params(REGISTRY.get("estimator", e.name)) or set()
+                  for e in spec.estimators}
+    takes_seed = {e.label: "seed" in est_params[e.label] and "seed" not in e.settings
+                  for e in spec.estimators}
+    # the study shows one progress bar; an estimator's own bars would interleave with it
+    quiet = {e.label: {"progress": False} if "progress" in est_params[e.label]
+             and "progress" not in e.settings else {} for e in spec.estimators}
     for a in spec.aircraft:
         base_ac = spec.resolved_aircraft[a.label]
         toml = base_ac.to_toml()
@@ -648,7 +654,8 @@ def expand_jobs(spec: StudySpec) -> list[Job]:
                                     noise=lvl, replicate=rep, data_seed=data_seed, model=m.label,
                                     model_name=m.name, model_options=dict(m.options),
                                     estimator=e.label, estimator_name=e.name,
-                                    estimator_settings=dict(e.settings), estimator_seed=est_seed,
+                                    estimator_settings={**e.settings, **quiet[e.label]},
+                                    estimator_seed=est_seed,
                                     interval=st.interval, netcdf=st.netcdf,
                                     netcdf_draws=st.netcdf_draws))
     return jobs
