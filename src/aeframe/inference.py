@@ -490,19 +490,24 @@ def _vars(idata: Any, var_names: Sequence[str] | None) -> list[str]:
 def summary(idata: Any, var_names: Sequence[str] | None = None, hdi_prob: float = 0.94
             ) -> dict[str, dict[str, float]]:
     """Per parameter: mean, median, sd, hdi_low, hdi_high, mcse_mean, mcse_sd, ess_bulk, ess_tail,
-    r_hat."""
+    r_hat (arviz's estimators, applied to plain arrays: much faster than on the Dataset)."""
+    az = _az()
     names = _vars(idata, var_names)
     d = posterior_draws(idata, names)
-    h = hdi(idata, names, hdi_prob)
-    r, eb, et = rhat(idata, names), ess(idata, names, "bulk"), ess(idata, names, "tail")
-    mm, ms = mcse(idata, names, "mean"), mcse(idata, names, "sd")
     out = {}
-    for n in names:
-        x = d[n].ravel()
-        out[n] = {"mean": float(x.mean()), "median": float(np.median(x)),
-                  "sd": float(x.std(ddof=1)) if x.size > 1 else math.nan,
-                  "hdi_low": h[n][0], "hdi_high": h[n][1], "mcse_mean": mm[n], "mcse_sd": ms[n],
-                  "ess_bulk": eb[n], "ess_tail": et[n], "r_hat": r[n]}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        for n in names:
+            x = np.asarray(d[n], dtype=float)
+            flat = x.ravel()
+            lo, hi = hdi_of(flat, hdi_prob)
+            out[n] = {"mean": float(flat.mean()), "median": float(np.median(flat)),
+                      "sd": float(flat.std(ddof=1)) if flat.size > 1 else math.nan,
+                      "hdi_low": lo, "hdi_high": hi,
+                      "mcse_mean": float(az.mcse(x, method="mean")),
+                      "mcse_sd": float(az.mcse(x, method="sd")),
+                      "ess_bulk": float(az.ess(x, method="bulk")),
+                      "ess_tail": float(az.ess(x, method="tail")), "r_hat": float(az.rhat(x))}
     return out
 
 
