@@ -272,3 +272,32 @@ def test_attas_recording():
     m = scipy.io.loadmat(path)["fAttasElv1"]
     np.testing.assert_allclose(raw.outputs[:, 1], np.deg2rad(m[:, 7]))
     np.testing.assert_allclose(raw.inputs[:, 0], np.deg2rad(m[:, 21]))
+
+
+def _recorded_example():
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "examples" / "recorded_flight.py"
+    spec = importlib.util.spec_from_file_location("example_recorded_flight", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_recorded_flight_example_without_data(tmp_path, capsys):
+    assert _recorded_example().main(["--data", str(tmp_path / "absent")]) == 0
+    assert "nothing to do" in capsys.readouterr().out
+
+
+@pytest.mark.skipif(not (FLIGHT / "hfb320_1_10.asc").is_file(), reason="flight data absent")
+def test_recorded_flight_example(capsys):
+    """Two estimators in two domains on one real record: their moment derivatives agree within
+    their combined uncertainty, and have the signs of a statically stable, damped aircraft."""
+    res = _recorded_example().run(FLIGHT)
+    fd, ekf = res["fd-mle"], res["ekf"]
+    assert fd.parameter_names == ["Cz_alpha", "Cm_alpha", "Cm_q", "Cm_delta"]
+    for n in ("Cm_alpha", "Cm_q", "Cm_delta"):
+        assert abs(fd.estimates[n] - ekf.estimates[n]) < 3 * np.hypot(fd.std[n], ekf.std[n]), n
+        assert fd.estimates[n] < 0 and fd.std[n] < 0.2 * abs(fd.estimates[n])
+    assert fd.estimates["Cz_alpha"] < 0
+    assert "fd-mle" in capsys.readouterr().out

@@ -210,3 +210,34 @@ def test_remove_trim(tiny):
     assert np.isclose(back.metadata["trim"]["a_z"], -1.0)
     with pytest.raises(DataError, match="trim"):
         shifted.remove_trim("median")
+
+
+def _load_example(name: str):
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "examples" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(f"example_{name}", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.mark.slow
+def test_time_domain_example(tmp_path, capsys):
+    import matplotlib
+    matplotlib.use("Agg")
+    ex = _load_example("time_domain")
+    results = ex.run(tmp_path, quick=True, seed=1)
+    assert (tmp_path / "forest.png").stat().st_size > 10_000
+    out = capsys.readouterr().out
+    assert "estimate ± std" in out and "Cm_delta" in out
+    truth = aeframe.load_aircraft("c2").derivatives
+    eq4 = aeframe.equivalent_derivatives(aeframe.load_aircraft("c2"))
+    for (model, est), r in results.items():
+        if model == "full":          # the data's own model: every estimator near the truth
+            z = [abs(r.estimates[n] - truth[n]) / r.std[n] for n in r.parameter_names]
+            assert max(z) < 4, (est, z)
+        else:                        # the rigid model lands near the Eq. (4) prediction instead
+            assert abs(r.estimates["Cm_alpha"] / eq4["Cm_alpha"] - 1) < 0.05, est
+    assert {"fd-mle", "ekf", "ukf"} <= {e for _, e in results}

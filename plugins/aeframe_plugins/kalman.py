@@ -411,7 +411,11 @@ class _AugmentedKalman(Estimator):
     measurement_noise
         Sensor noise std per measured output (scalar, array or dict by output name). Default: the
         record's ``noise_std`` if it has one, else a robust third-difference estimate from the
-        data (:func:`difference_noise_std`).
+        data (:func:`difference_noise_std`). ``"estimate"``: start there and re-run the filter,
+        matching the innovation covariance (:math:`R_{jj} = \overline{\nu_j^2} -
+        \overline{(HP^-H^T)_{jj}}`) until it settles (at most ``noise_passes`` passes): the
+        filter counterpart of fd-mle's noise relaxation, for records whose residuals are
+        dominated by model error rather than sensor noise.
     initial_std
         Initial parameter std where a parameter has no proper prior: relative to ``|theta_0|``
         (float, default 0.5), or a dict of absolute stds by name. Parameters with a prior use its
@@ -428,6 +432,8 @@ class _AugmentedKalman(Estimator):
         Initial bias std (scalar or dict); default each channel's standard deviation.
     smoother
         Run a Rauch-Tung-Striebel pass; smoothed histories go into ``info``.
+    noise_passes
+        Maximum filter passes with ``measurement_noise="estimate"``.
     """
 
     accepts = ("TimeSeriesData",)
@@ -435,7 +441,8 @@ class _AugmentedKalman(Estimator):
     def __init__(self, propagation: str = "expm", parameter_noise: Any = 0.0,
                  state_noise: Any = 0.0, measurement_noise: Any = None, initial_std: Any = 0.5,
                  initial_state: str = "measured", initial_state_std: Any = None,
-                 biases: bool = False, bias_std: Any = None, smoother: bool = False) -> None:
+                 biases: bool = False, bias_std: Any = None, smoother: bool = False,
+                 noise_passes: int = 6) -> None:
         self.propagation = propagation
         self.parameter_noise = parameter_noise
         self.state_noise = state_noise
@@ -446,6 +453,7 @@ class _AugmentedKalman(Estimator):
         self.biases = biases
         self.bias_std = bias_std
         self.smoother = smoother
+        self.noise_passes = noise_passes
 
     # -- filter-specific hooks -------------------------------------------------------------------
     def _make_filter(self, sys: AugmentedModel, z0, P0, Q, R):
@@ -467,6 +475,71 @@ class _AugmentedKalman(Estimator):
         f.x = z.reshape(f.x.shape)
         f.P = P
 
+    def _pass(self, sys: AugmentedModel, z0, P0, Q, R, data, lo, hi, keep_full: bool
+              ) -> dict[str, Any]:
+        """One filter pass over the record."""
+        y, u = data.outputs, data.inputs
+        N, ny = y.shape
+        ns, k, L = sys.ns, sys.k, sys.L
+        f = self._make_filter(sys, z0, P0, Q, R)
+        zs = np.empty((N, L))
+        Pdiag = np.empty((N, L))
+        Pth = np.empty((N, k, k))
+        innov = np.empty((N, ny))
+        s_diag = np.empty((N, ny))
+        nis = np.empty(N)
+        loglik = 0.0
+        Ps_f = np.empty((N, L, L)) if keep_full else None
+        zs_p = np.empty((N, L)) if keep_full else None
+        Ps_p = np.empty((N, L, L)) if keep_full else None
+        Cs = np.empty((N, L, L)) if keep_full else None
+        n_clipped = 0
+        diverged = ""
+        log2pi = ny * math.log(2 * math.pi)
+        for n in range(N):
+            if keep_full:
+                zp_, Pp_ = self._state(f)
+                zs_p[n], Ps_p[n] = zp_, Pp_
+            try:
+                self._update(f, y[n], u[n])
+            except (np.linalg.LinAlgError, ValueError) as exc:
+                diverged = f"filter failed at t = {data.t[n]:g} s ({exc})"
+                break
+            z, P = self._state(f)
+            P = _sym(P)
+            th = z[ns:ns + k]
+            if k and (np.any(th < lo) or np.any(th > hi)):
+                z[ns:ns + k] = np.clip(th, lo, hi)
+                n_clipped += 1
+            self._set_state(f, z, P)
+            if not (np.all(np.isfinite(z)) and np.all(np.isfinite(P))):
+                diverged = f"non-finite state or covariance at t = {data.t[n]:g} s"
+                break
+            nu = np.asarray(f.y, dtype=float).reshape(-1)
+            S = np.asarray(f.S, dtype=float)
+            zs[n], Pdiag[n], Pth[n] = z, np.diag(P), P[ns:ns + k, ns:ns + k]
+            innov[n], s_diag[n] = nu, np.diag(S)
+            sign, logdet = np.linalg.slogdet(S)
+            if sign <= 0:
+                diverged = f"innovation covariance not positive definite at t = {data.t[n]:g} s"
+                break
+            nis[n] = float(nu @ np.linalg.solve(S, nu))
+            loglik -= 0.5 * (nis[n] + logdet + log2pi)
+            if keep_full:
+                Ps_f[n] = P
+            if n < N - 1:
+                try:
+                    C = self._predict(f, u[n], u[n + 1])
+                except (np.linalg.LinAlgError, ValueError) as exc:
+                    diverged = f"prediction failed at t = {data.t[n]:g} s ({exc})"
+                    break
+                if keep_full:
+                    Cs[n] = C
+        n_done = n + 1 if not diverged else n
+        return {"zs": zs, "Pdiag": Pdiag, "Pth": Pth, "innov": innov, "s_diag": s_diag,
+                "nis": nis, "loglik": loglik, "Ps_f": Ps_f, "zs_p": zs_p, "Ps_p": Ps_p, "Cs": Cs,
+                "n_clipped": n_clipped, "diverged": diverged, "n_done": n_done}
+
     # -- setup -----------------------------------------------------------------------------------
     def _check(self) -> None:
         if self.propagation not in PROPAGATIONS:
@@ -487,7 +560,7 @@ class _AugmentedKalman(Estimator):
         if hold not in ("zoh", "zoh-mid", "none"):
             hold = "none"
         prop_hold = "zoh" if hold == "zoh" else "zoh-mid"   # measured inputs: midpoint hold
-        y, u, dt = data.outputs, data.inputs, data.dt
+        y, dt = data.outputs, data.dt
         N, ny = y.shape
         nb = ny if self.biases else 0
         sys = AugmentedModel(model, out_idx, prop_hold, dt, nb, self.propagation)
@@ -495,7 +568,15 @@ class _AugmentedKalman(Estimator):
         ns, k, L = sys.ns, sys.k, sys.L
 
         # measurement noise
-        if self.measurement_noise is not None:
+        if isinstance(self.measurement_noise, str):
+            if self.measurement_noise != "estimate":
+                raise InputError(f"unknown measurement_noise {self.measurement_noise!r}",
+                                 field=f"{self.name}.measurement_noise",
+                                 fix="give stds, a dict by output, None or 'estimate'")
+            sig = (np.broadcast_to(np.asarray(data.noise_std, dtype=float), (ny,)).copy()
+                   if data.noise_std is not None else difference_noise_std(y))
+            r_source = "estimated (innovation covariance matching)"
+        elif self.measurement_noise is not None:
             sig = _per_item(self.measurement_noise, list(data.output_names), np.zeros(ny),
                             "measurement_noise")
             r_source = "settings"
@@ -508,7 +589,6 @@ class _AugmentedKalman(Estimator):
         if np.any(~np.isfinite(sig)) or np.any(sig <= 0):
             raise InputError("measurement noise std must be finite and > 0",
                              field=f"{self.name}.measurement_noise", fix="give positive values")
-        R = np.diag(sig**2)
 
         # initial state and covariance
         z0 = np.zeros(L)
@@ -557,62 +637,32 @@ class _AugmentedKalman(Estimator):
         th_true = (np.array([truth[n] for n in names], dtype=float)
                    if names and all(n in truth for n in names) else None)
 
-        f = self._make_filter(sys, z0, P0, Q, R)
-        zs = np.empty((N, L))
-        Pdiag = np.empty((N, L))
-        Pth = np.empty((N, k, k))
-        innov = np.empty((N, ny))
-        s_diag = np.empty((N, ny))
-        nis = np.empty(N)
-        loglik = 0.0
         keep_full = bool(self.smoother)
-        Ps_f = np.empty((N, L, L)) if keep_full else None
-        zs_p = np.empty((N, L)) if keep_full else None
-        Ps_p = np.empty((N, L, L)) if keep_full else None
-        Cs = np.empty((N, L, L)) if keep_full else None
-        n_clipped = 0
-        diverged = ""
-        log2pi = ny * math.log(2 * math.pi)
-        for n in range(N):
-            if keep_full:
-                zp_, Pp_ = self._state(f)
-                zs_p[n], Ps_p[n] = zp_, Pp_
-            try:
-                self._update(f, y[n], u[n])
-            except (np.linalg.LinAlgError, ValueError) as exc:
-                diverged = f"filter failed at t = {data.t[n]:g} s ({exc})"
+        estimate_r = isinstance(self.measurement_noise, str) and self.measurement_noise == "estimate"
+        r_history = [sig.tolist()]
+        for _ in range(max(1, int(self.noise_passes)) if estimate_r else 1):
+            run = self._pass(sys, z0, P0, Q, np.diag(sig**2), data, lo, hi, keep_full)
+            if not estimate_r or run["diverged"] or run["n_done"] < 20:
                 break
-            z, P = self._state(f)
-            P = _sym(P)
-            th = z[ns:ns + k]
-            if k and (np.any(th < lo) or np.any(th > hi)):
-                z[ns:ns + k] = np.clip(th, lo, hi)
-                n_clipped += 1
-            self._set_state(f, z, P)
-            if not (np.all(np.isfinite(z)) and np.all(np.isfinite(P))):
-                diverged = f"non-finite state or covariance at t = {data.t[n]:g} s"
+            # covariance matching: E[nu^2] = (H P- H^T)_jj + R_jj, past the initial transient
+            m0 = run["n_done"] // 10
+            nu2 = np.mean(run["innov"][m0:run["n_done"]] ** 2, axis=0)
+            hph = np.mean(run["s_diag"][m0:run["n_done"]], axis=0) - sig**2
+            new = np.sqrt(np.maximum(nu2 - hph, (1e-3 * sig) ** 2))
+            converged_r = np.max(np.abs(new / sig - 1)) < 0.02
+            sig = new
+            r_history.append(sig.tolist())
+            if converged_r:
+                run = self._pass(sys, z0, P0, Q, np.diag(sig**2), data, lo, hi, keep_full)
                 break
-            nu = np.asarray(f.y, dtype=float).reshape(-1)
-            S = np.asarray(f.S, dtype=float)
-            zs[n], Pdiag[n], Pth[n] = z, np.diag(P), P[ns:ns + k, ns:ns + k]
-            innov[n], s_diag[n] = nu, np.diag(S)
-            sign, logdet = np.linalg.slogdet(S)
-            if sign <= 0:
-                diverged = f"innovation covariance not positive definite at t = {data.t[n]:g} s"
-                break
-            nis[n] = float(nu @ np.linalg.solve(S, nu))
-            loglik -= 0.5 * (nis[n] + logdet + log2pi)
-            if keep_full:
-                Ps_f[n] = P
-            if n < N - 1:
-                try:
-                    C = self._predict(f, u[n], u[n + 1])
-                except (np.linalg.LinAlgError, ValueError) as exc:
-                    diverged = f"prediction failed at t = {data.t[n]:g} s ({exc})"
-                    break
-                if keep_full:
-                    Cs[n] = C
-        n_done = n + 1 if not diverged else n
+        else:
+            if estimate_r:
+                run = self._pass(sys, z0, P0, Q, np.diag(sig**2), data, lo, hi, keep_full)
+        zs, Pdiag, Pth, innov, s_diag, nis = (run[x] for x in ("zs", "Pdiag", "Pth", "innov",
+                                                                "s_diag", "nis"))
+        loglik, n_clipped, diverged, n_done = (run[x] for x in ("loglik", "n_clipped", "diverged",
+                                                                 "n_done"))
+        Ps_f, zs_p, Ps_p, Cs = run["Ps_f"], run["zs_p"], run["Ps_p"], run["Cs"]
         notes: list[str] = []
         if diverged:
             notes.append(f"{self.name} diverged: {diverged}; results are those of the last good "
@@ -644,7 +694,8 @@ class _AugmentedKalman(Estimator):
                                                                                  None)),
             "innovations": innov[sl], "innovation_std": np.sqrt(s_diag[sl]), "nis": nis[sl],
             "mean_nis": mean_nis, "nis_band_95": band, "measurement_noise_std": sig.tolist(),
-            "measurement_noise_source": r_source, "output_names": list(data.output_names),
+            "measurement_noise_source": r_source, "measurement_noise_history": r_history,
+            "output_names": list(data.output_names),
             "augmented_names": aug_names, "input_hold": hold, "settings": self.get_params(),
             "n_samples": n_done, "affine_model": sys.affine,
         }
@@ -756,9 +807,11 @@ class UnscentedKalman(_AugmentedKalman):
                  state_noise: Any = 0.0, measurement_noise: Any = None, initial_std: Any = 0.5,
                  initial_state: str = "measured", initial_state_std: Any = None,
                  biases: bool = False, bias_std: Any = None, smoother: bool = False,
-                 alpha: float = 1.0, beta: float = 2.0, kappa: float = 0.0) -> None:
+                 noise_passes: int = 6, alpha: float = 1.0, beta: float = 2.0,
+                 kappa: float = 0.0) -> None:
         super().__init__(propagation, parameter_noise, state_noise, measurement_noise,
-                         initial_std, initial_state, initial_state_std, biases, bias_std, smoother)
+                         initial_std, initial_state, initial_state_std, biases, bias_std, smoother,
+                         noise_passes)
         self.alpha = alpha
         self.beta = beta
         self.kappa = kappa
@@ -818,7 +871,8 @@ class UnscentedKalman(_AugmentedKalman):
 
 
 def plot_history(result: EstimationResult, true_values: dict[str, float] | None = None,
-                 names: list[str] | None = None, smoothed: bool = False, ax=None):
+                 names: list[str] | None = None, smoothed: bool = False, ax=None,
+                 reference_label: str = "true"):
     """Parameter histories of a Kalman-filter result with their ±2σ bands.
 
     Parameters
@@ -833,6 +887,8 @@ def plot_history(result: EstimationResult, true_values: dict[str, float] | None 
         Show the RTS-smoothed histories (needs ``smoother=True``).
     ax
         Existing axes array with one entry per parameter.
+    reference_label
+        Legend entry of the ``true_values`` lines (e.g. another estimator's result).
 
     Returns
     -------
@@ -865,7 +921,7 @@ def plot_history(result: EstimationResult, true_values: dict[str, float] | None 
                        label="±2σ")
         a.plot(t, th[:, j], lw=1.2, label=result.estimator_name)
         if truth and n in truth:
-            a.axhline(truth[n], color="k", ls="--", lw=1, label="true")
+            a.axhline(truth[n], color="k", ls="--", lw=1, label=reference_label)
         a.set_ylabel(n)
         a.grid(True, alpha=0.3)
         lo, hi = np.percentile(th[:, j], [2, 98])

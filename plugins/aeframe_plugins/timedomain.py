@@ -35,7 +35,7 @@ from aeframe.units import G0, UNITS
 DEFAULT_INPUT: tuple[dict[str, Any], ...] = (
     {"kind": "3211", "amplitude": 0.02, "unit_time": 0.4, "delay": 1.0, "rest": 4.0},
     {"kind": "multisine", "amplitude": 0.02, "omega_min": 0.5, "omega_max": 30.0,
-     "duration": 20.0, "rest": 4.0},
+     "duration": 20.0, "rest": 8.0},
 )
 
 

@@ -302,9 +302,10 @@ def time_to_frequency(data: Any, omega=None, *, band: tuple[float, float] | None
     omega
         Frequencies, rad/s; default: the Fourier bins inside ``band``.
     band
-        ``(low, high)`` rad/s for the default grid; default ``data.metadata["band"]``, else the
-        range where the input spectrum is within 10 % of its peak, capped at 20 % (held inputs)
-        or 50 % (measured) of the Nyquist frequency.
+        ``(low, high)`` rad/s for the default grid, used as given. Default:
+        ``data.metadata["band"]``, else the range where the input spectrum is within 10 % of its
+        peak; either capped at :math:`0.25/\Delta t` for held inputs (aliasing error below 0.3 %)
+        or at half the Nyquist frequency for measured ones.
     hold
         ``"zoh-mid"`` or ``"zoh"`` (held inputs, see :func:`aeframe.signals.hold_matrices`:
         outputs by the rectangle rule, the input by its exact rule) or ``"none"`` (measured
@@ -339,10 +340,11 @@ def time_to_frequency(data: Any, omega=None, *, band: tuple[float, float] | None
     T = record_length(n, dt, q_out)
     if omega is None:
         if band is None:
-            band = data.metadata.get("band")
-        if band is None:
-            lo, hi = excited_band(data.inputs[:, 0], dt, 0.1)
-            band = (lo, min(hi, (0.5 if hold == "none" else 0.2) * np.pi / dt))
+            band = data.metadata.get("band") or excited_band(data.inputs[:, 0], dt, 0.1)
+            # keep the systematic error of the quadrature small: aliasing of a held input is
+            # O((w dt)^2 / 24) (w dt <= 0.25: < 0.3 %), the cubic rule's is O((w dt)^4)
+            cap = 0.25 / dt if hold != "none" else 0.5 * np.pi / dt
+            band = (float(band[0]), min(float(band[1]), cap))
         w = bin_frequencies(T, band)
     else:
         w = _check_freqs(omega)
