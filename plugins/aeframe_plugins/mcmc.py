@@ -362,9 +362,10 @@ class EmceeSampler(Estimator):
         if like.noise != "known" and sig is not None:
             for j, o in enumerate(like.output_names):
                 posterior[f"sigma_{o}"] = sig[:, :, j]
-        for j, o in enumerate(like.output_names if like.noise == "sampled" else []):
-            post_summary[f"sigma_{o}"] = {"mean": float(np.exp(flat[:, k + j]).mean()),
-                                          "median": float(np.median(np.exp(flat[:, k + j])))}
+                sj = sig[:, :, j].ravel()
+                post_summary[f"sigma_{o}"] = {"mean": float(sj.mean()),
+                                              "median": float(np.median(sj)),
+                                              "std": float(sj.std(ddof=1))}
 
         from aeframe import __version__
         settings = _plain_settings(self.get_params())
