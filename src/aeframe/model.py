@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from collections.abc import Iterable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import ClassVar
 
 import numpy as np
@@ -34,6 +34,9 @@ class _Linearization:
     dD: np.ndarray
     affine: bool        # A(theta) = A0 + sum_k dA_k (theta_k - theta0_k) exactly
     p_index: np.ndarray  # states whose rows/columns vary with the free parameters
+    theta0: np.ndarray | None = None     # free-parameter values at the linearization point
+    # frequency-response engines of this linearization, by frequency grid (see Model._engine)
+    engines: dict = field(default_factory=dict, repr=False)
 
 
 class Model(ABC):
@@ -122,16 +125,55 @@ class Model(ABC):
     def statespace_batch(self, theta) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """Batched ``A, B, C, D`` for ``theta`` of shape ``(batch, n_free)``."""
         lin = self._linearization()
-        full, _ = self._full_vectors(np.atleast_2d(theta))
         if lin.affine:
-            d = full[:, self.parameters.free_index] - self.theta0
+            d, _ = self._offsets(lin, np.atleast_2d(theta))
             ss = lin.ss0
-            return tuple(np.asarray(m0) + np.einsum("bk,k...->b...", d, dm)
+            k = d.shape[1]
+            return tuple(m0 + (d @ dm.reshape(k, m0.size)).reshape((d.shape[0],) + m0.shape)
                          for m0, dm in ((ss.A, lin.dA), (ss.B, lin.dB), (ss.C, lin.dC),
                                         (ss.D, lin.dD)))
+        full, _ = self._full_vectors(np.atleast_2d(theta))
         sss = [self.assemble(self._values(v)) for v in full]
         return tuple(np.stack([np.asarray(getattr(s, m), dtype=float) for s in sss])
                      for m in "ABCD")
+
+    def _offsets(self, lin: _Linearization, theta) -> tuple[np.ndarray, bool]:
+        """``theta - theta0`` as ``(batch, n_free)`` and whether ``theta`` was batched; the same
+        shape rules and error as :meth:`_full_vectors`."""
+        k = lin.theta0.size
+        if theta is None:
+            return np.zeros((1, k)), False
+        th = np.asarray(theta, dtype=float)
+        th2 = np.atleast_2d(th)
+        if th2.ndim != 2 or th2.shape[1] != k:
+            raise ParameterError(
+                f"theta has shape {th.shape}; expected ({k},) or (batch, {k}) for the "
+                f"free parameters {self.free_names}", field="theta",
+                fix="pass one value per free parameter, in model.free_names order")
+        return th2 - lin.theta0, th.ndim == 2
+
+    def _value_and_jacobian_at(self, vec: np.ndarray) -> tuple[np.ndarray, ...]:
+        """``A, B, C, D`` and their derivatives at one full vector with ``n_free`` assemblies
+        (not ``n_free + 1``): the real part of a complex-step assembly is the value, to
+        ``O(step^2)``. Falls back to :meth:`_jacobian_at` for models that drop imaginary parts."""
+        idx = self.parameters.free_index
+        if idx.size:
+            vals, ders = None, []
+            for i in idx:
+                v = vec.astype(complex)
+                v[i] += 1j * _CS_STEP
+                ss = self.assemble(self._values(v))
+                mats = [np.asarray(getattr(ss, m)) for m in "ABCD"]
+                if not np.iscomplexobj(mats[0]):
+                    break
+                if vals is None:
+                    vals = [np.real(m) for m in mats]
+                ders.append([np.imag(m) / _CS_STEP for m in mats])
+            else:
+                return (*vals, *(np.stack([d[j] for d in ders]) for j in range(4)))
+        ss = self.assemble(self._values(vec))
+        return (*(np.asarray(getattr(ss, m), dtype=float) for m in "ABCD"),
+                *(np.real(j) for j in self._jacobian_at(vec)))
 
     def _jacobian_at(self, vec: np.ndarray) -> tuple[np.ndarray, ...]:
         """d(A,B,C,D)/d theta at one full vector, by complex step (exact) or central differences."""
@@ -191,7 +233,8 @@ class Model(ABC):
             varying |= dA.any(axis=(0, 2)) | dA.any(axis=(0, 1))
             varying |= dB.any(axis=(0, 2))
             varying |= dC.any(axis=(0, 1))
-        lin = _Linearization(ss0, *jac0, affine=affine, p_index=np.flatnonzero(varying))
+        lin = _Linearization(ss0, *jac0, affine=affine, p_index=np.flatnonzero(varying),
+                             theta0=vec[idx])
         if len(cache) > 8:
             cache.clear()
         cache[key] = lin
@@ -200,16 +243,22 @@ class Model(ABC):
     # -- frequency responses ---------------------------------------------------------------------
     def _engine(self, omega: np.ndarray) -> tuple[_Linearization, SchurFrequencyResponse]:
         lin = self._linearization()
-        w = _check_omega(omega)
-        key = (id(lin), w.tobytes())
-        cache = self.__dict__.setdefault("_engine_cache", {})
-        if key not in cache:
-            if len(cache) > 8:
-                cache.clear()
+        w = np.asarray(omega, dtype=float)
+        # engines live on their linearization, keyed by the grid's bytes (a 1-D key fixes the
+        # length); a grid found there was checked when its engine was built
+        key = w.tobytes() if w.ndim == 1 else None
+        eng = lin.engines.get(key)
+        if eng is None:
+            w = _check_omega(w)
             ss = lin.ss0
             p = lin.p_index if lin.p_index.size else np.arange(min(2, ss.A.shape[0]))
-            cache[key] = SchurFrequencyResponse(ss.A, ss.B, ss.C, ss.D, p, w)
-        return lin, cache[key]
+            eng = SchurFrequencyResponse(ss.A, ss.B, ss.C, ss.D, p, w)
+            if lin.affine:   # False when derivatives leak outside the p blocks: general route
+                eng.set_linear(lin.dA, lin.dB, lin.dC, lin.dD)
+            if len(lin.engines) > 8:
+                lin.engines.clear()
+            lin.engines[key] = eng
+        return lin, eng
 
     def frequency_response(self, omega, theta=None) -> np.ndarray:
         """Complex frequency response at ``omega`` (rad/s).
@@ -227,6 +276,10 @@ class Model(ABC):
             Shape ``(n_freq, n_out, n_in)``, or ``(batch, n_freq, n_out, n_in)`` for batched theta.
         """
         lin, eng = self._engine(omega)
+        if eng.linear:
+            delta, batched = self._offsets(lin, theta)
+            H = eng.evaluate_linear(delta)
+            return H if batched else H[0]
         batched = theta is not None and np.ndim(theta) == 2
         A, B, C, D = self.statespace_batch(self.theta0 if theta is None else theta)
         App, Bp, Cp = eng.blocks(A, B, C)
@@ -244,18 +297,21 @@ class Model(ABC):
             ``dH[..., k] = dH/dtheta_k``, shape ``H.shape + (n_free,)``.
         """
         lin, eng = self._engine(omega)
+        if eng.linear:
+            delta, batched = self._offsets(lin, theta)
+            H, dH = eng.evaluate_linear_with_jacobian(delta)
+            return (H, dH) if batched else (H[0], dH[0])
         batched = theta is not None and np.ndim(theta) == 2
         th = np.atleast_2d(self.theta0 if theta is None else theta)
-        A, B, C, D = self.statespace_batch(th)
-        App, Bp, Cp = eng.blocks(A, B, C)
         if lin.affine:
-            dApp, dBp, dCp = eng.blocks(lin.dA, lin.dB, lin.dC)
-            dD = lin.dD
+            A, B, C, D = self.statespace_batch(th)
+            dA, dB, dC, dD = lin.dA, lin.dB, lin.dC, lin.dD
         else:
             full, _ = self._full_vectors(th)
-            jacs = [self._jacobian_at(v) for v in full]
-            dA, dB, dC, dD = (np.stack([j[m] for j in jacs]) for m in range(4))
-            dApp, dBp, dCp = eng.blocks(dA, dB, dC)
+            per_set = [self._value_and_jacobian_at(v) for v in full]
+            A, B, C, D, dA, dB, dC, dD = (np.stack([s[m] for s in per_set]) for m in range(8))
+        App, Bp, Cp = eng.blocks(A, B, C)
+        dApp, dBp, dCp = eng.blocks(dA, dB, dC)
         H, dH = eng.evaluate_with_jacobian(App, Bp, Cp, D, dApp, dBp, dCp, dD)
         return (H, dH) if batched else (H[0], dH[0])
 

@@ -231,22 +231,135 @@ def freqresp(A, B, C, D, omega) -> np.ndarray:
     return C[..., None, :, :] @ X + D[..., None, :, :]
 
 
+def _reciprocal(z: np.ndarray, out: np.ndarray | None = None,
+                scratch: np.ndarray | None = None) -> np.ndarray:
+    """``1 / z`` elementwise (``out`` and the real ``scratch`` must not overlap ``z``).
+
+    For large complex arrays this is ``conj(z) / |z|^2`` in real arithmetic, about twice as fast
+    as numpy's overflow-safe complex division; it falls back to that when ``|z|^2`` could over- or
+    underflow.
+    """
+    if not np.iscomplexobj(z) or z.size < 2048:
+        return np.divide(1.0, z, out=out)
+    if out is None:
+        out = np.empty(z.shape, dtype=z.dtype)
+    zr, zi = z.real, z.imag
+    n = np.multiply(zr, zr, out=scratch)
+    np.multiply(zi, zi, out=out.real)      # out.real as scratch
+    n += out.real
+    if not (1e-280 < n.min() and n.max() < 1e280):
+        return np.divide(1.0, z, out=out)
+    np.reciprocal(n, out=n)
+    np.multiply(zr, n, out=out.real)
+    np.multiply(zi, n, out=out.imag)
+    np.negative(out.imag, out=out.imag)
+    return out
+
+
 def _small_inv(M: np.ndarray) -> np.ndarray:
     """Inverse of a stack of tiny matrices; closed form for 1x1 and 2x2 (numpy's per-matrix
     LAPACK call dominates otherwise)."""
     p = M.shape[-1]
     if p == 1:
-        return 1.0 / M
+        return _reciprocal(M)
     if p == 2:
         a, b, c, d = M[..., 0, 0], M[..., 0, 1], M[..., 1, 0], M[..., 1, 1]
-        det = a * d - b * c
+        r = _reciprocal(a * d - b * c)
         out = np.empty_like(M)
-        out[..., 0, 0] = d / det
-        out[..., 0, 1] = -b / det
-        out[..., 1, 0] = -c / det
-        out[..., 1, 1] = a / det
+        np.multiply(d, r, out=out[..., 0, 0])
+        np.multiply(b, r, out=out[..., 0, 1])
+        np.negative(out[..., 0, 1], out=out[..., 0, 1])
+        np.multiply(c, r, out=out[..., 1, 0])
+        np.negative(out[..., 1, 0], out=out[..., 1, 0])
+        np.multiply(a, r, out=out[..., 1, 1])
         return out
     return np.linalg.inv(M)
+
+
+class _Workspace:
+    """Scratch arrays reused between calls.
+
+    A batch of 64 parameter sets on 200 frequencies makes every temporary ~200 kB; with a dozen of
+    them alive, ``malloc`` hands the memory back to the system and page-faults it in again on
+    every call, which costs several times the arithmetic. Workspaces are taken from and returned
+    to a per-engine pool (``list.pop``/``append`` are atomic), so concurrent threads never share
+    one.
+    """
+
+    __slots__ = ("arrays",)
+
+    def __init__(self) -> None:
+        self.arrays: dict = {}
+
+    def __call__(self, name, shape, dtype=complex) -> np.ndarray:
+        key = (name, shape, dtype)
+        a = self.arrays.get(key)
+        if a is None:
+            if len(self.arrays) > 96:
+                self.arrays.clear()
+            a = self.arrays[key] = np.empty(shape, dtype)
+        return a
+
+
+@dataclass
+class _OutputPlan:
+    """How to form ``H[..., y, u] = sum_j K[:, y, j] x_j[..., u] + E[:, y, u]`` cheaply.
+
+    ``terms[y]`` lists ``(j, coefficient)`` with ``coefficient`` a contiguous ``(n_freq,)`` array,
+    or ``None`` for an exact unit coefficient; exactly zero columns are left out. ``offset[y][u]``
+    is ``E[:, y, u]`` or ``None`` when it is exactly zero. Outputs that are plain states, like
+    alpha and q, thus cost a copy.
+    """
+
+    terms: list[list[tuple[int, np.ndarray | None]]]
+    offset: list[list[np.ndarray | None]]
+
+    @classmethod
+    def build(cls, K: np.ndarray, E: np.ndarray) -> _OutputPlan:
+        ny, npp = K.shape[1:]
+        nu = E.shape[2]
+        terms = []
+        for y in range(ny):
+            row = []
+            for j in range(npp):
+                kj = K[:, y, j]
+                if not kj.any():
+                    continue
+                row.append((j, None if np.all(kj == 1.0) else np.ascontiguousarray(kj)))
+            terms.append(row)
+        offset = [[np.ascontiguousarray(E[:, y, u]) if E[:, y, u].any() else None
+                   for u in range(nu)] for y in range(ny)]
+        return cls(terms, offset)
+
+
+@dataclass
+class _LinearBlocks:
+    """The parameter-varying blocks as affine functions of ``delta = theta - theta0``.
+
+    Output rows in ``direct`` keep their own parameter-varying ``C_p, D`` rows; every other row's
+    variation is ``L`` times the variation of ``[A_pp, B_p]`` and is folded into the
+    frequency-only coefficients ``K, E`` (see :meth:`SchurFrequencyResponse.set_linear`).
+    """
+
+    k: int
+    App0: np.ndarray      # (p*p,)
+    Bp0: np.ndarray       # (p*nu,)
+    dApp: np.ndarray      # (k, p, p)
+    dBp: np.ndarray       # (k, p, nu)
+    AB0: np.ndarray       # (p*p + p*nu,): A_pp0 and B_p0 flattened
+    dAB: np.ndarray       # (k, p*p + p*nu)
+    direct: tuple         # output rows with parameter-varying coefficients of their own
+    dCd: np.ndarray       # (k, n_direct, p)
+    dDd: np.ndarray       # (k, n_direct, nu)
+    dCb: np.ndarray       # (k, ny, p): dCd scattered into all rows (zeros elsewhere)
+    dDb: np.ndarray       # (k, ny, nu)
+    K: np.ndarray         # (n_freq, ny, p)
+    E: np.ndarray         # (n_freq, ny, nu)
+    plan: _OutputPlan | None
+    L: np.ndarray         # (ny, p)
+    KT: np.ndarray | None = None      # K as (ny, p, nf), p = 2 only
+    GA: list | None = None            # see SchurFrequencyResponse._jacobian_operators
+    GC: list | None = None
 
 
 class SchurFrequencyResponse:
@@ -261,14 +374,20 @@ class SchurFrequencyResponse:
         (sI - A_{pp} - A_{pe}G A_{ep})\,x_p = (B_p + A_{pe}G B_e)\,u,\qquad
         y = (C_p + C_e G A_{ep})\,x_p + (C_e G B_e + D)\,u,\qquad G = (sI - A_{ee})^{-1},
 
-    so the elastic part (``G`` and the four products) is computed once per frequency grid and reused
-    for every parameter set, leaving a ``p x p`` solve per frequency and parameter set (closed form
-    for the rigid-derivative case ``p = 2``).
+    so the elastic part (``G`` and the four products, by linear solves, never by an
+    eigendecomposition, which loses accuracy on close modes) is computed once per frequency grid
+    and reused for every parameter set, leaving a ``p x p`` solve per frequency and parameter set
+    (closed form, in explicit elementwise arithmetic, for the rigid-derivative case ``p = 2``).
+
+    When the blocks are affine in the parameters, :meth:`set_linear` goes one step further (see
+    there) and :meth:`evaluate_linear` / :meth:`evaluate_linear_with_jacobian` take only the
+    parameter offsets.
     """
 
     def __init__(self, A0, B0, C0, D0, p_index, omega) -> None:
         self.omega = _check_omega(omega)
         self.s = 1j * self.omega
+        A0, B0, C0, D0 = (np.asarray(x) for x in (A0, B0, C0, D0))
         ns = A0.shape[-1]
         self.p = np.asarray(p_index, dtype=int)
         self.e = np.setdiff1d(np.arange(ns), self.p)
@@ -290,22 +409,173 @@ class SchurFrequencyResponse:
             self.T1 = np.zeros((nf, ny, npp), complex)
             self.T2 = np.zeros((nf, ny, nu), complex)
         self._sI = self.s[:, None, None] * np.eye(npp)
+        self._S = self._sI - self.P                      # M = S - A_pp
+        if npp == 2:                                     # contiguous per-entry copies
+            self._S2 = tuple(np.ascontiguousarray(self._S[:, i, j]) for i in range(2) for j in range(2))
+            self._Q2 = tuple(tuple(np.ascontiguousarray(self.Q[:, i, u]) for u in range(nu))
+                             for i in range(2))
+        self._base = (A0[np.ix_(p, p)], B0[p], C0[:, p], D0)
+        self._dims = (nf, npp, ny, nu)
+        self._linear: _LinearBlocks | None = None
+        self._pool: list[_Workspace] = []
 
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_pool"] = []          # scratch memory is not worth pickling
+        return state
+
+    @property
+    def linear(self) -> bool:
+        """Whether :meth:`set_linear` has been called (the affine fast route is available)."""
+        return self._linear is not None
+
+    def _acquire(self) -> _Workspace:
+        try:
+            return self._pool.pop()
+        except IndexError:
+            return _Workspace()
+
+    def _release(self, ws: _Workspace) -> None:
+        if len(self._pool) < 4:
+            self._pool.append(ws)
+
+    # -- blocks ---------------------------------------------------------------------------------
     def blocks(self, A, B, C):
         """Extract the varying blocks ``A_pp, B_p, C_p`` from (batched) full matrices."""
         p = self.p
         return A[..., p[:, None], p[None, :]], B[..., p, :], C[..., :, p]
 
-    def _reduced(self, App, Bp):
-        M = self._sI - App[:, None] - self.P[None]
+    # -- the reduced p x p problem ------------------------------------------------------------------
+    def _solve2(self, App, Bp, ws: _Workspace):
+        """Closed-form 2x2 solve for a batch: ``M = S - A_pp``, ``x = M^{-1}(B_p + Q)``.
+
+        Arrays are ``(nf,)`` for a single parameter set (scalar coefficients: numpy's fastest
+        loops) and ``(b, nf)`` otherwise. Returns ``(m00, m01, m10, m11)``, ``1/det M``,
+        ``xs[u] = (x0, x1)`` and ``X3s[u] = [x0; x1; 1]`` (``(3, nf)`` or ``(b, 3, nf)``, for
+        :meth:`_jac2`); all live in ``ws``.
+        """
+        b = App.shape[0]
+        nf, _, _, nu = self._dims
+        if b == 1:
+            shape = (nf,)
+            a00, a01, a10, a11 = App.ravel().tolist()
+            bb = Bp.reshape(2, nu).tolist()
+        else:
+            shape = (b, nf)
+            a00, a01 = App[:, 0, 0, None], App[:, 0, 1, None]
+            a10, a11 = App[:, 1, 0, None], App[:, 1, 1, None]
+            bb = [[Bp[:, i, u, None] for u in range(nu)] for i in range(2)]
+        m00, m01, m10, m11, t, det, inv, r0, r1 = ws("solve2", (9,) + shape)
+        # x0, x1 and a row of ones, contiguous per input: (3, nf) or (b, 3, nf)
+        xbuf = ws("x", (nu,) + shape[:-1] + (3, nf))
+        S00, S01, S10, S11 = self._S2
+        np.subtract(S00, a00, out=m00)
+        np.subtract(S01, a01, out=m01)
+        np.subtract(S10, a10, out=m10)
+        np.subtract(S11, a11, out=m11)
+        np.multiply(m00, m11, out=det)
+        det -= np.multiply(m01, m10, out=t)
+        _reciprocal(det, out=inv, scratch=t.real)
+        xs, X3s = [], []
+        for u in range(nu):
+            np.add(self._Q2[0][u], bb[0][u], out=r0)
+            np.add(self._Q2[1][u], bb[1][u], out=r1)
+            # x = [[m11, -m01], [-m10, m00]] r / det
+            X3 = xbuf[u]
+            x0, x1, one = X3[..., 0, :], X3[..., 1, :], X3[..., 2, :]
+            np.multiply(m11, r0, out=x0)
+            x0 -= np.multiply(m01, r1, out=t)
+            x0 *= inv
+            np.multiply(m00, r1, out=x1)
+            x1 -= np.multiply(m10, r0, out=t)
+            x1 *= inv
+            one[...] = 1.0
+            xs.append((x0, x1))
+            X3s.append(X3)
+        return (m00, m01, m10, m11), inv, xs, X3s
+
+    def _solve(self, App, Bp):
+        """General ``p``: ``M^{-1}`` (b, nf, p, p) and ``x_p`` (b, nf, p, nu)."""
+        M = self._S[None] - App[:, None]
         Minv = _small_inv(M)
-        xp = Minv @ (Bp[:, None] + self.Q[None])
-        return Minv, xp
+        return Minv, Minv @ (Bp[:, None] + self.Q[None])
+
+    @staticmethod
+    def _output2(H, xs, plan: _OutputPlan, ws: _Workspace, Cb=None, Db=None, rows=()):
+        """``H[..., y, u] = K x + E`` by the plan, plus ``Cb x + Db`` on ``rows`` (batch-varying).
+
+        ``H`` is ``(b, nf, ny, nu)``; ``xs`` from :meth:`_solve2`.
+        """
+        b = H.shape[0]
+        Hv = H[0] if b == 1 else H
+        tmp = ws("out", xs[0][0].shape)
+        for y, terms in enumerate(plan.terms):
+            i = rows.index(y) if y in rows else None
+            for u, (x0, x1) in enumerate(xs):
+                x = (x0, x1)
+                h = Hv[..., y, u]
+                started = False
+                for j, kj in terms:
+                    if kj is None:
+                        if started:
+                            h += x[j]
+                        else:
+                            h[...] = x[j]
+                    elif started:
+                        h += np.multiply(kj, x[j], out=tmp)
+                    else:
+                        np.multiply(kj, x[j], out=h)
+                    started = True
+                e = plan.offset[y][u]
+                if e is not None:
+                    if started:
+                        h += e
+                    else:
+                        h[...] = e
+                    started = True
+                if not started:
+                    h[...] = 0.0
+                if i is not None:
+                    for j in range(2):
+                        c = Cb[:, i, j]
+                        if c.any():
+                            h += np.multiply(x[j], c[0] if b == 1 else c[:, None], out=tmp)
+                    h += Db[0, i, u] if b == 1 else Db[:, i, u, None]
+        return H
+
+    # -- general batches ----------------------------------------------------------------------------
+    def _split_batch(self, Cp, D):
+        """Fold output coefficients shared by the whole batch into ``K = T1 + C_p``, ``E = T2 + D``;
+        return them with the batch-varying remainder on the rows that vary."""
+        Cp = np.asarray(Cp)
+        D = np.asarray(D)
+        C0, D0 = Cp[0], D[0]
+        K = self.T1 + C0
+        E = self.T2 + D0
+        dC, dDv = Cp - C0, D - D0
+        rows = tuple(int(y) for y in np.flatnonzero(dC.any(axis=(0, 2)) | dDv.any(axis=(0, 2))))
+        return K, E, dC[:, list(rows)], dDv[:, list(rows)], rows
 
     def evaluate(self, App, Bp, Cp, D) -> np.ndarray:
         """Responses for a batch: ``App (b,p,p)``, ``Bp (b,p,nu)``, ``Cp (b,ny,p)``, ``D (b,ny,nu)``."""
-        _, xp = self._reduced(App, Bp)
-        return (Cp[:, None] + self.T1[None]) @ xp + self.T2[None] + D[:, None]
+        App, Bp = np.asarray(App), np.asarray(Bp)
+        if self.p.size == 2:
+            K, E, Cb, Db, rows = self._split_batch(Cp, D)
+            return self._evaluate2(App, Bp, _OutputPlan.build(K, E), Cb, Db, rows)
+        _, xp = self._solve(App, Bp)
+        return (np.asarray(Cp)[:, None] + self.T1[None]) @ xp + self.T2[None] + np.asarray(D)[:, None]
+
+    def _evaluate2(self, App, Bp, plan, Cb, Db, rows):
+        nf, _, ny, nu = self._dims
+        dtype = (self._S.dtype if App.dtype.kind != "c" and Bp.dtype.kind != "c"
+                 else np.result_type(App, Bp, self._S))
+        H = np.empty((App.shape[0], nf, ny, nu), dtype=dtype)
+        ws = self._acquire()
+        try:
+            _, _, xs, _ = self._solve2(App, Bp, ws)
+            return self._output2(H, xs, plan, ws, Cb, Db, rows)
+        finally:
+            self._release(ws)
 
     def evaluate_with_jacobian(self, App, Bp, Cp, D, dApp, dBp, dCp, dD):
         """Responses and their derivatives.
@@ -313,15 +583,220 @@ class SchurFrequencyResponse:
         ``dApp`` etc. have shape ``(k, ...)`` (the same for every batch member, affine case) or
         ``(b, k, ...)``. Returns ``H (b,nf,ny,nu)`` and ``dH (b,nf,ny,nu,k)``.
         """
-        Minv, xp = self._reduced(App, Bp)
-        Ceff = Cp[:, None] + self.T1[None]                             # (b,nf,ny,p)
-        H = Ceff @ xp + self.T2[None] + D[:, None]
-        if dApp.ndim == 3:                                             # affine: shared derivatives
-            dApp, dBp, dCp, dD = (x[None] for x in (dApp, dBp, dCp, dD))
-        # d x_p = M^{-1} (dA_pp x_p + dB_p);  dH = Ceff d x_p + dC_p x_p + dD
-        r = np.einsum("bkij,bfju->bfiuk", dApp, xp) + np.moveaxis(dBp, 1, -1)[:, None]
-        dxp = np.einsum("bfij,bfjuk->bfiuk", Minv, r)
-        dH = (np.einsum("bfyi,bfiuk->bfyuk", Ceff, dxp)
-              + np.einsum("bkyi,bfiu->bfyuk", dCp, xp)
-              + np.moveaxis(dD, 1, -1)[:, None])
-        return H, dH
+        App, Bp, Cp, D = (np.asarray(x) for x in (App, Bp, Cp, D))
+        dApp, dBp, dCp, dD = (np.asarray(x) for x in (dApp, dBp, dCp, dD))
+        K, E, Cb, Db, rows = self._split_batch(Cp, D)
+        Keff = self.T1[None] + Cp[:, None]                                 # (b, nf, ny, p)
+        shared = dApp.ndim == 3
+        if self.p.size != 2:
+            Minv, xp = self._solve(App, Bp)
+            H = Keff @ xp + self.T2[None] + D[:, None]
+            W = Keff @ Minv                                                  # (b, nf, ny, p)
+            dA_, dB_, dC_, dD_ = ((d[None, None] if shared else d[:, None])
+                                  for d in (dApp, dBp, dCp, dD))
+            g = dA_ @ xp[:, :, None] + dB_                                    # (b, nf, k, p, nu)
+            dHk = W[:, :, None] @ g + dC_ @ xp[:, :, None] + dD_              # (b, nf, k, ny, nu)
+            return H, np.moveaxis(dHk, 2, -1)
+        if App.shape[0] == 1 and not shared:   # one parameter set: its derivatives are "shared"
+            dApp, dBp, dCp, dD = dApp[0], dBp[0], dCp[0], dD[0]
+        GA, GC = self._jacobian_operators(dApp, dBp, dCp, dD)
+        KT = np.moveaxis(Keff, 1, -1)                                      # (b, ny, p, nf)
+        return self._jac2(App, Bp, _OutputPlan.build(K, E), Cb, Db, rows, KT, GA, GC)
+
+    @staticmethod
+    def _jacobian_operators(dApp, dBp, dCp, dD):
+        """Per input ``u``: ``GA[u] (..., 2k, 3)`` with rows ``(k, i)`` = ``[dA_k,i0, dA_k,i1,
+        dB_k,iu]`` and ``GC[u] (..., k*ny, 3)`` = ``[dC_k,y0, dC_k,y1, dD_k,yu]`` (``None`` when
+        zero), complex, so that ``G @ [x0; x1; 1]`` gives ``dA x + dB`` and ``dC x + dD``."""
+        lead = dApp.shape[:-3]
+        k, nu = dApp.shape[-3], dBp.shape[-1]
+        ny = dCp.shape[-2]
+        GA, GC = [], []
+        for u in range(nu):
+            GA.append(np.concatenate([dApp, dBp[..., u, None]], axis=-1)
+                      .reshape(lead + (2 * k, 3)).astype(complex))
+            gc = np.concatenate([dCp, dD[..., u, None]], axis=-1)
+            GC.append(gc.reshape(lead + (k * ny, 3)).astype(complex) if gc.any() else None)
+        return GA, GC
+
+    def _jac2(self, App, Bp, plan, Cb, Db, rows, KT, GA, GC):
+        """``p = 2`` responses and derivatives, frequency-last.
+
+        ``H = (K + Cb) x + E + Db`` by ``plan`` (``Cb, Db`` on ``rows``); ``KT (b|1, ny, 2, nf)`` is
+        the effective output coefficient ``K + Cb`` on all rows; ``GA, GC`` from
+        :meth:`_jacobian_operators` (shared ``(2k, 3)`` or per set ``(b, 2k, 3)``). With
+        ``W = K_eff M^{-1}``, ``dH_k = W (dA_k x + dB_k) + dC_k x + dD_k``.
+        """
+        b = App.shape[0]
+        nf, _, ny, nu = self._dims
+        k = GA[0].shape[-2] // 2
+        dtype = (self._S.dtype if App.dtype.kind != "c" and Bp.dtype.kind != "c"
+                 else np.result_type(App, Bp, self._S))
+        H = np.empty((b, nf, ny, nu), dtype=dtype)
+        # computed as (b, nu, k, ny, nf), so numpy's inner loops run over the frequencies;
+        # returned as a (b, nf, ny, nu, k) view
+        dHT = np.empty((b, nu, k, ny, nf), dtype=dtype)
+        ws = self._acquire()
+        try:
+            (m00, m01, m10, m11), inv, xs, X3s = self._solve2(App, Bp, ws)
+            self._output2(H, xs, plan, ws, Cb, Db, rows)
+            if b == 1:
+                KT = KT[0] if KT.ndim == 4 else KT
+            K0, K1 = KT[..., 0, :], KT[..., 1, :]                         # (lead, ny, nf)
+            e = (Ellipsis, None, slice(None))                             # (lead, nf) -> (lead, 1, nf)
+            # columns of W = K_eff M^{-1}, (lead, 1, ny, nf) to broadcast over k
+            W0 = ws("W0", K0.shape if b == 1 else (b, ny, nf))
+            W1 = ws("W1", W0.shape)
+            tmp = ws("Wt", W0.shape)
+            np.multiply(K0, m11[e], out=W0)
+            W0 -= np.multiply(K1, m10[e], out=tmp)
+            W0 *= inv[e]
+            np.multiply(K1, m00[e], out=W1)
+            W1 -= np.multiply(K0, m01[e], out=tmp)
+            W1 *= inv[e]
+            W0, W1 = W0[..., None, :, :], W1[..., None, :, :]
+            for u, X3 in enumerate(X3s):                                    # [x0; x1; 1]
+                shape = X3.shape[:-2]
+                g = np.matmul(GA[u], X3, out=ws("g", shape + (2 * k, nf)))   # dA_k x + dB_k
+                g = g.reshape(shape + (k, 2, nf))
+                d = dHT[:, u] if b > 1 else dHT[0, u]                      # (lead, k, ny, nf)
+                t = ws("dt", d.shape)
+                np.multiply(W0, g[..., 0, None, :], out=d)
+                d += np.multiply(W1, g[..., 1, None, :], out=t)
+                if GC[u] is not None:
+                    d += np.matmul(GC[u], X3, out=t.reshape(shape + (k * ny, nf))).reshape(d.shape)
+            return H, dHT.transpose(0, 4, 3, 1, 2)
+        finally:
+            self._release(ws)
+
+    # -- parameters entering affinely ---------------------------------------------------------------
+    def set_linear(self, dA, dB, dC, dD, *, rtol: float = 1e-11) -> bool:
+        r"""Declare ``A, B, C, D`` affine in parameter offsets with derivatives ``dA (k,n,n)``, ...
+
+        The derivatives must vanish outside the ``p`` blocks. Where the variation of an output
+        row of :math:`[C_p\ D]` is a fixed combination :math:`L` of the variation of
+        :math:`[A_{pp}\ B_p]` (for instance :math:`a_z = (u/g)(\dot\alpha - q)`, Eq. 5), the row
+        is rewritten with the reduced equation :math:`A_{pp}x_p + B_p = (sI - P)x_p - Q`:
+
+        .. math::
+
+            C_p x_p + D = (C_{p0} - L A_{pp0} + L(sI - P))\,x_p + D_0 - L B_{p0} - L Q,
+
+        so its coefficients depend on frequency only and every output costs a few multiply-adds
+        per frequency and parameter set. A row keeps its direct form when no such :math:`L`
+        exists, or when the rewrite, checked at the linearization point, loses more than
+        ``rtol`` relative accuracy to cancellation.
+
+        Returns ``False`` (and changes nothing) when the derivatives do not vanish outside the
+        ``p`` blocks, ``True`` otherwise.
+        """
+        dA, dB, dC, dD = (np.asarray(x, dtype=float) for x in (dA, dB, dC, dD))
+        nf, npp, ny, nu = self._dims
+        e = self.e
+        k = dA.shape[0]
+        if e.size and (np.any(dA[:, e]) or np.any(dA[:, :, e]) or np.any(dB[:, e])
+                       or np.any(dC[:, :, e])):
+            return False
+        dApp, dBp, dCp = self.blocks(dA, dB, dC)
+        App0, Bp0, Cp0, D0 = self._base
+        L = np.zeros((ny, npp))
+        direct = np.zeros(ny, bool)
+        if k:
+            X = np.moveaxis(np.concatenate([dApp, dBp], axis=2), 0, 1).reshape(npp, -1)
+            Y = np.moveaxis(np.concatenate([dCp, dD], axis=2), 0, 1).reshape(ny, -1)
+            sol = np.linalg.lstsq(X.T, Y.T, rcond=None)[0].T
+            for y in range(ny):
+                scale = np.max(np.abs(Y[y]))
+                if scale == 0.0:
+                    continue
+                if np.max(np.abs(Y[y] - sol[y] @ X)) <= 1e-13 * scale:
+                    L[y] = sol[y]
+                else:
+                    direct[y] = True
+
+        def coefficients(L):
+            K = Cp0 - L @ App0 + self.T1 + L @ self._S
+            E = self.T2 + D0 - L @ Bp0 - L @ self.Q
+            return K, E
+
+        K, E = coefficients(L)
+        rewritten = np.flatnonzero(np.any(L != 0.0, axis=1))
+        if rewritten.size:
+            # accuracy of the rewrite at theta0 against the direct form, elementwise
+            _, xp = self._solve(App0[None], Bp0[None])
+            H_r = (K @ xp + E)[0]
+            H_d = ((self.T1 + Cp0) @ xp + self.T2 + D0)[0]
+            for y in rewritten:
+                if np.any(np.abs(H_r[:, y] - H_d[:, y]) > rtol * np.abs(H_d[:, y])):
+                    L[y] = 0.0
+                    direct[y] = True
+            K, E = coefficients(L)
+        rows = np.flatnonzero(direct)
+        dCb = np.zeros_like(dCp)
+        dDb = np.zeros_like(dD)
+        dCb[:, rows] = dCp[:, rows]
+        dDb[:, rows] = dD[:, rows]
+        self._linear = _LinearBlocks(
+            k=k, App0=App0.reshape(-1).astype(float), Bp0=Bp0.reshape(-1).astype(float),
+            dApp=dApp, dBp=dBp, AB0=np.r_[App0.reshape(-1), Bp0.reshape(-1)].astype(float),
+            dAB=np.concatenate([dApp.reshape(k, npp * npp), dBp.reshape(k, npp * nu)], axis=1),
+            direct=tuple(int(r) for r in rows),
+            dCd=dCp[:, rows], dDd=dD[:, rows], dCb=dCb, dDb=dDb,
+            K=K, E=E, plan=_OutputPlan.build(K, E) if npp == 2 else None, L=L)
+        if npp == 2:
+            lb = self._linear
+            lb.KT = np.ascontiguousarray(np.moveaxis(K, 0, -1))
+            lb.GA, lb.GC = self._jacobian_operators(dApp, dBp, dCb, dDb)
+        return True
+
+    def _linear_blocks(self, delta):
+        lin = self._linear
+        if lin is None:
+            raise RuntimeError("call set_linear() first")
+        delta = np.asarray(delta, dtype=float)
+        if delta.ndim != 2 or delta.shape[1] != lin.k:
+            raise ValueError(f"delta must have shape (batch, {lin.k}), got {delta.shape}")
+        b = delta.shape[0]
+        _, npp, ny, nu = self._dims
+        AB = lin.AB0 + delta @ lin.dAB
+        App = AB[:, :npp * npp].reshape(b, npp, npp)
+        Bp = AB[:, npp * npp:].reshape(b, npp, nu)
+        Cb = Db = None
+        if lin.direct:   # K, E already hold C_p0, D_0 of these rows: only the offsets vary
+            Cb = np.tensordot(delta, lin.dCd, axes=(1, 0))
+            Db = np.tensordot(delta, lin.dDd, axes=(1, 0))
+        return lin, App, Bp, Cb, Db
+
+    def evaluate_linear(self, delta) -> np.ndarray:
+        """Responses ``(b, nf, ny, nu)`` at parameter offsets ``delta`` of shape ``(b, k)``
+        (after :meth:`set_linear`)."""
+        lin, App, Bp, Cb, Db = self._linear_blocks(delta)
+        rows = lin.direct
+        if self.p.size == 2:
+            return self._evaluate2(App, Bp, lin.plan, Cb, Db, rows)
+        _, xp = self._solve(App, Bp)
+        H = lin.K @ xp + lin.E
+        if rows:
+            H[:, :, list(rows)] += Cb[:, None] @ xp + Db[:, None]
+        return H
+
+    def evaluate_linear_with_jacobian(self, delta) -> tuple[np.ndarray, np.ndarray]:
+        """Responses and derivatives ``dH (b, nf, ny, nu, k)`` at offsets ``delta (b, k)``."""
+        lin, App, Bp, Cb, Db = self._linear_blocks(delta)
+        rows = lin.direct
+        if self.p.size != 2:
+            Minv, xp = self._solve(App, Bp)
+            H = lin.K @ xp + lin.E
+            Keff = np.repeat(lin.K[None], App.shape[0], axis=0)
+            if rows:
+                H[:, :, list(rows)] += Cb[:, None] @ xp + Db[:, None]
+                Keff[:, :, list(rows)] += Cb[:, None]
+            W = Keff @ Minv                                                  # (b, nf, ny, p)
+            g = lin.dApp @ xp[:, :, None] + lin.dBp                           # (b, nf, k, p, nu)
+            dHk = W[:, :, None] @ g + lin.dCb @ xp[:, :, None] + lin.dDb      # (b, nf, k, ny, nu)
+            return H, np.moveaxis(dHk, 2, -1)
+        KT = lin.KT
+        if rows:
+            KT = np.repeat(KT[None], App.shape[0], axis=0)
+            KT[:, list(rows)] += Cb[..., None]
+        return self._jac2(App, Bp, lin.plan, Cb, Db, rows, KT, lin.GA, lin.GC)

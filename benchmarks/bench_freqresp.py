@@ -1,0 +1,204 @@
+"""Frequency-response speed: aeframe's Schur route against python-control and a plain solve loop.
+
+    /work/venv/bin/python benchmarks/bench_freqresp.py [--out benchmarks/results/bench_freqresp.json]
+                                                       [--repeat 7] [--n-freq 200] [--batch 64]
+
+Everything is measured in one process on the full 4-mode model of C2 (six free rigid derivatives,
+the default 200-point grid 0.1-100 rad/s) at parameter sets scattered 5 % around the aircraft's
+values:
+
+* ``aeframe_single``: ``model.frequency_response(omega, theta)`` for one parameter set.
+* ``aeframe_batched_per_set``: one call with ``theta`` of shape ``(64, 6)``, divided by 64 (what a
+  vectorized MCMC ensemble pays per walker); ``aeframe_batched_32_per_set`` likewise for 32.
+* ``control``: ``control.StateSpace(A, B, C, D).frequency_response(omega)`` for one parameter set
+  (the matrices from ``model.statespace(theta)``, their assembly not timed); ``control_eval_only``
+  the same on a system built beforehand.
+* ``solve_loop``: a Python loop over the frequencies with one ``np.linalg.solve`` each.
+* ``sensitivities`` / ``sensitivities_batched_per_set``: ``model.sensitivities`` (response and its
+  six derivatives), single and batched.
+* ``general_*``: a model that is not affine in its free parameters (``Cz_alpha, omega_1``), which
+  assembles every parameter set in Python.
+* ``fdmle_fit_case1``: ``get_estimator("fd-mle").fit(get_model("full", "c2"), data)`` on the
+  noise-free simulated case 1 -- model construction and its linearization included;
+  ``fdmle_fit_case1_prebuilt_model`` reuses one model.
+
+Each entry is the median (and minimum) over ``--repeat`` repeats of a ``timeit`` loop of about
+0.08 s, in seconds per call (per parameter set where the name says so). ``ratios`` divide the baselines by
+aeframe's times; ``accuracy`` is the largest elementwise relative difference from python-control on
+the benchmarked parameter sets. Timings are wall-clock on a possibly shared machine (the load
+average is recorded): compare the ratios, which are measured side by side.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+import timeit
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+import aeframe
+from aeframe.errors import EstimationWarning
+from aeframe.io import atomic_write_json
+
+DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "bench_freqresp.json"
+
+
+def timed(fn, repeat: int, per: int = 1, budget: float = 0.08) -> dict:
+    """Median and minimum seconds per call of ``fn`` (divided by ``per``) over ``repeat`` repeats
+    of a ``timeit`` loop lasting about ``budget`` seconds."""
+    timer = timeit.Timer(fn)
+    first = timer.timeit(1)                               # also warms caches (engines, workspaces)
+    number = max(1, int(budget / max(min(first, timer.timeit(1)), 1e-7)))
+    times = np.array(timer.repeat(repeat, number)) / number / per
+    return {"median_s": float(np.median(times)), "min_s": float(times.min()),
+            "number": int(number), "repeat": int(repeat)}
+
+
+def solve_loop(A, B, C, D, omega):
+    """The obvious implementation: one dense solve per frequency."""
+    eye = np.eye(A.shape[0])
+    out = np.empty((omega.size, C.shape[0], B.shape[1]), dtype=complex)
+    for k, w in enumerate(omega):
+        out[k] = C @ np.linalg.solve(1j * w * eye - A, B) + D
+    return out
+
+
+def control_response(ss, omega) -> np.ndarray:
+    import control
+    resp = control.StateSpace(ss.A, ss.B, ss.C, ss.D).frequency_response(omega)
+    return np.moveaxis(np.asarray(resp.complex).reshape(ss.C.shape[0], ss.B.shape[1], omega.size),
+                       -1, 0)
+
+
+def machine_info() -> dict:
+    import control
+    import scipy
+    cpu = platform.processor()
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as fh:
+            cpu = next((ln.split(":", 1)[1].strip() for ln in fh if ln.startswith("model name")), cpu)
+    except OSError:
+        pass
+    return {"python": platform.python_version(), "numpy": np.__version__, "scipy": scipy.__version__,
+            "control": control.__version__, "aeframe": aeframe.__version__,
+            "cpu_count": os.cpu_count(), "cpu": cpu, "machine": platform.machine(),
+            "platform": platform.platform(),
+            "loadavg_start": list(os.getloadavg()) if hasattr(os, "getloadavg") else None}
+
+
+def run(repeat: int, n_freq: int, batch: int) -> dict:
+    import control
+    omega = np.logspace(-1, 2, n_freq)
+    model = aeframe.get_model("full", "c2")
+    rng = np.random.default_rng(2024)
+    theta0 = model.theta0
+    thetas = theta0 * (1.0 + 0.05 * rng.standard_normal((batch, theta0.size)))
+    theta = thetas[0]
+    ss = model.statespace(theta)
+    sys_ = control.StateSpace(ss.A, ss.B, ss.C, ss.D)
+
+    t = {}
+    t["aeframe_single"] = timed(lambda: model.frequency_response(omega, theta), repeat)
+    t["aeframe_batched_per_set"] = timed(lambda: model.frequency_response(omega, thetas), repeat,
+                                         per=batch)
+    half = thetas[: max(1, batch // 2)]
+    t["aeframe_batched_32_per_set"] = timed(lambda: model.frequency_response(omega, half), repeat,
+                                            per=half.shape[0])
+    t["control"] = timed(lambda: control.StateSpace(ss.A, ss.B, ss.C, ss.D).frequency_response(omega),
+                         repeat)
+    t["control_eval_only"] = timed(lambda: sys_.frequency_response(omega), repeat)
+    t["solve_loop"] = timed(lambda: solve_loop(ss.A, ss.B, ss.C, ss.D, omega), repeat)
+    t["sensitivities"] = timed(lambda: model.sensitivities(omega, theta), repeat)
+    t["sensitivities_batched_per_set"] = timed(lambda: model.sensitivities(omega, thetas), repeat,
+                                               per=batch)
+
+    general = aeframe.get_model("full", "c2", free=["Cz_alpha", "omega_1"])
+    g_thetas = general.theta0 * (1.0 + 0.05 * rng.standard_normal((batch, 2)))
+    t["general_single"] = timed(lambda: general.frequency_response(omega, g_thetas[0]), repeat)
+    t["general_batched_per_set"] = timed(lambda: general.frequency_response(omega, g_thetas),
+                                         repeat, per=batch)
+    t["general_sensitivities"] = timed(lambda: general.sensitivities(omega, g_thetas[0]), repeat)
+
+    data = aeframe.get_datasource("simulated-frequency", aircraft="c2").load()
+    est = aeframe.get_estimator("fd-mle")
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", EstimationWarning)
+        t["fdmle_fit_case1"] = timed(lambda: est.fit(aeframe.get_model("full", "c2"), data), repeat)
+        prebuilt = aeframe.get_model("full", "c2")
+        t["fdmle_fit_case1_prebuilt_model"] = timed(lambda: est.fit(prebuilt, data), repeat)
+        fit = est.fit(aeframe.get_model("full", "c2"), data)
+
+    # accuracy of what was timed, against python-control
+    H_single = model.frequency_response(omega, theta)
+    H_batch = model.frequency_response(omega, thetas)
+    err = 0.0
+    for b in range(batch):
+        ref = control_response(model.statespace(thetas[b]), omega)
+        err = max(err, float(np.max(np.abs(H_batch[b] - ref) / np.abs(ref))))
+    ref0 = control_response(ss, omega)
+    err = max(err, float(np.max(np.abs(H_single - ref0) / np.abs(ref0))))
+    loop_err = float(np.max(np.abs(solve_loop(ss.A, ss.B, ss.C, ss.D, omega) - ref0) / np.abs(ref0)))
+
+    def ratio(a, b):
+        return t[a]["median_s"] / t[b]["median_s"]
+
+    ratios = {
+        "control_over_aeframe_single": ratio("control", "aeframe_single"),
+        "control_over_aeframe_batched_per_set": ratio("control", "aeframe_batched_per_set"),
+        "control_eval_only_over_aeframe_batched_per_set":
+            ratio("control_eval_only", "aeframe_batched_per_set"),
+        "loop_over_aeframe_single": ratio("solve_loop", "aeframe_single"),
+        "loop_over_aeframe_batched_per_set": ratio("solve_loop", "aeframe_batched_per_set"),
+        "control_over_sensitivities": ratio("control", "sensitivities"),
+    }
+    return {
+        "benchmark": "bench_freqresp",
+        "setup": {"model": "full", "aircraft": "c2", "n_states": int(ss.A.shape[0]),
+                  "n_free": int(theta0.size), "free": model.free_names, "n_freq": n_freq,
+                  "omega_range_rad_s": [float(omega[0]), float(omega[-1])], "batch": batch,
+                  "theta_spread": 0.05},
+        "times": t,
+        "ratios": ratios,
+        "targets": {"control_over_aeframe_batched_per_set": ">= 100",
+                    "fdmle_fit_case1_median_s": "< 0.05"},
+        "meets_targets": {
+            "control_over_aeframe_batched_per_set":
+                ratios["control_over_aeframe_batched_per_set"] >= 100.0,
+            "fdmle_fit_case1": t["fdmle_fit_case1"]["median_s"] < 0.05},
+        "accuracy": {"aeframe_max_rel_err_vs_control": err,
+                     "solve_loop_max_rel_err_vs_control": loop_err,
+                     "fdmle_case1_converged": bool(fit.converged),
+                     "fdmle_case1_iterations": int(fit.n_iterations)},
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=DEFAULT_OUT, help="JSON result file (written atomically)")
+    ap.add_argument("--repeat", type=int, default=7, help="timeit repeats per measurement (median)")
+    ap.add_argument("--n-freq", type=int, default=200)
+    ap.add_argument("--batch", type=int, default=64)
+    args = ap.parse_args(argv)
+    if args.repeat < 1 or args.n_freq < 2 or args.batch < 2:
+        ap.error("need --repeat >= 1, --n-freq >= 2, --batch >= 2")
+    t0 = time.perf_counter()
+    info = machine_info()
+    result = run(args.repeat, args.n_freq, args.batch)
+    info["loadavg_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
+    result["machine"] = info
+    result["wall_s"] = time.perf_counter() - t0
+    atomic_write_json(args.out, result)
+    json.dump(result, sys.stdout, indent=2)
+    sys.stdout.write("\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
