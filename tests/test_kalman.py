@@ -3,6 +3,7 @@ fd-mle's Cramér-Rao bound on the same record, finite differences, chi-square st
 
 from __future__ import annotations
 
+import json
 import warnings
 
 import numpy as np
@@ -49,7 +50,8 @@ def test_filters_converge_to_truth_within_3_sigma(record, name):
     assert np.all(np.abs(r.theta / truth - 1) < 0.03)
     # a correct model with the right noise: NIS averages near the number of outputs
     assert 0.8 * 3 < r.info["mean_nis"] < 1.2 * 3
-    assert r.info["theta_history"].shape == (data.n_samples, 6)
+    assert np.shape(r.info["theta_history"]) == (data.n_samples, 6)
+    json.dumps(r.to_dict())                          # histories are plain lists
 
 
 def test_ekf_covariance_matches_fd_mle_cramer_rao_bound(record):
@@ -115,7 +117,7 @@ def test_expm_small_matches_scipy():
 def test_smoother(record):
     ac, data = record
     r = _fit("ekf", _start(ac)[0], data, smoother=True, parameter_noise=1e-6)
-    info = r.info
+    info = {k: np.asarray(v) if isinstance(v, list) else v for k, v in r.info.items()}
     xt = data.metadata["true_states"]
     filt = np.sqrt(np.mean((info["state_history"] - xt) ** 2, axis=0))
     smth = np.sqrt(np.mean((info["smoothed_state_history"] - xt) ** 2, axis=0))

@@ -716,6 +716,8 @@ class _AugmentedKalman(Estimator):
                 np.diagonal(Psm, axis1=1, axis2=2)[:, ns:ns + k], 0, None))
             info["smoothed_state_std_history"] = np.sqrt(np.clip(
                 np.diagonal(Psm, axis1=1, axis2=2)[:, :ns], 0, None))
+        # plain lists: the result's JSON summary (to_dict/save) carries the histories as well
+        info = {key: (v.tolist() if isinstance(v, np.ndarray) else v) for key, v in info.items()}
         units = model.parameters.units
         return EstimationResult(
             model_name=model.name or type(model).__name__, estimator_name=self.name or "kalman",
