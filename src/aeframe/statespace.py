@@ -286,10 +286,14 @@ class _Workspace:
     one.
     """
 
-    __slots__ = ("arrays",)
+    __slots__ = ("arrays", "nbytes")
+
+    #: workspaces holding more than this are not kept for the next call
+    MAX_POOLED_BYTES = 32 * 2**20
 
     def __init__(self) -> None:
         self.arrays: dict = {}
+        self.nbytes = 0
 
     def __call__(self, name, shape, dtype=complex) -> np.ndarray:
         key = (name, shape, dtype)
@@ -297,7 +301,9 @@ class _Workspace:
         if a is None:
             if len(self.arrays) > 96:
                 self.arrays.clear()
+                self.nbytes = 0
             a = self.arrays[key] = np.empty(shape, dtype)
+            self.nbytes += a.nbytes
         return a
 
 
@@ -342,8 +348,6 @@ class _LinearBlocks:
     """
 
     k: int
-    App0: np.ndarray      # (p*p,)
-    Bp0: np.ndarray       # (p*nu,)
     dApp: np.ndarray      # (k, p, p)
     dBp: np.ndarray       # (k, p, nu)
     AB0: np.ndarray       # (p*p + p*nu,): A_pp0 and B_p0 flattened
@@ -436,7 +440,7 @@ class SchurFrequencyResponse:
             return _Workspace()
 
     def _release(self, ws: _Workspace) -> None:
-        if len(self._pool) < 4:
+        if len(self._pool) < 2 and ws.nbytes <= ws.MAX_POOLED_BYTES:
             self._pool.append(ws)
 
     # -- blocks ---------------------------------------------------------------------------------
@@ -494,11 +498,15 @@ class SchurFrequencyResponse:
             X3s.append(X3)
         return (m00, m01, m10, m11), inv, xs, X3s
 
-    def _solve(self, App, Bp):
-        """General ``p``: ``M^{-1}`` (b, nf, p, p) and ``x_p`` (b, nf, p, nu)."""
+    def _solve(self, App, Bp, inverse: bool = True):
+        """General ``p``: ``M^{-1}`` (b, nf, p, p) (``None`` unless ``inverse``) and ``x_p``
+        (b, nf, p, nu); without the inverse, ``x_p`` comes from LU solves (faster than inverting)."""
         M = self._S[None] - App[:, None]
+        r = Bp[:, None] + self.Q[None]
+        if not inverse and M.shape[-1] > 2:
+            return None, np.linalg.solve(M, r)
         Minv = _small_inv(M)
-        return Minv, Minv @ (Bp[:, None] + self.Q[None])
+        return Minv, Minv @ r
 
     @staticmethod
     def _output2(H, xs, plan: _OutputPlan, ws: _Workspace, Cb=None, Db=None, rows=()):
@@ -562,7 +570,7 @@ class SchurFrequencyResponse:
         if self.p.size == 2:
             K, E, Cb, Db, rows = self._split_batch(Cp, D)
             return self._evaluate2(App, Bp, _OutputPlan.build(K, E), Cb, Db, rows)
-        _, xp = self._solve(App, Bp)
+        _, xp = self._solve(App, Bp, inverse=False)
         return (np.asarray(Cp)[:, None] + self.T1[None]) @ xp + self.T2[None] + np.asarray(D)[:, None]
 
     def _evaluate2(self, App, Bp, plan, Cb, Db, rows):
@@ -723,7 +731,7 @@ class SchurFrequencyResponse:
         rewritten = np.flatnonzero(np.any(L != 0.0, axis=1))
         if rewritten.size:
             # accuracy of the rewrite at theta0 against the direct form, elementwise
-            _, xp = self._solve(App0[None], Bp0[None])
+            _, xp = self._solve(App0[None], Bp0[None], inverse=False)
             H_r = (K @ xp + E)[0]
             H_d = ((self.T1 + Cp0) @ xp + self.T2 + D0)[0]
             for y in rewritten:
@@ -737,8 +745,7 @@ class SchurFrequencyResponse:
         dCb[:, rows] = dCp[:, rows]
         dDb[:, rows] = dD[:, rows]
         self._linear = _LinearBlocks(
-            k=k, App0=App0.reshape(-1).astype(float), Bp0=Bp0.reshape(-1).astype(float),
-            dApp=dApp, dBp=dBp, AB0=np.r_[App0.reshape(-1), Bp0.reshape(-1)].astype(float),
+            k=k, dApp=dApp, dBp=dBp, AB0=np.r_[App0.reshape(-1), Bp0.reshape(-1)].astype(float),
             dAB=np.concatenate([dApp.reshape(k, npp * npp), dBp.reshape(k, npp * nu)], axis=1),
             direct=tuple(int(r) for r in rows),
             dCd=dCp[:, rows], dDd=dD[:, rows], dCb=dCb, dDb=dDb,
@@ -774,7 +781,7 @@ class SchurFrequencyResponse:
         rows = lin.direct
         if self.p.size == 2:
             return self._evaluate2(App, Bp, lin.plan, Cb, Db, rows)
-        _, xp = self._solve(App, Bp)
+        _, xp = self._solve(App, Bp, inverse=False)
         H = lin.K @ xp + lin.E
         if rows:
             H[:, :, list(rows)] += Cb[:, None] @ xp + Db[:, None]
