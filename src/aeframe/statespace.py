@@ -394,7 +394,9 @@ class SchurFrequencyResponse:
         A0, B0, C0, D0 = (np.asarray(x) for x in (A0, B0, C0, D0))
         ns = A0.shape[-1]
         self.p = np.asarray(p_index, dtype=int)
-        self.e = np.setdiff1d(np.arange(ns), self.p)
+        rest = np.ones(ns, dtype=bool)
+        rest[self.p] = False
+        self.e = np.flatnonzero(rest)
         p, e = self.p, self.e
         nf, npp = self.omega.size, p.size
         ny, nu = C0.shape[0], B0.shape[1]
@@ -734,11 +736,12 @@ class SchurFrequencyResponse:
             _, xp = self._solve(App0[None], Bp0[None], inverse=False)
             H_r = (K @ xp + E)[0]
             H_d = ((self.T1 + Cp0) @ xp + self.T2 + D0)[0]
-            for y in rewritten:
-                if np.any(np.abs(H_r[:, y] - H_d[:, y]) > rtol * np.abs(H_d[:, y])):
-                    L[y] = 0.0
-                    direct[y] = True
-            K, E = coefficients(L)
+            lossy = [y for y in rewritten
+                     if np.any(np.abs(H_r[:, y] - H_d[:, y]) > rtol * np.abs(H_d[:, y]))]
+            if lossy:
+                L[lossy] = 0.0
+                direct[lossy] = True
+                K, E = coefficients(L)
         rows = np.flatnonzero(direct)
         dCb = np.zeros_like(dCp)
         dDb = np.zeros_like(dD)
