@@ -192,3 +192,20 @@ def test_averaged_nees_inside_chi_square_band():
     k = truth.size
     lo, hi = chi2_quantile(0.025, runs * k) / runs, chi2_quantile(0.975, runs * k) / runs
     assert lo < np.mean(nees) < hi, (np.mean(nees), lo, hi)
+
+
+def test_statespace_jacobian_against_finite_differences(tiny):
+    """Model.statespace_jacobian for affine (rigid derivatives) and non-affine (a modal frequency)
+    free parameters, vs central differences of Model.statespace."""
+    model = aeframe.get_model("full", tiny, free=["Cm_alpha", "omega_1", "zeta_2"])
+    theta = model.theta0 * np.array([1.1, 0.95, 1.3])
+    jac = model.statespace_jacobian(theta)
+    for k in range(theta.size):
+        h = 1e-6 * abs(theta[k])
+        tp, tm = theta.copy(), theta.copy()
+        tp[k] += h
+        tm[k] -= h
+        sp, sm = model.statespace(tp), model.statespace(tm)
+        for j, m in enumerate("ABCD"):
+            fd = (np.asarray(getattr(sp, m)) - np.asarray(getattr(sm, m))) / (2 * h)
+            np.testing.assert_allclose(jac[j][k], fd, rtol=1e-6, atol=1e-7 * max(1.0, np.abs(fd).max()))
