@@ -452,13 +452,13 @@ class SchurFrequencyResponse:
         return A[..., p[:, None], p[None, :]], B[..., p, :], C[..., :, p]
 
     # -- the reduced p x p problem ------------------------------------------------------------------
-    def _solve2(self, App, Bp, ws: _Workspace):
+    def _solve2(self, App, Bp, ws: _Workspace, ones: bool = False):
         """Closed-form 2x2 solve for a batch: ``M = S - A_pp``, ``x = M^{-1}(B_p + Q)``.
 
         Arrays are ``(nf,)`` for a single parameter set (scalar coefficients: numpy's fastest
         loops) and ``(b, nf)`` otherwise. Returns ``(m00, m01, m10, m11)``, ``1/det M``,
         ``xs[u] = (x0, x1)`` and ``X3s[u] = [x0; x1; 1]`` (``(3, nf)`` or ``(b, 3, nf)``, for
-        :meth:`_jac2`); all live in ``ws``.
+        :meth:`_jac2`; the row of ones is written only with ``ones``); all live in ``ws``.
         """
         b = App.shape[0]
         nf, _, _, nu = self._dims
@@ -495,7 +495,8 @@ class SchurFrequencyResponse:
             np.multiply(m00, r1, out=x1)
             x1 -= np.multiply(m10, r0, out=t)
             x1 *= inv
-            one[...] = 1.0
+            if ones:
+                one[...] = 1.0
             xs.append((x0, x1))
             X3s.append(X3)
         return (m00, m01, m10, m11), inv, xs, X3s
@@ -648,7 +649,7 @@ class SchurFrequencyResponse:
         dHT = np.empty((b, nu, k, ny, nf), dtype=dtype)
         ws = self._acquire()
         try:
-            (m00, m01, m10, m11), inv, xs, X3s = self._solve2(App, Bp, ws)
+            (m00, m01, m10, m11), inv, xs, X3s = self._solve2(App, Bp, ws, ones=True)
             self._output2(H, xs, plan, ws, Cb, Db, rows)
             if b == 1:
                 KT = KT[0] if KT.ndim == 4 else KT
