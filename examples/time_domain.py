@@ -16,7 +16,7 @@ forest plot (``forest.png``) to ``--out``.
 
 Run::
 
-    python examples/time_domain.py --out out/      # 100 Hz, 30 s multisine: about a minute
+    python examples/time_domain.py --out out/      # 100 Hz, 30 s multisine: about 30 s
     python examples/time_domain.py --quick         # 50 Hz, 12 s multisine, short chains
 """
 
