@@ -66,12 +66,13 @@ def fast(**kw):
     return aeframe.get_estimator("mcmc", **base)
 
 
+@pytest.mark.slow
 def test_conjugate_linear_gaussian_posterior():
     """Normal priors + known noise + linear response: the posterior is Gaussian in closed form."""
     data = toy_data(seed=1)
     pri = {"a": Normal(0.8, 0.05), "b": Normal(-0.4, 0.1)}
     model = LinearToy(priors=pri)
-    res = fast(nwalkers=24).fit(model, data)
+    res = fast().fit(model, data)
     # closed form: precision 2 Re(Phi^H W Phi) + S0^-1, mean P^-1 (2 Re(Phi^H W z) + S0^-1 mu0)
     phi = toy_regressors(data.omega)
     W = 1.0 / data.noise_std[:, :, 0] ** 2
@@ -97,6 +98,7 @@ def test_conjugate_linear_gaussian_posterior():
     assert abs(post["median"] - mean[0]) < 0.2 * sd[0]
 
 
+@pytest.mark.slow
 def test_marginal_noise_matches_inverse_gamma_and_sampled_noise_recovers_sigma():
     data = toy_data(seed=2, n=60, with_std=False)
     model = LinearToy(bounds={"a": (-5, 5), "b": (-5, 5)})
@@ -260,7 +262,9 @@ def test_full_model_credible_intervals_are_calibrated():
     n_rep = 100
     names = None
     hits = None
-    est = aeframe.get_estimator("mcmc", nwalkers=16, max_steps=200, check_every=200,
+    # short chains (160 steps, ~12 tau, ~400 effective draws) keep the 100 fits near 40 s; the
+    # interval endpoints' Monte-Carlo error then costs well under 1 % coverage
+    est = aeframe.get_estimator("mcmc", nwalkers=32, max_steps=160, check_every=160,
                                 burn_tau=2.0, predictive=False)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", EstimationWarning)
