@@ -281,11 +281,13 @@ def test_rhat_ess_and_autocorrelation_against_known_processes():
 def test_unmixed_chains_and_too_few_samples_warn():
     rng = np.random.default_rng(2)
     x = rng.standard_normal((4, 500)) + np.array([0, 0, 0, 1.0])[:, None]
-    with pytest.warns(EstimationWarning, match="R-hat"):
+    with pytest.warns(EstimationWarning) as rec:
         issues = diagnostics.check_convergence(_idata_from(x))
-    assert any("R-hat" in i for i in issues)
-    with pytest.warns(EstimationWarning, match="ESS"):
-        diagnostics.check_convergence(_idata_from(_ar1(0.95, (4, 300), 3)))
+    assert any("R-hat" in i for i in issues) and any("R-hat" in str(w.message) for w in rec)
+    with pytest.warns(EstimationWarning) as rec:
+        issues = diagnostics.check_convergence(_idata_from(_ar1(0.95, (4, 300), 3)))
+    assert any("bulk ESS" in str(w.message) for w in rec)
+    assert [str(w.message) for w in rec] == issues
     laplace = inference.build_inference_data({"p": rng.standard_normal((1, 50))},
                                              attrs={"posterior_kind": "laplace"})
     assert diagnostics.convergence_report(laplace).ok        # independent draws: never flagged
