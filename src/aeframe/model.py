@@ -73,11 +73,12 @@ class Model(ABC):
 
     @property
     def output_names(self) -> list[str]:
-        return self.statespace().output_names
+        # channel names do not depend on parameter values: reuse the cached linearization's system
+        return list(self._linearization().ss0.output_names)
 
     @property
     def input_names(self) -> list[str]:
-        return self.statespace().input_names
+        return list(self._linearization().ss0.input_names)
 
     def describe(self) -> str:
         return f"{type(self).__name__} '{self.name}'\n{self.parameters.table()}"

@@ -156,7 +156,9 @@ def equivalent_coefficients(gamma: np.ndarray, stiffness: np.ndarray,
     """
     n = stiffness.shape[0]
     res = np.asarray(sorted(set(int(i) for i in residualized)), dtype=int)
-    keep = np.setdiff1d(np.arange(n), res)
+    mask = np.ones(n, dtype=bool)
+    mask[res] = False
+    keep = np.flatnonzero(mask)   # (setdiff1d costs ~10x more; this runs in every residualized assembly)
     rows_keep = np.r_[0, 1, 2 + keep]
     cols_other = np.r_[0, 1, 2, 3 + keep, 3 + n + keep]   # eta-dot of residualized modes is zero
     rows_r, cols_eta_r = 2 + res, 3 + res
