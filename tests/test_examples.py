@@ -1,0 +1,44 @@
+"""Every example runs as a script (quick settings) and prints what it promises."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+import aeframe
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+
+
+def test_quickstart_runs_and_full_model_is_consistent():
+    out = subprocess.run([sys.executable, str(EXAMPLES / "quickstart.py"), "--noise", "0.02"],
+                         capture_output=True, text=True, timeout=120, check=True).stdout
+    assert "quickstart-mode1-dynamic" in out and "omega_1" in out
+    rows = [line.split() for line in out.splitlines() if line.startswith("full")]
+    assert rows, out
+    # the correctly specified model: its first row (Cz_alpha) lies within 4 CRB std of the truth
+    assert float(rows[0][-1]) < 4.0
+
+
+def test_registered_model_is_the_decorated_partition():
+    """The decorator-registered model of the quickstart equals python-control's matchdc reduction."""
+    import importlib.util
+
+    import control
+
+    spec = importlib.util.spec_from_file_location("quickstart", EXAMPLES / "quickstart.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert "quickstart-mode1-dynamic" in aeframe.available("model")
+    model = aeframe.get_model("quickstart-mode1-dynamic", "c2")
+    assert "omega_1" in model.free_names
+    ss = aeframe.get_model("full", "c2").statespace()
+    n = 4
+    elim = [3, 4, 5, 2 + n + 1, 2 + n + 2, 2 + n + 3]   # eta_2..4, etadot_2..4
+    red = control.modred(control.ss(ss.A, ss.B, ss.C, ss.D), elim, "matchdc")
+    w = np.logspace(-1, 2, 50)
+    ref = np.moveaxis(red(1j * w), -1, 0)
+    np.testing.assert_allclose(model.frequency_response(w), ref, rtol=1e-9, atol=1e-12)
