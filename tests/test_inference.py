@@ -102,6 +102,27 @@ def test_marginal_loglik_is_the_jeffreys_integral_over_the_noise_variance(with_p
         assert got[j] == pytest.approx(peak + math.log(val), rel=1e-8)
 
 
+@pytest.mark.parametrize("profile", [False, True])
+def test_frequency_likelihood_fast_path_equals_the_reference_functions(profile):
+    data = toy_data(seed=8, n=10)
+    std = data.noise_std * (np.linspace(1, 3, 10)[:, None, None] if profile else 1.0)
+    meta = {"noise_profile": True} if profile else {}
+    d = aeframe.FrequencyResponseData(data.omega, data.response, data.output_names,
+                                      data.input_names, noise_std=std, metadata=meta)
+    th = np.array([[1.1, -0.4], [0.9, -0.6], [1.0, -0.5]])
+    e = np.stack([d.response - toy_response(d.omega, a, b) for a, b in th])
+    p = std**2 / np.mean(std**2, axis=(0, 2), keepdims=True) if profile else None
+    known = FrequencyLikelihood(LinearToy(), d, noise="known")
+    np.testing.assert_allclose(known(th, per_output=True),
+                               complex_gaussian_loglik(e, std**2, per_output=True), rtol=1e-9, atol=1e-7)
+    marg = FrequencyLikelihood(LinearToy(), d, noise="marginal")
+    np.testing.assert_allclose(marg(th), marginal_loglik(e, p), rtol=1e-9, atol=1e-7)
+    samp = FrequencyLikelihood(LinearToy(), d, noise="sampled")
+    ls = np.log([[0.05, 0.1], [0.07, 0.2], [0.04, 0.09]])
+    var = np.exp(2 * ls)[:, None, :, None] * (1.0 if p is None else p)
+    np.testing.assert_allclose(samp(th, ls), complex_gaussian_loglik(e, var), rtol=1e-9, atol=1e-7)
+
+
 def test_conditional_noise_draws_are_inverse_gamma():
     data = toy_data(seed=3, n=40)
     data.noise_std = None

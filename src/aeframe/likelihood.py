@@ -194,16 +194,39 @@ class FrequencyLikelihood:
         #: sampled modes, or None (constant over frequency)
         self.profile = None if noise == "known" else profile
         self.variance = None if var is None else np.ascontiguousarray(var)
-        if var is not None:      # hot path: weights and the normalizing constant once
+        # hot path: per-output weighted sums of |e|^2 as one matrix product (see _sumsq), with the
+        # weights and normalizing constants computed once
+        if var is not None:
             full = np.broadcast_to(var, self.z.shape)
-            self._weight = 1.0 / full
+            self._wmat = self._weight_matrix(1.0 / full)
             self._const = -np.log(np.pi * full).sum(axis=_POINT_AXES)      # (n_out,)
+        else:
+            p = np.ones(self.z.shape) if self.profile is None else \
+                np.broadcast_to(self.profile, self.z.shape)
+            self._wmat = self._weight_matrix(1.0 / p)
+            self._logp = np.log(p).sum(axis=_POINT_AXES)                   # (n_out,)
         #: complex points per output (frequencies x inputs)
         self.n_points = self.z.shape[0] * self.z.shape[2]
 
     @property
     def output_names(self) -> list[str]:
         return list(self.data.output_names)
+
+    def _weight_matrix(self, w: np.ndarray) -> np.ndarray:
+        """``(n_freq * n_out * n_in * 2, n_out)``: row (k, j, u, re/im) holds ``w[k, j, u]`` in
+        column *j*, so ``(e.view(float) ** 2) @ W`` is the weighted sum of ``|e|^2`` per output."""
+        nf, ny, nu = self.z.shape
+        W = np.zeros((nf, ny, nu, 2, ny))
+        for j in range(ny):
+            W[:, j, :, :, j] = np.asarray(w, dtype=float)[:, j, :, None]
+        return W.reshape(-1, ny)
+
+    def _sumsq(self, e: np.ndarray) -> np.ndarray:
+        """Weighted ``sum |e|^2`` per output, ``(..., n_out)``, for ``e (..., n_freq, n_out, n_in)``."""
+        e = np.ascontiguousarray(e, dtype=complex)
+        lead = e.shape[:-3]
+        ev = e.reshape(-1, self.z.size).view(np.float64)
+        return ((ev * ev) @ self._wmat).reshape(lead + (self.z.shape[1],))
 
     @property
     def n_outputs(self) -> int:
@@ -227,19 +250,20 @@ class FrequencyLikelihood:
         ``log_sigma`` (``(..., n_out)``, natural log of the noise std per output) is required in
         ``"sampled"`` mode and ignored otherwise.
         """
-        if self.noise == "known":     # == complex_gaussian_loglik(e, self.variance)
-            out = self._const - (_abs2(e) * self._weight).sum(axis=_POINT_AXES)
-            return out if per_output else out.sum(axis=-1)
-        if self.noise == "marginal":
-            return marginal_loglik(e, self.profile, per_output=per_output)
-        if log_sigma is None:
-            raise InputError("noise='sampled' needs log_sigma", field="log_sigma",
-                             fix="pass one log noise std per output")
-        ls = np.asarray(log_sigma, dtype=float)
-        var = np.exp(2.0 * ls)[..., None, :, None]
-        if self.profile is not None:
-            var = var * self.profile
-        return complex_gaussian_loglik(e, var, per_output=per_output)
+        # equal to complex_gaussian_loglik / marginal_loglik (tested), in one matrix product
+        if self.noise == "known":
+            out = self._const - self._sumsq(e)
+        elif self.noise == "marginal":
+            n = self.n_points
+            with np.errstate(divide="ignore"):
+                out = gammaln(n) - n * np.log(np.pi * self._sumsq(e)) - self._logp
+        else:
+            if log_sigma is None:
+                raise InputError("noise='sampled' needs log_sigma", field="log_sigma",
+                                 fix="pass one log noise std per output")
+            r = np.exp(2.0 * np.asarray(log_sigma, dtype=float))
+            out = -self._sumsq(e) / r - self.n_points * np.log(np.pi * r) - self._logp
+        return out if per_output else out.sum(axis=-1)
 
     def __call__(self, theta: np.ndarray, log_sigma: np.ndarray | None = None, *,
                  per_output: bool = False) -> np.ndarray:
