@@ -8,7 +8,8 @@ For the rigid and the full model of C2 (six free derivatives, data with 5 % nois
 * ``evals_per_s``: log-posterior evaluations per second (a) vectorized, a half-ensemble of 16 walkers
   in one batched ``model.frequency_response`` call -- what emcee's red-blue moves pass with 32
   walkers -- and (b) walker by walker, one call per parameter set (``vectorize=False``), measured in
-  the same process on the same points. Target: ratio >= 10.
+  the same process on the same points. Target: ratio >= 10. ``vectorized_32``/``ratio_32``: the
+  same with 32 per call (64 walkers).
 * ``ess_per_minute``: the slowest parameter's bulk ESS of a default ``mcmc`` fit divided by the
   fit's wall time (fd-mle start, sampling, diagnostics and InferenceData included). Target for the
   full model: >= 2000 per minute.
@@ -51,12 +52,14 @@ def bench_model(name: str, n_freq: int, quick: bool) -> dict:
     prob, names = est.log_probability(model, data)
     fd = aeframe.get_estimator("fd-mle", noise="known").fit(model, data)
     rng = np.random.default_rng(0)
-    X = fd.theta + rng.standard_normal((16, len(names))) @ np.linalg.cholesky(fd.covariance).T
-    vec = _rate(lambda: prob(X), 16)
-    single = _rate(lambda: [prob.single(x) for x in X], 16)
+    X = fd.theta + rng.standard_normal((32, len(names))) @ np.linalg.cholesky(fd.covariance).T
+    vec = _rate(lambda: prob(X[:16]), 16)
+    vec32 = _rate(lambda: prob(X), 32)
+    single = _rate(lambda: [prob.single(x) for x in X[:16]], 16)
     out = {"n_free": len(names), "n_freq": n_freq,
            "evals_per_s": {"vectorized_16": vec, "walker_by_walker": single,
-                           "ratio": vec / single}}
+                           "ratio": vec / single, "vectorized_32": vec32,
+                           "ratio_32": vec32 / single}}
 
     def fit(**settings):
         with warnings.catch_warnings():
