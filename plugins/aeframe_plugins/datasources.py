@@ -19,14 +19,37 @@ from aeframe.registry import get_model
 DEFAULT_OMEGA = (0.1, 100.0, 200)
 
 
-def frequency_grid(omega_min: float = DEFAULT_OMEGA[0], omega_max: float = DEFAULT_OMEGA[1],
-                   n_freq: int = DEFAULT_OMEGA[2]) -> np.ndarray:
-    """Logarithmically spaced frequencies in rad/s."""
-    if not (0 < omega_min < omega_max) or int(n_freq) < 2:
+def _check_grid(omega_min: float, omega_max: float, n_freq: int) -> int:
+    """The number of grid points, after checking the grid's bounds (InputError if bad)."""
+    try:
+        ok = 0 < float(omega_min) < float(omega_max) and int(n_freq) >= 2
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
         raise InputError(f"need 0 < omega_min < omega_max and n_freq >= 2, got "
                          f"{omega_min}, {omega_max}, {n_freq}", field="omega",
                          fix="e.g. omega_min=0.1, omega_max=100, n_freq=200")
-    return np.logspace(np.log10(omega_min), np.log10(omega_max), int(n_freq))
+    return int(n_freq)
+
+
+def frequency_grid(omega_min: float = DEFAULT_OMEGA[0], omega_max: float = DEFAULT_OMEGA[1],
+                   n_freq: int = DEFAULT_OMEGA[2]) -> np.ndarray:
+    """Logarithmically spaced frequencies in rad/s.
+
+    Parameters
+    ----------
+    omega_min, omega_max
+        Lowest and highest frequency, rad/s (``0 < omega_min < omega_max``).
+    n_freq
+        Number of points (>= 2).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(n_freq,)`` frequencies, rad/s.
+    """
+    n = _check_grid(omega_min, omega_max, n_freq)
+    return np.logspace(np.log10(omega_min), np.log10(omega_max), n)
 
 
 def complex_noise(rng: np.random.Generator, std: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
@@ -76,6 +99,10 @@ class SimulatedFrequency(DataSource):
         self.noise_relative = noise_relative
         self.seed = seed
         self.values = values
+        if omega is None:
+            # check here, not only in load(): a study validates its data options by constructing
+            # the source, so a bad grid is reported as such rather than as every fit failing
+            _check_grid(omega_min, omega_max, n_freq)
 
     def load(self) -> FrequencyResponseData:
         ac = load_aircraft(self.aircraft)
