@@ -14,7 +14,7 @@ import pytest
 
 import aeframe
 from aeframe.cli import main as cli_main
-from aeframe.errors import AircraftError, DataError
+from aeframe.errors import AircraftError, DataError, InputError
 from aeframe_plugins.datasources import read_frequency_file, write_frequency_file
 
 
@@ -264,3 +264,11 @@ def test_npz_that_is_not_an_archive(tmp_path):
     f.write_bytes(b"not a zip file")
     with pytest.raises(DataError, match="junk.npz"):
         read_frequency_file(f)
+
+
+@pytest.mark.parametrize("grid", [{"n_freq": 1}, {"omega_min": 10.0, "omega_max": 1.0},
+                                  {"omega_min": 0.0}, {"n_freq": "many"}])
+def test_bad_simulated_frequency_grid_is_rejected_on_construction(grid):
+    # on construction, so that a study's option check (which only constructs) catches it
+    with pytest.raises(InputError, match="omega_min < omega_max"):
+        aeframe.get_datasource("simulated-frequency", **grid)
