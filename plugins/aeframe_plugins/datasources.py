@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from aeframe.aircraft import Aircraft, load_aircraft
-from aeframe.data import FrequencyResponseData
+from aeframe.data import FrequencyResponseData, values_by_name
 from aeframe.errors import DataError, InputError
 from aeframe.estimator import DataSource
 from aeframe.io import atomic_write
@@ -117,15 +117,8 @@ class SimulatedFrequency(DataSource):
         outs = ss.output_names
         std = None
         if self.noise_std is not None:
-            if isinstance(self.noise_std, Mapping):
-                unknown = set(self.noise_std) - set(outs)
-                if unknown:
-                    raise InputError(f"noise_std names unknown output(s) {sorted(unknown)}",
-                                     field="simulated-frequency.noise_std",
-                                     fix=f"use output names {outs}")
-                std = np.array([float(self.noise_std.get(o, 0.0)) for o in outs])
-            else:
-                std = np.full(len(outs), float(self.noise_std))
+            std = values_by_name(self.noise_std, outs, 0.0, "noise_std", kind="output",
+                                 field="simulated-frequency.noise_std")
         elif self.noise_relative is not None:
             std = float(self.noise_relative) * np.sqrt(np.mean(np.abs(H) ** 2, axis=(0, 2)))
         meta = {"source": f"simulated-frequency ({self.model} model of {ac.name})",

@@ -44,7 +44,7 @@ from typing import Any
 import numpy as np
 import scipy.linalg
 
-from aeframe.data import TimeSeriesData
+from aeframe.data import TimeSeriesData, values_by_name
 from aeframe.errors import DataError, EstimationWarning, InputError
 from aeframe.estimator import Estimator
 from aeframe.model import Model
@@ -337,27 +337,6 @@ def difference_noise_std(y: np.ndarray) -> np.ndarray:
     return np.maximum(s, 1e-6 * np.where(scale > 0, scale, 1.0))
 
 
-def _per_item(spec: Any, names: list[str], default: np.ndarray, what: str) -> np.ndarray:
-    out = np.array(default, dtype=float)
-    if spec is None:
-        return out
-    if isinstance(spec, dict):
-        bad = [n for n in spec if n not in names]
-        if bad:
-            raise InputError(f"{what} names unknown item(s) {bad}", field=what,
-                             fix=f"use names from {names}")
-        for n, v in spec.items():
-            out[names.index(n)] = float(v)
-        return out
-    arr = np.asarray(spec, dtype=float)
-    if arr.ndim == 0:
-        return np.full(len(names), float(arr))
-    if arr.shape != (len(names),):
-        raise InputError(f"{what} has shape {arr.shape}, expected ({len(names)},) for {names}",
-                         field=what, fix="give one value, one per item, or a dict by name")
-    return arr
-
-
 def chi2_quantile(p: float, dof: float) -> float:
     """Chi-square quantile (``scipy.special`` only; ``scipy.stats`` is slow to import)."""
     from scipy.special import gammaincinv
@@ -577,8 +556,8 @@ class _AugmentedKalman(Estimator):
                    if data.noise_std is not None else difference_noise_std(y))
             r_source = "estimated (innovation covariance matching)"
         elif self.measurement_noise is not None:
-            sig = _per_item(self.measurement_noise, list(data.output_names), np.zeros(ny),
-                            "measurement_noise")
+            sig = values_by_name(self.measurement_noise, list(data.output_names), np.zeros(ny),
+                                 "measurement_noise")
             r_source = "settings"
         elif data.noise_std is not None:
             sig = np.broadcast_to(np.asarray(data.noise_std, dtype=float), (ny,)).copy()
@@ -603,10 +582,10 @@ class _AugmentedKalman(Estimator):
         if self.initial_state == "measured":
             for i, j in measured_state.items():
                 z0[i] = y[0, j]
-        x_std = _per_item(self.initial_state_std, sys.state_names, x_std, "initial_state_std")
+        x_std = values_by_name(self.initial_state_std, sys.state_names, x_std, "initial_state_std")
         params = [model.parameters[n] for n in names]
         if isinstance(self.initial_std, dict):
-            th_std = _per_item(self.initial_std, names, np.zeros(k), "initial_std")
+            th_std = values_by_name(self.initial_std, names, np.zeros(k), "initial_std")
             for i, p in enumerate(params):
                 if p.name not in self.initial_std:
                     th_std[i] = math.sqrt(prior_variance(p.prior, p.value, 0.5))
@@ -615,8 +594,8 @@ class _AugmentedKalman(Estimator):
             th_std = np.array([math.sqrt(prior_variance(p.prior, p.value, rel)) for p in params])
         p0 = np.r_[x_std**2, th_std**2]
         if nb:
-            b_std = _per_item(self.bias_std, list(data.output_names),
-                              np.maximum(np.std(y, axis=0), sig), "bias_std")
+            b_std = values_by_name(self.bias_std, list(data.output_names),
+                                   np.maximum(np.std(y, axis=0), sig), "bias_std")
             p0 = np.r_[p0, b_std**2]
         if np.any(~np.isfinite(p0)) or np.any(p0 <= 0):
             raise InputError("initial standard deviations must be finite and > 0",
@@ -625,8 +604,8 @@ class _AugmentedKalman(Estimator):
 
         # process noise (discrete, intensity * dt)
         q = np.zeros(L)
-        q[:ns] = _per_item(self.state_noise, sys.state_names, np.zeros(ns), "state_noise")
-        q[ns:ns + k] = _per_item(self.parameter_noise, names, np.zeros(k), "parameter_noise")
+        q[:ns] = values_by_name(self.state_noise, sys.state_names, np.zeros(ns), "state_noise")
+        q[ns:ns + k] = values_by_name(self.parameter_noise, names, np.zeros(k), "parameter_noise")
         if np.any(q < 0) or not np.all(np.isfinite(q)):
             raise InputError("process-noise intensities must be finite and >= 0",
                              field=f"{self.name}.state_noise", fix="give non-negative values")

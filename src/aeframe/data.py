@@ -2,12 +2,65 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
-from .errors import DataError
+from .errors import DataError, InputError
+
+
+def values_by_name(spec: Any, names: Sequence[str], default: float | Sequence[float] | np.ndarray,
+                   what: str, *, kind: str = "item", field: str | None = None) -> np.ndarray:
+    """One float per name, from one value for all, a sequence in ``names`` order, or a mapping.
+
+    Parameters
+    ----------
+    spec
+        ``None`` (the defaults), a number (every name), a sequence of ``len(names)`` numbers or
+        ``{name: value}`` (names it leaves out keep their default).
+    names
+        The names, in output order (channels, states, parameters).
+    default
+        Values where ``spec`` sets none: a number or one per name.
+    what
+        The setting's name, for error messages.
+    kind
+        What the names are (``"channel"``, ``"output"``, ...), for error messages.
+    field
+        Field named by errors (default ``what``).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(len(names),)`` floats.
+
+    Raises
+    ------
+    InputError
+        A mapping key that is not in ``names``, or a sequence of the wrong length.
+    """
+    names = list(names)
+    field = field or what
+    out = np.array(np.broadcast_to(np.asarray(default, dtype=float), (len(names),)))
+    if spec is None:
+        return out
+    if isinstance(spec, Mapping):
+        bad = [n for n in spec if n not in names]
+        if bad:
+            raise InputError(f"{what} names unknown {kind}(s) {bad}", field=field,
+                             fix=f"use {kind} names from {names}")
+        for n, v in spec.items():
+            out[names.index(n)] = float(v)
+        return out
+    arr = np.asarray(spec, dtype=float)
+    if arr.ndim == 0:
+        return np.full(len(names), float(arr))
+    if arr.shape != (len(names),):
+        raise InputError(f"{what} has shape {arr.shape}, expected ({len(names)},) for {names}",
+                         field=field, fix="give one value, one per name, or a table by name")
+    return arr
 
 
 @dataclass
