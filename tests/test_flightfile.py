@@ -301,3 +301,11 @@ def test_recorded_flight_example(capsys):
         assert fd.estimates[n] < 0 and fd.std[n] < 0.2 * abs(fd.estimates[n])
     assert fd.estimates["Cz_alpha"] < 0
     assert "fd-mle" in capsys.readouterr().out
+
+
+def test_channel_map_units_are_the_models_units():
+    # flight-file converts to these units; the models' outputs are in statespace's
+    from aeframe.statespace import INPUT_NAMES, INPUT_UNITS, OUTPUT_NAMES, OUTPUT_UNITS
+    from aeframe_plugins.timedomain import CHANNELS
+    for name, unit in zip(OUTPUT_NAMES + INPUT_NAMES, OUTPUT_UNITS + INPUT_UNITS, strict=True):
+        assert CHANNELS[name][1] == unit

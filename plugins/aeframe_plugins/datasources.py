@@ -15,6 +15,7 @@ from aeframe.errors import DataError, InputError
 from aeframe.estimator import DataSource
 from aeframe.io import atomic_write
 from aeframe.registry import get_model
+from aeframe.statespace import OUTPUT_NAMES, OUTPUT_UNITS
 
 DEFAULT_OMEGA = (0.1, 100.0, 200)
 
@@ -194,9 +195,9 @@ def read_frequency_file(path: str | Path, outputs: Sequence[str] | None = None,
     found = sorted({h.rsplit("_", 1)[0] for h in cols if h.endswith(("_re", "_im", "_std"))}
                    | {h[: -len("_mag_db")] for h in cols if h.endswith("_mag_db")}
                    | {h[: -len("_phase_deg")] for h in cols if h.endswith("_phase_deg")})
-    outs = list(outputs) if outputs is not None else [o for o in ("alpha", "q", "a_z")
-                                                       if o in found] + \
-        [o for o in found if o not in ("alpha", "q", "a_z")]
+    # aeframe's own channels first, in the models' order, then any others alphabetically
+    outs = list(outputs) if outputs is not None else (
+        [o for o in OUTPUT_NAMES if o in found] + [o for o in found if o not in OUTPUT_NAMES])
     if not outs:
         raise DataError("no response columns found", source=src, field="header",
                         fix=CSV_FORMAT_DOC)
@@ -220,7 +221,7 @@ def read_frequency_file(path: str | Path, outputs: Sequence[str] | None = None,
             std[:, k, 0] = cols[f"{o}_std"]
         else:
             have_std = False
-    units = {"alpha": "rad", "q": "rad/s", "a_z": "g"}
+    units = dict(zip(OUTPUT_NAMES, OUTPUT_UNITS, strict=True))
     return FrequencyResponseData(w, H, outs, [input_name], [units.get(o, "") for o in outs],
                                  ["rad"], noise_std=std if have_std else None,
                                  metadata={"source": src})

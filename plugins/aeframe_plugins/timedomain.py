@@ -29,6 +29,7 @@ from aeframe.data import TimeSeriesData
 from aeframe.errors import DataError, InputError
 from aeframe.estimator import DataSource
 from aeframe.registry import get_model
+from aeframe.statespace import INPUT_NAMES, OUTPUT_NAMES
 from aeframe.units import G0, UNITS
 
 #: the default simulated flight test: a 3-2-1-1, then a Schroeder multisine
@@ -183,8 +184,8 @@ CHANNELS: dict[str, tuple[str, str]] = {
     "q": ("angular_rate", "rad/s"),
     "a_z": ("acceleration", "g"),
 }
-INPUT_CHANNELS = ("delta",)
-OUTPUT_CHANNELS = ("alpha", "q", "a_z")
+INPUT_CHANNELS = INPUT_NAMES
+OUTPUT_CHANNELS = OUTPUT_NAMES
 _TIME_UNITS = {"s": 1.0, "ms": 1e-3, "min": 60.0}
 _RATE_UNITS = {k: v for k, v in UNITS["angular_rate"].items() if k != "Hz"}
 
