@@ -59,6 +59,30 @@ def complex_noise(rng: np.random.Generator, std: np.ndarray, shape: tuple[int, .
     return std * (rng.standard_normal(shape) + 1j * rng.standard_normal(shape)) / np.sqrt(2.0)
 
 
+def simulation_model(aircraft: Aircraft | str, model: str, model_options: Mapping[str, Any] | None,
+                     values: Mapping[str, float] | None) -> tuple[Aircraft, Any]:
+    """The aircraft and the model a simulated data source flies.
+
+    Parameters
+    ----------
+    aircraft
+        Built-in name, TOML path or :class:`~aeframe.aircraft.Aircraft`.
+    model, model_options
+        Model plugin name and its options.
+    values
+        Parameter overrides, merged over ``model_options["values"]`` (these win).
+
+    Returns
+    -------
+    (Aircraft, Model)
+    """
+    ac = load_aircraft(aircraft)
+    opts = dict(model_options or {})
+    if values:
+        opts["values"] = {**opts.get("values", {}), **values}
+    return ac, get_model(model, ac, **opts)
+
+
 class SimulatedFrequency(DataSource):
     """Frequency responses of any model of any aircraft, optionally with seeded noise.
 
@@ -106,11 +130,7 @@ class SimulatedFrequency(DataSource):
             _check_grid(omega_min, omega_max, n_freq)
 
     def load(self) -> FrequencyResponseData:
-        ac = load_aircraft(self.aircraft)
-        opts = dict(self.model_options or {})
-        if self.values:
-            opts["values"] = {**opts.get("values", {}), **self.values}
-        model = get_model(self.model, ac, **opts)
+        ac, model = simulation_model(self.aircraft, self.model, self.model_options, self.values)
         w = (frequency_grid(self.omega_min, self.omega_max, self.n_freq) if self.omega is None
              else np.asarray(self.omega, dtype=float))
         H = model.frequency_response(w)

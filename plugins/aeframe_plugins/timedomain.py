@@ -28,9 +28,9 @@ from aeframe.aircraft import Aircraft, load_aircraft
 from aeframe.data import TimeSeriesData
 from aeframe.errors import DataError, InputError
 from aeframe.estimator import DataSource
-from aeframe.registry import get_model
 from aeframe.statespace import INPUT_NAMES, OUTPUT_NAMES
 from aeframe.units import G0, UNITS
+from aeframe_plugins.datasources import simulation_model
 
 #: the default simulated flight test: a 3-2-1-1, then a Schroeder multisine
 DEFAULT_INPUT: tuple[dict[str, Any], ...] = (
@@ -111,11 +111,7 @@ class SimulatedTime(DataSource):
             raise InputError(f"sample_rate must be > 0 Hz, got {self.sample_rate!r}",
                              field="sample_rate", fix="e.g. sample_rate=100")
         dt = 1.0 / fs
-        ac = load_aircraft(self.aircraft)
-        opts = dict(self.model_options or {})
-        if self.values:
-            opts["values"] = {**opts.get("values", {}), **self.values}
-        model = get_model(self.model, ac, **opts)
+        ac, model = simulation_model(self.aircraft, self.model, self.model_options, self.values)
         ss = model.statespace()
         spec = DEFAULT_INPUT if self.input is None else self.input
         if isinstance(spec, np.ndarray) or (isinstance(spec, list | tuple) and spec
