@@ -65,21 +65,27 @@ def bode(datasets: Sequence[Any], labels: Sequence[str] | None = None, outputs: 
             ax[0, j].semilogx(d.omega, 20 * np.log10(np.abs(h)), label=lab, **sty)
             ax[1, j].semilogx(d.omega, ph, label=lab, **sty)
     first = datasets[0]
-    for j, o in enumerate(outs):
-        unit = ""
-        if o in first.output_names and first.output_units:
-            unit = first.output_units[first.output_names.index(o)]
-        ax[0, j].set_title(f"{o} / {first.input_names[input_index]}")
-        ax[0, j].set_ylabel(f"magnitude, dB ({unit}/{units_in})" if unit else "magnitude, dB")
-        ax[1, j].set_ylabel("phase, deg")
-        ax[1, j].set_xlabel("frequency, rad/s")
-        for a in ax[:, j]:
-            a.grid(True, which="both", alpha=0.3)
+    units = [first.output_units[first.output_names.index(o)]
+             if o in first.output_names and first.output_units else "" for o in outs]
+    _label_bode_axes(ax, outs, first.input_names[input_index], units, units_in)
     ax[0, 0].legend(fontsize=8)
     if title:
         fig.suptitle(title)
     fig.tight_layout()
     return fig, ax
+
+
+def _label_bode_axes(ax, outs: Sequence[str], input_name: str, units: Sequence[str] | None = None,
+                     input_unit: str = "") -> None:
+    """Titles, axis labels and grids of a ``(2, n_out)`` Bode axes array, one column per output."""
+    for j, o in enumerate(outs):
+        unit = units[j] if units else ""
+        ax[0, j].set_title(f"{o} / {input_name}")
+        ax[0, j].set_ylabel(f"magnitude, dB ({unit}/{input_unit})" if unit else "magnitude, dB")
+        ax[1, j].set_ylabel("phase, deg")
+        ax[1, j].set_xlabel("frequency, rad/s")
+        for a in ax[:, j]:
+            a.grid(True, which="both", alpha=0.3)
 
 
 # =============================================================================================
@@ -475,12 +481,7 @@ def plot_ppc(results: Any, outputs: Sequence[str] | None = None, prob: float = 0
             ph = ref_phase[o] + (ph - ref_phase[o] + 180.0) % 360.0 - 180.0
         ax[0, j].semilogx(obs.omega, 20 * np.log10(np.abs(z)), "k.", ms=2.5, label="data")
         ax[1, j].semilogx(obs.omega, ph, "k.", ms=2.5, label="data")
-        ax[0, j].set_title(f"{o} / {obs.input_names[input_index]}")
-        ax[0, j].set_ylabel("magnitude, dB")
-        ax[1, j].set_ylabel("phase, deg")
-        ax[1, j].set_xlabel("frequency, rad/s")
-        for a in ax[:, j]:
-            a.grid(True, which="both", alpha=0.3)
+    _label_bode_axes(ax, outs, obs.input_names[input_index])
     ax[0, 0].legend(fontsize=7)
     fig.suptitle(f"posterior predictive ({'model response' if kind == 'model' else 'replicated data'}"
                  f", {100 * prob:.0f} % band) over the data")
