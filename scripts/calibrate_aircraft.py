@@ -178,9 +178,10 @@ def estimation_residuals(p: np.ndarray, lam: float) -> np.ndarray:
     import warnings
 
     import aeframe
+    from aeframe.data import frequency_grid
     from aeframe.table1 import N_FREQ, OMEGA_MAX, OMEGA_MIN
 
-    w = np.logspace(np.log10(OMEGA_MIN), np.log10(OMEGA_MAX), N_FREQ)
+    w = frequency_grid(OMEGA_MIN, OMEGA_MAX, N_FREQ)
     c2, c3 = build_aircraft(p)
     ac = {"c2": c2, "c3": c3}
     out = []

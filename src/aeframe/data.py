@@ -293,3 +293,50 @@ class TimeSeriesData:
                               self.input_units,
                               None if self.output_units is None else [self.output_units[i] for i in idx],
                               std, dict(self.metadata))
+
+
+# ---------------------------------------------------------------------------------------------
+# frequency-domain conventions shared by data sources, estimators and the Table 1 job
+# ---------------------------------------------------------------------------------------------
+DEFAULT_OMEGA = (0.1, 100.0, 200)
+
+
+def _check_grid(omega_min: float, omega_max: float, n_freq: int) -> int:
+    """The number of grid points, after checking the grid's bounds (InputError if bad)."""
+    try:
+        ok = 0 < float(omega_min) < float(omega_max) and int(n_freq) >= 2
+    except (TypeError, ValueError):
+        ok = False
+    if not ok:
+        raise InputError(f"need 0 < omega_min < omega_max and n_freq >= 2, got "
+                         f"{omega_min}, {omega_max}, {n_freq}", field="omega",
+                         fix="e.g. omega_min=0.1, omega_max=100, n_freq=200")
+    return int(n_freq)
+
+
+def frequency_grid(omega_min: float = DEFAULT_OMEGA[0], omega_max: float = DEFAULT_OMEGA[1],
+                   n_freq: int = DEFAULT_OMEGA[2]) -> np.ndarray:
+    """Logarithmically spaced frequencies in rad/s.
+
+    Parameters
+    ----------
+    omega_min, omega_max
+        Lowest and highest frequency, rad/s (``0 < omega_min < omega_max``).
+    n_freq
+        Number of points (>= 2).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(n_freq,)`` frequencies, rad/s.
+    """
+    n = _check_grid(omega_min, omega_max, n_freq)
+    return np.logspace(np.log10(omega_min), np.log10(omega_max), n)
+
+
+def complex_noise(rng: np.random.Generator, std: np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    """Circular complex Gaussian noise with ``E|n|^2 = std^2`` (real and imaginary parts each
+    ``std^2 / 2``)."""
+    return std * (rng.standard_normal(shape) + 1j * rng.standard_normal(shape)) / np.sqrt(2.0)
+
+

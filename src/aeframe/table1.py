@@ -25,6 +25,7 @@ import numpy as np
 
 from .aeroelastic import equivalent_derivatives
 from .aircraft import load_aircraft
+from .data import frequency_grid
 from .errors import EstimationWarning
 from .io import atomic_write, atomic_write_text
 from .parameters import RIGID_DERIVATIVES
@@ -148,7 +149,7 @@ class Table1:
 def compute_table1(omega: np.ndarray | None = None) -> Table1:
     """Recompute Table 1 on the shipped example aircraft (see the module docstring)."""
     t0 = time.perf_counter()
-    w = np.logspace(np.log10(OMEGA_MIN), np.log10(OMEGA_MAX), N_FREQ) if omega is None else omega
+    w = frequency_grid(OMEGA_MIN, OMEGA_MAX, N_FREQ) if omega is None else omega
     data = {ac: get_datasource("simulated-frequency", aircraft=ac, model="full", omega=w).load()
             for ac in ("c2", "c3")}
     est = get_estimator("fd-mle")
@@ -186,8 +187,8 @@ def run(args: argparse.Namespace) -> int:
         print(f"  {col:<16} " + "  ".join(f"{p}={tab.std[col][p]:.2g}" for p in RIGID_DERIVATIVES))
     atomic_write_text(out / "table1.csv", tab.to_csv())
     md = ["# Table 1 recomputed by aeframe", "",
-          "Each cell: aeframe's estimate (% error vs. true) [the note's value]. Signs are the derivatives' own "
-          "(the note prints -Cz_alpha, Cz_q, -Cz_delta, -Cm_alpha, -Cm_q, -Cm_delta).", "",
+          "Each cell: aeframe's estimate (% error vs. true) [the note's value]. Signs are the derivatives' "
+          "own (the note prints -Cz_alpha, Cz_q, -Cz_delta, -Cm_alpha, -Cm_q, -Cm_delta).", "",
           tab.to_text(markdown=True), ""]
     atomic_write_text(out / "table1.md", "\n".join(md))
     written = [out / "table1.csv", out / "table1.md"]
