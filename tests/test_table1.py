@@ -101,3 +101,10 @@ def test_cli_writes_table_files(tmp_path, capsys):
     assert (tmp_path / "table1.md").read_text().count("|") > 50
     png = (tmp_path / "fig1.png").read_bytes()
     assert png[:8] == b"\x89PNG\r\n\x1a\n" and len(png) > 20_000
+
+
+def test_cli_unwritable_output_is_a_named_error(capsys):
+    assert aeframe.cli.main(["table1", "--out", "/proc/aeframe-cannot-write-here", "--no-figure"]) == 1
+    err = capsys.readouterr().err
+    assert "aeframe table1: error:" in err and "/proc/aeframe-cannot-write-here" in err
+    assert "Traceback" not in err

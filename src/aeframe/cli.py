@@ -63,6 +63,11 @@ def main(argv: list[str] | None = None) -> int:
     except AeframeError as exc:
         print(f"aeframe {args.command}: error: {exc}", file=sys.stderr)
         return 1
+    except OSError as exc:   # unwritable output folder, full disk, unreadable input: no traceback
+        where = f" '{exc.filename}'" if exc.filename else ""
+        print(f"aeframe {args.command}: error: {exc.strerror or exc}{where}. Fix: check that the path "
+              "exists and is writable (or readable), and that the disk has space.", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":   # pragma: no cover
