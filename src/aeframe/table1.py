@@ -182,6 +182,12 @@ def run(args: argparse.Namespace) -> int:
     print(f"fd-mle on noise-free full-model responses, {N_FREQ} frequencies "
           f"{OMEGA_MIN:g}-{OMEGA_MAX:g} rad/s; Eq.(4) columns from aeframe.equivalent_derivatives\n")
     print(tab.to_text())
+    print("\nBeyond the note: the residualized model (all modes quasi-static, Eq. 4 inside the model), "
+          "estimate (% error vs true):")
+    for cfg in ("C2", "C3"):
+        col = f"residualized_{cfg}"
+        print(f"  {cfg}: " + "  ".join(f"{p}={tab.values[col][p]:.3f} ({tab.error_percent(col, p):+.1f}%)"
+                                       for p in RIGID_DERIVATIVES))
     print("\nCramér-Rao std of each estimate (from the residual level of the fit):")
     for col in CASES:
         print(f"  {col:<16} " + "  ".join(f"{p}={tab.std[col][p]:.2g}" for p in RIGID_DERIVATIVES))
