@@ -123,6 +123,31 @@ def test_frequency_likelihood_fast_path_equals_the_reference_functions(profile):
     np.testing.assert_allclose(samp(th, ls), complex_gaussian_loglik(e, var), rtol=1e-9, atol=1e-7)
 
 
+@pytest.mark.parametrize("noise", ["known", "marginal", "sampled"])
+def test_likelihood_of_an_affine_model_equals_the_reference_functions_with_control(noise):
+    """The full model takes the engine's residual plan; python-control gives the responses."""
+    control = pytest.importorskip("control")
+    data = aeframe.get_datasource("simulated-frequency", aircraft="c2", noise_relative=0.05,
+                                  seed=4, n_freq=40).load().select_outputs(["a_z", "alpha"])
+    model = aeframe.get_model("full", "c2")
+    like = FrequencyLikelihood(model, data, noise)
+    th = model.theta0 * (1 + 0.05 * np.random.default_rng(0).standard_normal((3, model.theta0.size)))
+    w = data.omega
+    H = np.stack([np.moveaxis(np.asarray(control.ss(*(getattr(model.statespace(t), m) for m in "ABCD"))(
+        1j * w)).reshape(3, 1, w.size), -1, 0) for t in th])[:, :, [2, 0]]
+    e = data.response - H
+    ls = np.log([[0.05, 0.1], [0.07, 0.2], [0.04, 0.09]]) if noise == "sampled" else None
+    if noise == "known":
+        ref = complex_gaussian_loglik(e, data.noise_std**2, per_output=True)
+    elif noise == "marginal":
+        ref = marginal_loglik(e, per_output=True)
+    else:
+        ref = complex_gaussian_loglik(e, np.exp(2 * ls)[:, None, :, None], per_output=True)
+    np.testing.assert_allclose(like(th, ls, per_output=True), ref, rtol=1e-9)
+    assert like._plan is not None and like._plan[1] is not None      # the fast route was taken
+    np.testing.assert_allclose(like(th[0], None if ls is None else ls[0]), ref[0].sum(), rtol=1e-9)
+
+
 def test_conditional_noise_draws_are_inverse_gamma():
     data = toy_data(seed=3, n=40)
     data.noise_std = None

@@ -200,6 +200,21 @@ def test_values_override_changes_the_response_like_a_new_aircraft(tiny, tiny_spe
     assert_close(m.frequency_response(omega), ref.frequency_response(omega), rtol=1e-13)
 
 
+def test_response_follows_parameter_edits_made_after_a_call(tiny, omega):
+    """The cached linearization notices edits of values and of the free set between calls."""
+    m = aeframe.get_model("full", tiny)
+    m.frequency_response(omega)
+    m.parameters["omega_1"].value = 17.0          # fixed parameter, edited in place
+    m.parameters["Cm_q"].value = -12.0            # free parameter: the linearization point moves
+    assert_close(m.frequency_response(omega), control_response(m.statespace(), omega))
+    ref = aeframe.get_model("full", tiny, values={"omega_1": 17.0, "Cm_q": -12.0})
+    assert_close(m.frequency_response(omega), ref.frequency_response(omega), rtol=1e-13)
+    m.fix(["Cz_alpha"])
+    theta = m.theta0 * 1.1
+    assert m.frequency_response(omega, theta[None]).shape == (1, omega.size, 3, 1)
+    assert_close(m.frequency_response(omega, theta), control_response(m.statespace(theta), omega))
+
+
 @pytest.mark.parametrize("opts,field", [
     ({"free": ["omega_3"]}, "omega_3"),                        # tiny has two modes
     ({"free": ["Cz_alfa"]}, "Cz_alfa"),

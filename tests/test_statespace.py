@@ -275,6 +275,52 @@ def test_schur_engine_equals_direct_solve(omega):
         np.testing.assert_allclose(H[b], ref, rtol=1e-10)
 
 
+def _direct_responses(A, B, C, D, dA, dB, dC, dD, delta, omega):
+    """Per parameter set and frequency, one dense solve of the full system."""
+    out = []
+    for d in delta:
+        Ab, Bb, Cb, Db = (m + np.tensordot(d, dm, axes=1) for m, dm in ((A, dA), (B, dB), (C, dC), (D, dD)))
+        out.append(np.stack([Cb @ np.linalg.solve(1j * wk * np.eye(A.shape[0]) - Ab, Bb) + Db
+                             for wk in omega]))
+    return np.stack(out)
+
+
+@pytest.mark.parametrize("nu", [1, 2])
+def test_affine_engine_rational_route_and_residual_plan_equal_direct_solves(omega, nu):
+    rng = np.random.default_rng(10 + nu)
+    A, B, C, D = _random_stable(rng, 7, nu=nu)
+    p, k = np.array([0, 3]), 3
+    dA = np.zeros((k, 7, 7))
+    dA[:, p[:, None], p[None, :]] = rng.standard_normal((k, 2, 2))
+    dB = np.zeros((k, 7, nu))
+    dB[:, p] = rng.standard_normal((k, 2, nu))
+    # output 2 varies as 0.7 x (row 0 of [A B]), the way a_z follows alpha-dot: no row of its own
+    dC, dD = np.zeros((k, 3, 7)), np.zeros((k, 3, nu))
+    dC[:, 2], dD[:, 2] = 0.7 * dA[:, 0], 0.7 * dB[:, 0]
+    eng = SchurFrequencyResponse(A, B, C, D, p, omega)
+    assert eng.set_linear(dA, dB, dC, dD)
+    assert eng._linear.rational is not None
+    delta = 0.3 * rng.standard_normal((18, k))        # more than one block of the rational route
+    ref = _direct_responses(A, B, C, D, dA, dB, dC, dD, delta, omega)
+    np.testing.assert_allclose(eng.evaluate_linear(delta), ref, rtol=1e-10)
+    np.testing.assert_allclose(eng.evaluate_linear(delta[:1]), ref[:1], rtol=1e-10)
+    # weighted residual sums of squares of data on outputs (2, 0), in that order
+    rows = [2, 0]
+    z = ref[0][:, rows] * (1 + 0.1 * rng.standard_normal((omega.size, 2, nu)))
+    w = rng.uniform(0.5, 2.0, z.shape)
+    s_ref = np.sum(w * np.abs(z - ref[:, :, rows]) ** 2, axis=(1, 3))
+    plan = eng.residual_plan(z, w, rows)
+    np.testing.assert_allclose(plan.sumsq(delta), s_ref, rtol=1e-10)
+    # an output row with parameter-varying coefficients of its own: the general route, same values
+    dC1 = dC.copy()
+    dC1[:, 1, p] = rng.standard_normal((k, 2))
+    eng1 = SchurFrequencyResponse(A, B, C, D, p, omega)
+    assert eng1.set_linear(dA, dB, dC1, dD)
+    assert eng1._linear.rational is None and eng1.residual_plan(z, w, rows) is None
+    np.testing.assert_allclose(eng1.evaluate_linear(delta),
+                               _direct_responses(A, B, C, D, dA, dB, dC1, dD, delta, omega), rtol=1e-10)
+
+
 @pytest.mark.parametrize("bad", [np.array([]), np.ones((2, 3)), np.array([1.0, np.nan])])
 def test_freqresp_rejects_bad_omega(bad):
     A, B, C, D = _random_stable(np.random.default_rng(0), 2)

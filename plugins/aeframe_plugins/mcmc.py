@@ -624,14 +624,12 @@ class _LogProbability:
 
     def log_prior(self, x: np.ndarray) -> np.ndarray:
         x = np.atleast_2d(x)
-        inside = np.all((x >= self.lower) & (x <= self.upper), axis=1)
-        lp = np.full(x.shape[0], self._const)
+        # the bounds and the uniform priors' supports in one test (_group_priors)
+        inside = ((x >= self._lo) & (x <= self._hi)).all(axis=1)
+        lp = self._const             # a scalar until a term varies with x; np.where broadcasts it
         if self._normal.size:        # Normal priors in one vectorized expression
             z = (x[:, self._normal] - self._mu) / self._sd
             lp = lp - 0.5 * np.sum(z * z, axis=1)
-        if self._uniform.size:
-            xu = x[:, self._uniform]
-            inside &= np.all((xu >= self._ulo) & (xu <= self._uhi), axis=1)
         for i in self._other:
             lp = lp + self.priors[i].logpdf(x[:, i])
         return np.where(inside, lp, -np.inf)
@@ -649,18 +647,26 @@ class _LogProbability:
         self._sd = np.array([self.priors[i].std for i in nor])
         self._const = (-sum(math.log(self.priors[i].upper - self.priors[i].lower) for i in uni)
                        - sum(math.log(self.priors[i].std * math.sqrt(2 * math.pi)) for i in nor))
+        # inside the bounds and inside a uniform prior's support: inside the tighter of the two
+        self._lo, self._hi = self.lower.copy(), self.upper.copy()
+        self._lo[self._uniform] = np.maximum(self._lo[self._uniform], self._ulo)
+        self._hi[self._uniform] = np.minimum(self._hi[self._uniform], self._uhi)
 
     def __call__(self, x: np.ndarray) -> np.ndarray:
         x = np.atleast_2d(np.asarray(x, dtype=float))
         self.n_evals += x.shape[0]
         lp = self.log_prior(x)
         ok = np.isfinite(lp)
-        out = np.full(x.shape[0], -np.inf)
-        if ok.any():
-            xs = x[ok]
-            ll = self.like(xs[:, :self.k], xs[:, self.k:] if x.shape[1] > self.k else None)
-            out[ok] = lp[ok] + ll
-        nan = np.isnan(out) | np.isnan(lp)
+        if ok.all():                 # the usual case: every proposal inside the prior's support
+            out = lp + self.like(x[:, :self.k], x[:, self.k:] if x.shape[1] > self.k else None)
+            nan = np.isnan(out)
+        else:
+            out = np.full(x.shape[0], -np.inf)
+            if ok.any():
+                xs = x[ok]
+                ll = self.like(xs[:, :self.k], xs[:, self.k:] if x.shape[1] > self.k else None)
+                out[ok] = lp[ok] + ll
+            nan = np.isnan(out) | np.isnan(lp)
         if nan.any():
             row = x[np.flatnonzero(nan)[0]]
             where = "prior" if np.isnan(lp).any() else "likelihood (the model's response)"

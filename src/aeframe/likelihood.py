@@ -46,6 +46,7 @@ from scipy.special import gammaln
 
 from .data import FrequencyResponseData
 from .errors import DataError, InputError
+from .model import Model
 
 NOISE_MODES = ("auto", "known", "sampled", "marginal")
 
@@ -198,13 +199,19 @@ class FrequencyLikelihood:
         # weights and normalizing constants computed once
         if var is not None:
             full = np.broadcast_to(var, self.z.shape)
-            self._wmat = self._weight_matrix(1.0 / full)
+            self._w = 1.0 / full
             self._const = -np.log(np.pi * full).sum(axis=_POINT_AXES)      # (n_out,)
         else:
             p = np.ones(self.z.shape) if self.profile is None else \
                 np.broadcast_to(self.profile, self.z.shape)
-            self._wmat = self._weight_matrix(1.0 / p)
+            self._w = 1.0 / p
             self._logp = np.log(p).sum(axis=_POINT_AXES)                   # (n_out,)
+        self._wmat = self._weight_matrix(self._w)
+        # faster still for aeframe models on the affine p = 2 route: the sums of squares straight
+        # from the model's frequency-response engine, without forming H (see _plan_sumsq)
+        self._row_idx = idx
+        self._use_plan = getattr(type(model), "frequency_response", None) is Model.frequency_response
+        self._plan = None
         #: complex points per output (frequencies x inputs)
         self.n_points = self.z.shape[0] * self.z.shape[2]
 
@@ -242,6 +249,27 @@ class FrequencyLikelihood:
     def residuals(self, theta: np.ndarray) -> np.ndarray:
         return self.z - self.response(theta)
 
+    def _plan_sumsq(self, theta: np.ndarray) -> np.ndarray | None:
+        """``_sumsq(residuals(theta))`` from the engine's residual plan
+        (:meth:`~aeframe.statespace.SchurFrequencyResponse.residual_plan`), or ``None`` where it
+        does not apply (another model, a non-affine or ``p != 2`` route, a non-finite result)."""
+        if not self._use_plan:
+            return None
+        lin, eng = self.model._engine(self.omega)
+        if self._plan is None or self._plan[0] is not eng:
+            # An engine never changes once built, and the model builds a new one whenever its
+            # linearization (parameter values, free set) or the grid changes; the plan depends
+            # only on the engine and this likelihood's fixed data, so it is valid while the model
+            # hands out the same engine (held here, so its identity cannot be reused).
+            plan = eng.residual_plan(self.z, self._w, self._row_idx) if eng.linear else None
+            self._plan = (eng, plan)
+        plan = self._plan[1]
+        if plan is None:
+            return None
+        delta, _ = self.model._offsets(lin, theta)
+        s = plan.sumsq(delta)
+        return s if np.isfinite(s).all() else None    # over/underflow: the general route decides
+
     # -- log-likelihood ---------------------------------------------------------------------
     def from_residuals(self, e: np.ndarray, log_sigma: np.ndarray | None = None, *,
                        per_output: bool = False) -> np.ndarray:
@@ -250,26 +278,33 @@ class FrequencyLikelihood:
         ``log_sigma`` (``(..., n_out)``, natural log of the noise std per output) is required in
         ``"sampled"`` mode and ignored otherwise.
         """
-        # equal to complex_gaussian_loglik / marginal_loglik (tested), in one matrix product
+        return self._from_sumsq(self._sumsq(e), log_sigma, per_output)
+
+    def _from_sumsq(self, s: np.ndarray, log_sigma, per_output: bool) -> np.ndarray:
+        # equal to complex_gaussian_loglik / marginal_loglik (tested), from the weighted sums
         if self.noise == "known":
-            out = self._const - self._sumsq(e)
+            out = self._const - s
         elif self.noise == "marginal":
             n = self.n_points
             with np.errstate(divide="ignore"):
-                out = gammaln(n) - n * np.log(np.pi * self._sumsq(e)) - self._logp
+                out = gammaln(n) - n * np.log(np.pi * s) - self._logp
         else:
             if log_sigma is None:
                 raise InputError("noise='sampled' needs log_sigma", field="log_sigma",
                                  fix="pass one log noise std per output")
             r = np.exp(2.0 * np.asarray(log_sigma, dtype=float))
-            out = -self._sumsq(e) / r - self.n_points * np.log(np.pi * r) - self._logp
+            out = -s / r - self.n_points * np.log(np.pi * r) - self._logp
         return out if per_output else out.sum(axis=-1)
 
     def __call__(self, theta: np.ndarray, log_sigma: np.ndarray | None = None, *,
                  per_output: bool = False) -> np.ndarray:
         """Log-likelihood for a batch ``theta (batch, n_free)``; returns ``(batch,)`` (or
         ``(batch, n_out)`` with ``per_output``)."""
-        return self.from_residuals(self.residuals(theta), log_sigma, per_output=per_output)
+        th = np.atleast_2d(np.asarray(theta, dtype=float))
+        s = self._plan_sumsq(th)
+        if s is None:
+            s = self._sumsq(self.residuals(th))
+        return self._from_sumsq(s, log_sigma, per_output)
 
     # -- noise draws and pointwise terms -----------------------------------------------------
     def draw_variance(self, e: np.ndarray, rng: np.random.Generator,

@@ -17,7 +17,7 @@ from typing import ClassVar
 import numpy as np
 
 from .errors import ParameterError
-from .parameters import ParameterSet
+from .parameters import ParameterSet, edit_count
 from .statespace import SchurFrequencyResponse, StateSpace, _check_omega
 
 _CS_STEP = 1e-30
@@ -200,9 +200,19 @@ class Model(ABC):
         return tuple(np.stack([o[k] for o in out]) for k in range(4))
 
     def _linearization(self) -> _Linearization:
-        key = (tuple(self.free_names), self.parameters.full_vector().tobytes())
+        # O(1) check first: the same ParameterSet and no parameter edited anywhere since the last
+        # call (parameters.edit_count() counts every assignment to a Parameter attribute and every
+        # ParameterSet.add), so the key below -- free names and values -- is unchanged too. The
+        # count is read before the key is built: an edit in between only makes the memo stale.
+        ps = self.parameters
+        stamp = edit_count()
+        memo = self.__dict__.get("_lin_memo")
+        if memo is not None and memo[0] is ps and memo[1] == stamp:
+            return memo[2]
+        key = (tuple(self.free_names), ps.full_vector().tobytes())
         cache = self.__dict__.setdefault("_lin_cache", {})
         if key in cache:
+            self._lin_memo = (ps, stamp, cache[key])
             return cache[key]
         vec = self.parameters.full_vector()
         ss0 = self.assemble(self._values(vec))
@@ -239,6 +249,7 @@ class Model(ABC):
         if len(cache) > 8:
             cache.clear()
         cache[key] = lin
+        self._lin_memo = (ps, stamp, lin)
         return lin
 
     # -- frequency responses ---------------------------------------------------------------------

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
@@ -13,6 +14,17 @@ from .errors import ParameterError
 
 if TYPE_CHECKING:
     from .priors import Prior
+
+# Edits (attribute assignments) of any Parameter and additions to any ParameterSet, counted so
+# that caches of derived state (Model._linearization) can tell in O(1) that nothing has changed.
+# The count starts at a random offset so that a count stored with a model pickled in another
+# process cannot match this process's count by coincidence.
+_edits = int.from_bytes(os.urandom(7), "little")
+
+
+def edit_count() -> int:
+    """Number of parameter edits so far in this process (see ``_edits``)."""
+    return _edits
 
 
 @dataclass
@@ -47,6 +59,11 @@ class Parameter:
     prior: Prior | None = None
     description: str = ""
 
+    def __setattr__(self, name: str, value) -> None:
+        global _edits
+        object.__setattr__(self, name, value)
+        _edits += 1                  # after the assignment: a reader never pairs new count, old value
+
     def __post_init__(self) -> None:
         self.value = float(self.value)
         if not math.isfinite(self.value):
@@ -78,6 +95,8 @@ class ParameterSet:
         if p.name in self._params:
             raise ParameterError("declared twice", field=p.name, fix="give each parameter a unique name")
         self._params[p.name] = p
+        global _edits
+        _edits += 1
 
     def __getitem__(self, name: str) -> Parameter:
         try:

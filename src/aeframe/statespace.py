@@ -366,6 +366,112 @@ class _LinearBlocks:
     KT: np.ndarray | None = None      # K as (ny, p, nf), p = 2 only
     GA: list | None = None            # see SchurFrequencyResponse._jacobian_operators
     GC: list | None = None
+    rational: _Rational | None = None   # p = 2 without direct rows, see _Rational
+
+
+@dataclass
+class _Rational:
+    r"""``p = 2`` responses as ratios of frequency functions weighted by a few monomials.
+
+    With :math:`M = S - A_{pp}` and :math:`r_u = B_{p,u} + Q_u` (see
+    :meth:`SchurFrequencyResponse._solve2`), Cramer's rule gives
+    :math:`x_p = \operatorname{adj}(M)\,r / \det M`, so every output
+    :math:`H_{yu} = K_y x_p + E_{yu} = N_{yu} / d` with :math:`d = \det M` and
+    :math:`N_{yu} = K_y \operatorname{adj}(M)\,r_u + E_{yu}\,d`. Both are polynomials of degree two
+    in the entries of :math:`[A_{pp}\ B_p]` whose coefficients depend on frequency only:
+    :math:`d = \sum_i v_i\,\mathrm{den}_i(s)`, :math:`N = \sum_i v_i\,\mathrm{num}_i(s)` with the
+    monomials :math:`v = [1, a_{00}, a_{01}, a_{10}, a_{11}, b_{0u}, b_{1u},
+    a_{00}a_{11} - a_{01}a_{10}, a_{01}b_{1u} - a_{11}b_{0u}, a_{10}b_{0u} - a_{00}b_{1u}]`.
+    For a batch, every denominator and numerator is then one real matrix product with ``V``
+    (``batch x m``), which runs at BLAS speed instead of a dozen elementwise passes.
+    """
+
+    AB0: np.ndarray       # (n,) = (1 + 4 + 2 nu,): [1, A_pp0, B_p0] flattened
+    dAB: np.ndarray       # (k, n): their derivatives (0 for the leading 1)
+    select: np.ndarray    # (n * n, m): the monomials from the products of pairs of [1, A_pp, B_p]
+    den: np.ndarray       # (m, nf) complex
+    num: np.ndarray       # (m, ny, nu, nf) complex
+    F: np.ndarray         # (m, 2 * (1 + ny * nu) * nf) float: [den | num] as interleaved complex
+
+    @classmethod
+    def build(cls, S, Q, K, E, AB0, dAB, nu: int) -> _Rational:
+        nf = S.shape[0]
+        # columns of [1, AB]: 1, a00 .. a11 at 1..4, b_0u at 5 + u, b_1u at 5 + nu + u
+        b0, b1 = [5 + u for u in range(nu)], [5 + nu + u for u in range(nu)]
+        pos = [(0, c) for c in range(5 + 2 * nu)] + [(1, 4)]      # 1, linear, a00 a11
+        neg = [(2, 3)]
+        for u in range(nu):
+            pos += [(2, b1[u]), (3, b0[u])]
+            neg += [(4, b0[u]), (1, b1[u])]
+        m = len(pos)
+        S00, S01, S10, S11 = (S[:, i, j] for i in range(2) for j in range(2))
+        den = np.zeros((m, nf), complex)
+        adj = np.zeros((2, nu, m, nf), complex)   # adj(M) r_u, rows x0, x1
+        den[0] = S00 * S11 - S01 * S10
+        den[1], den[2], den[3], den[4] = -S11, S10, S01, -S00
+        iq = 5 + 2 * nu                           # first quadratic monomial: det A_pp
+        den[iq] = 1.0
+        for u in range(nu):
+            Q0, Q1 = Q[:, 0, u], Q[:, 1, u]
+            x0, x1 = adj[0, u], adj[1, u]
+            x0[0], x0[2], x0[4] = S11 * Q0 - S01 * Q1, Q1, -Q0
+            x0[b0[u]], x0[b1[u]], x0[iq + 1 + 2 * u] = S11, -S01, 1.0
+            x1[0], x1[1], x1[3] = S00 * Q1 - S10 * Q0, -Q1, Q0
+            x1[b0[u]], x1[b1[u]], x1[iq + 2 + 2 * u] = -S10, S00, 1.0
+        KT = np.moveaxis(K, 0, -1)                # (ny, 2, nf)
+        ET = np.moveaxis(E, 0, -1)                # (ny, nu, nf)
+        num = (KT[:, 0, None, None] * adj[0][None] + KT[:, 1, None, None] * adj[1][None]
+               + ET[:, :, None] * den)            # (ny, nu, m, nf)
+        num = np.ascontiguousarray(np.moveaxis(num, 2, 0))
+        F = np.concatenate([den, num.reshape(m, -1)], axis=1).view(np.float64)
+        n = 5 + 2 * nu
+        select = np.zeros((n, n, m))
+        for i, (a, b) in enumerate(pos):
+            select[a, b, i] = 1.0
+        for i, (a, b) in enumerate(neg):
+            select[a, b, m - len(neg) + i] = -1.0
+        return cls(np.r_[1.0, AB0], np.concatenate([np.zeros((dAB.shape[0], 1)), dAB], axis=1),
+                   select.reshape(n * n, m), den, num, F)
+
+    def monomials(self, delta: np.ndarray) -> np.ndarray:
+        """``V (b, m)`` for parameter offsets ``delta (b, k)``."""
+        AB = self.AB0 + delta @ self.dAB
+        return (AB[:, :, None] * AB[:, None, :]).reshape(AB.shape[0], -1) @ self.select
+
+
+class _ResidualPlan:
+    """Weighted residual sums of squares ``sum_{k,u} w |z - H|^2`` per output, without forming ``H``.
+
+    ``|z - N/d|^2 = |z d - N|^2 / |d|^2``, and ``sqrt(w) (z d - N)`` is, like ``d``, affine in the
+    monomials of :class:`_Rational`: one matrix product gives ``d`` and every weighted residual
+    numerator (real and imaginary parts in separate contiguous blocks), and the sums take a few
+    passes over real arrays -- no complex arithmetic, no ``(b, nf, ny, nu)`` temporaries.
+    """
+
+    def __init__(self, engine: SchurFrequencyResponse, rat: _Rational, z: np.ndarray,
+                 weight: np.ndarray, rows) -> None:
+        nf, nz, nu = z.shape            # nz data outputs, the model's output rows ``rows``
+        sw = np.sqrt(np.broadcast_to(np.asarray(weight, dtype=float), z.shape))
+        blocks = [rat.den] + [sw[:, j, u] * (z[:, j, u] * rat.den - rat.num[:, r, u])
+                              for j, r in enumerate(rows) for u in range(nu)]
+        self.engine, self.rat = engine, rat     # the engine lends its scratch memory
+        self.F = np.concatenate([part for b in blocks for part in (b.real, b.imag)], axis=1)
+        self._shape = (2 * len(blocks), nf)
+        self._out = (nz, 2 * nu)
+
+    def sumsq(self, delta: np.ndarray) -> np.ndarray:
+        """``(b, n_out)`` for offsets ``delta (b, k)``; non-finite where ``|d|^2`` over- or underflows."""
+        b = delta.shape[0]
+        ws = self.engine._acquire()
+        try:
+            R = np.matmul(self.rat.monomials(delta), self.F, out=ws("plan", (b, self.F.shape[1]), float))
+            R = R.reshape((b,) + self._shape)
+            R *= R
+            g = np.add(R[:, 0], R[:, 1], out=ws("plan_g", (b, self._shape[1]), float))   # |d|^2
+            np.reciprocal(g, out=g)
+            return np.matmul(R[:, 2:], g[:, :, None]).reshape((b,) + self._out).sum(axis=-1)
+        finally:
+            self.engine._release(ws)
 
 
 class SchurFrequencyResponse:
@@ -389,6 +495,9 @@ class SchurFrequencyResponse:
     there) and :meth:`evaluate_linear` / :meth:`evaluate_linear_with_jacobian` take only the
     parameter offsets.
     """
+
+    #: parameter sets per block on the rational route (see _rational_response)
+    RATIONAL_BLOCK = 16
 
     def __init__(self, A0, B0, C0, D0, p_index, omega) -> None:
         self.omega = _check_omega(omega)
@@ -760,7 +869,51 @@ class SchurFrequencyResponse:
             lb = self._linear
             lb.KT = np.ascontiguousarray(np.moveaxis(K, 0, -1))
             lb.GA, lb.GC = self._jacobian_operators(dApp, dBp, dCb, dDb)
+            if not rows.size:
+                # the rational form (see _Rational), kept when it matches the direct form at theta0
+                rat = _Rational.build(self._S, self.Q, K, E, lb.AB0, lb.dAB, nu)
+                _, xp = self._solve(App0[None], Bp0[None], inverse=False)
+                H_d = ((self.T1 + Cp0) @ xp + self.T2 + D0)[0]
+                H_r = self._rational_response(rat, np.zeros((1, k)))[0]
+                if np.all(np.abs(H_r - H_d) <= rtol * np.abs(H_d)):
+                    lb.rational = rat
         return True
+
+    def _rational_response(self, rat: _Rational, delta: np.ndarray) -> np.ndarray:
+        nf, _, ny, nu = self._dims
+        H = np.empty((delta.shape[0], nf, ny, nu), complex)
+        V = rat.monomials(delta)
+        ws = self._acquire()
+        try:
+            # blocks of RATIONAL_BLOCK sets keep the scratch rows in cache for large batches
+            # (measured: 64 sets 30 % faster than in one block)
+            for i in range(0, V.shape[0], self.RATIONAL_BLOCK):
+                Vi = V[i:i + self.RATIONAL_BLOCK]
+                b = Vi.shape[0]
+                R = np.matmul(Vi, rat.F, out=ws("rational", (b, rat.F.shape[1]), float)).view(complex)
+                # numpy's division: _reciprocal's real arithmetic is slower on these strided rows
+                inv = np.divide(1.0, R[:, :nf], out=ws("rational_inv", (b, nf)))
+                # frequency-last arithmetic (long inner loops), written into the (b, nf, ny, nu) result
+                np.multiply(R[:, nf:].reshape(b, ny, nu, nf), inv[:, None, None, :],
+                            out=H[i:i + b].transpose(0, 2, 3, 1))
+            return H
+        finally:
+            self._release(ws)
+
+    def residual_plan(self, z: np.ndarray, weight: np.ndarray, rows=None) -> _ResidualPlan | None:
+        """Evaluator of the weighted residual sums of squares of data ``z (nf, n_rows, nu)``.
+
+        ``rows`` are the output rows that ``z``'s outputs are (default: all); ``weight`` is
+        broadcastable to ``z``. ``plan.sumsq(delta)`` returns ``sum_{k,u} weight |z - H|^2`` per
+        output, ``(b, n_rows)``, at parameter offsets ``delta (b, k)``. ``None`` unless
+        :meth:`set_linear` found the rational form (``p = 2``, no parameter-varying output rows of
+        their own).
+        """
+        rat = None if self._linear is None else self._linear.rational
+        if rat is None:
+            return None
+        ny = self._dims[2]
+        return _ResidualPlan(self, rat, np.asarray(z), weight, range(ny) if rows is None else rows)
 
     def _linear_blocks(self, delta):
         lin = self._linear
@@ -783,6 +936,11 @@ class SchurFrequencyResponse:
     def evaluate_linear(self, delta) -> np.ndarray:
         """Responses ``(b, nf, ny, nu)`` at parameter offsets ``delta`` of shape ``(b, k)``
         (after :meth:`set_linear`)."""
+        lin = self._linear
+        if lin is not None and lin.rational is not None:
+            delta = np.asarray(delta, dtype=float)
+            if delta.ndim == 2 and delta.shape[1] == lin.k:
+                return self._rational_response(lin.rational, delta)
         lin, App, Bp, Cb, Db = self._linear_blocks(delta)
         rows = lin.direct
         if self.p.size == 2:
