@@ -42,3 +42,18 @@ def test_registered_model_is_the_decorated_partition():
     w = np.logspace(-1, 2, 50)
     ref = np.moveaxis(red(1j * w), -1, 0)
     np.testing.assert_allclose(model.frequency_response(w), ref, rtol=1e-9, atol=1e-12)
+
+
+def test_readme_python_snippets_run():
+    """The README's Python examples run as written (a user's first contact with the API)."""
+    import re
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
+    blocks = re.findall(r"```python\n(.*?)```", readme, flags=re.S)
+    assert len(blocks) >= 2
+    ns: dict = {}
+    for block in blocks:
+        exec(compile(block, "README.md", "exec"), ns)   # noqa: S102 - our own documentation
+    model = ns["model"]
+    assert "omega_1" in model.free_names and model.name == "rigid-plus-mode-1"
+    aeframe.registry.REGISTRY.unregister("model", "rigid-plus-mode-1")
