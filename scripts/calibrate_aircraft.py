@@ -80,6 +80,7 @@ MARGIN = 0.10            # r_i^2 - C_ii >= MARGIN: static stiffness left in C3, 
 D_MAX = 0.40             # C_ii <= D_MAX: aerodynamics take at most 40 % of a mode's stiffness in C2, so
                          # C2's elastic responses stay near the in-vacuo frequencies (the note's Fig. 1)
 N = 4
+CHECK_RTOL = 1e-3      # --check: shipped vs recomputed modal data (see main())
 
 
 def _qsc() -> float:
@@ -349,15 +350,17 @@ def main(argv: list[str] | None = None) -> int:
     texts = {"c2.toml": c2.to_toml(), "c3.toml": c3.to_toml(),
              "calibration.json": json.dumps(rep, indent=2) + "\n"}
     if args.check:
+        # Stage 2 steps through fd-mle fits with finite differences, so rounding-level changes anywhere
+        # in aeframe (1e-14 in a response) move its optimum by ~1e-5 relative: compare with a tolerance.
         ok = True
-        for fname, text in texts.items():
-            shipped = (DATA / fname).read_text("utf-8")
-            if fname.endswith(".toml"):
-                a, b = parse_aircraft(shipped), parse_aircraft(text)
-                same = np.allclose([m.C_alpha for m in a.modes], [m.C_alpha for m in b.modes], rtol=1e-6)
-            else:
-                same = True
-            print(f"{fname}: {'matches' if same else 'DIFFERS'}")
+        for fname in ("c2.toml", "c3.toml"):
+            a = parse_aircraft((DATA / fname).read_text("utf-8"))
+            b = parse_aircraft(texts[fname])
+            qa, qb = a.quantities(), b.quantities()
+            worst = max(abs(qa[k][0] - qb[k][0]) / max(abs(qb[k][0]), 1e-3) for k in qa)
+            same = worst < CHECK_RTOL and qa.keys() == qb.keys()
+            print(f"{fname}: {'matches' if same else 'DIFFERS'} (largest relative difference {worst:.1e}, "
+                  f"tolerance {CHECK_RTOL:g})")
             ok &= same
         return 0 if ok else 1
     for fname, text in texts.items():

@@ -112,6 +112,7 @@ class Table1:
                     cells.append(f"{v:.3f}")
                     continue
                 err = self.error_percent(c, p)
+                err = 0.0 if abs(err) < 0.05 else err     # no '-0.0%' for an exact recovery
                 cells.append(f"{v:.3f} ({err:+.1f}%) [{pv:.3f}]")
             rows.append(cells)
         if markdown:
