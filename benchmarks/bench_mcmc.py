@@ -5,14 +5,15 @@
 For the rigid and the full model of C2 (six free derivatives, data with 5 % noise on the default
 200-point grid):
 
-* ``evals_per_s``: log-posterior evaluations per second (a) vectorized, a half-ensemble of 16 walkers
-  in one batched ``model.frequency_response`` call -- what emcee's red-blue moves pass with 32
-  walkers -- and (b) walker by walker, one call per parameter set (``vectorize=False``), measured in
-  the same process on the same points. Target: ratio >= 10. ``vectorized_32``/``ratio_32``: the
-  same with 32 per call (64 walkers).
+* ``evals_per_s``: log-posterior evaluations per second (a) vectorized, a half-ensemble of the
+  default ensemble (64 walkers: 32 per call) in one batched call -- what emcee's red-blue moves
+  pass -- and (b) walker by walker, one call per parameter set (``vectorize=False``), measured in
+  the same process on the same points. Target: ratio >= 10. ``vectorized_16``/``ratio_16``: the
+  same with 16 per call (a 32-walker ensemble).
 * ``ess_per_minute``: the slowest parameter's bulk ESS of a default ``mcmc`` fit divided by the
   fit's wall time (fd-mle start, sampling, diagnostics and InferenceData included). Target for the
-  full model: >= 2000 per minute.
+  full model: >= 2000 per minute. ``fit_32_walkers``: the same with 32 walkers, the evidence for
+  the default ensemble size.
 * ``moves``: the same fit with emcee's plain stretch move, the baseline for aeframe's default
   differential-evolution mix (same process; ``--quick`` skips it).
 
@@ -31,6 +32,7 @@ import numpy as np
 
 import aeframe
 from aeframe.errors import EstimationWarning
+from aeframe_plugins.mcmc import default_nwalkers
 
 
 def _rate(fn, n_evals_per_call: int, min_time: float = 1.0) -> float:
@@ -52,14 +54,16 @@ def bench_model(name: str, n_freq: int, quick: bool) -> dict:
     prob, names = est.log_probability(model, data)
     fd = aeframe.get_estimator("fd-mle", noise="known").fit(model, data)
     rng = np.random.default_rng(0)
-    X = fd.theta + rng.standard_normal((32, len(names))) @ np.linalg.cholesky(fd.covariance).T
-    vec = _rate(lambda: prob(X[:16]), 16)
-    vec32 = _rate(lambda: prob(X), 32)
+    nw = default_nwalkers(len(names))
+    half = nw // 2                                  # what emcee's red-blue moves pass per call
+    X = fd.theta + rng.standard_normal((max(half, 32), len(names))) @ np.linalg.cholesky(fd.covariance).T
+    vec = _rate(lambda: prob(X[:half]), half)
+    vec16 = _rate(lambda: prob(X[:16]), 16)
     single = _rate(lambda: [prob.single(x) for x in X[:16]], 16)
-    out = {"n_free": len(names), "n_freq": n_freq,
-           "evals_per_s": {"vectorized_16": vec, "walker_by_walker": single,
-                           "ratio": vec / single, "vectorized_32": vec32,
-                           "ratio_32": vec32 / single}}
+    out = {"n_free": len(names), "n_freq": n_freq, "default_nwalkers": nw,
+           "evals_per_s": {"vectorized_default": vec, "per_call_default": half,
+                           "walker_by_walker": single, "ratio": vec / single,
+                           "vectorized_16": vec16, "ratio_16": vec16 / single}}
 
     def fit(**settings):
         with warnings.catch_warnings():
@@ -76,6 +80,7 @@ def bench_model(name: str, n_freq: int, quick: bool) -> dict:
                 "n_log_prob_evals": res.info["n_log_prob_evals"]}
 
     out["default_fit"] = fit()
+    out["fit_32_walkers"] = fit(nwalkers=32)        # the smaller ensemble the default replaced
     if not quick:
         import emcee
         out["stretch_move_fit"] = fit(moves=emcee.moves.StretchMove())

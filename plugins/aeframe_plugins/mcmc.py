@@ -100,6 +100,11 @@ def default_moves() -> list:
     return [(emcee.moves.DEMove(), 0.8), (emcee.moves.StretchMove(), 0.2)]
 
 
+def default_nwalkers(ndim: int) -> int:
+    """Default ensemble size for ``ndim`` sampled parameters: ``max(64, 4 * ndim)``."""
+    return max(64, 4 * ndim)
+
+
 class EmceeSampler(Estimator):
     r"""Posterior sampling with emcee's affine-invariant ensemble sampler.
 
@@ -111,7 +116,9 @@ class EmceeSampler(Estimator):
     Parameters
     ----------
     nwalkers
-        Ensemble size; default ``max(32, 4 * n_dim)``. At least ``2 * n_dim``.
+        Ensemble size; default ``max(64, 4 * n_dim)``. At least ``2 * n_dim``. The batched
+        log-probability makes extra walkers nearly free, so 64 walkers give more effective samples per
+        minute than 32 (measured in ``benchmarks/bench_mcmc.py``).
     noise
         ``"auto"`` (default: ``"known"`` when the data carry ``noise_std``, otherwise
         ``"marginal"``), ``"known"``, ``"sampled"`` (per-output ``log_sigma_<output>`` parameters) or
@@ -284,12 +291,12 @@ class EmceeSampler(Estimator):
         if ndim == 0:
             raise ParameterError("the model has no free parameters", field="free",
                                  fix="free at least one parameter")
-        nw = self.nwalkers if self.nwalkers is not None else max(32, 4 * ndim)
+        nw = self.nwalkers if self.nwalkers is not None else default_nwalkers(ndim)
         if isinstance(nw, bool) or not isinstance(nw, int | np.integer) or nw < 2 * ndim:
             raise InputError(f"nwalkers={nw!r} is too few for {ndim} sampled parameters: emcee's "
                              "ensemble moves need at least twice as many walkers as dimensions",
                              field="mcmc.nwalkers", fix=f"use nwalkers >= {2 * ndim} (default "
-                             f"{max(32, 4 * ndim)})")
+                             f"{default_nwalkers(ndim)})")
         nw = int(nw)
         ss = np.random.SeedSequence(self.seed)
         seed_used = int(ss.entropy) if self.seed is None else self.seed
