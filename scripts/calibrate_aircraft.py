@@ -122,7 +122,7 @@ def gamma_matrix(U, V, d) -> np.ndarray:
 
 def shift(U, V, d, K) -> np.ndarray:
     """Equivalent minus true derivatives (z then m rows; alpha, q, delta) for stiffness ratios K."""
-    return equivalent_coefficients(gamma_matrix(U, V, d), K, range(N))[0:2, 0:3].ravel()
+    return partial_shift(U, V, d, K, range(N))
 
 
 # The note's case 2 (modes 1, 2 kept) and case 3 (mode 1 kept) estimates for C2, used as *soft* targets

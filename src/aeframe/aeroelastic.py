@@ -91,7 +91,12 @@ def equivalent_derivatives(aircraft: Aircraft, residualize: Sequence[int] | None
     res = list(range(sys.n_modes)) if residualize is None else [i - 1 for i in residualize]
     sub = sys.subset(res)
     g = equivalent_coefficients(sub.gamma, sub.stiffness, range(sub.n_modes)) if res else sub.gamma
-    return {f"C{axis}_{x}": float(np.real(g[r, c]))
+    return _rigid_derivatives(g)
+
+
+def _rigid_derivatives(gamma: np.ndarray) -> dict[str, float]:
+    """The six derivatives in rows z, m and columns alpha, q_hat, delta of a coefficient matrix."""
+    return {f"C{axis}_{x}": float(np.real(gamma[r, c]))
             for r, axis in enumerate(("z", "m")) for c, x in enumerate(("alpha", "q", "delta"))}
 
 
@@ -226,9 +231,7 @@ class ModalModel(Model):
 
     def equivalent_derivatives(self) -> dict[str, float]:
         """Rigid derivatives with this model's residualized modes folded in (Eq. 4)."""
-        g = self.system(self._values(self.parameters.full_vector())).gamma
-        return {f"C{axis}_{x}": float(np.real(g[r, c]))
-                for r, axis in enumerate(("z", "m")) for c, x in enumerate(("alpha", "q", "delta"))}
+        return _rigid_derivatives(self.system(self._values(self.parameters.full_vector())).gamma)
 
     def __repr__(self) -> str:
         return (f"{type(self).__name__}(aircraft={self.aircraft.name!r}, dynamic="

@@ -96,11 +96,13 @@ class Aircraft:
         qsc = self.dynamic_pressure * self.wing_area * self.chord
         return np.array([m.generalized_mass * m.omega**2 / qsc for m in self.modes])
 
+    def aerodynamic_stiffness(self) -> np.ndarray:
+        """``C^{eta_i}_{eta_i}``: each mode's own aerodynamic stiffness coefficient."""
+        return np.array([m.C_eta[i] for i, m in enumerate(self.modes)])
+
     def flexibility_index(self) -> np.ndarray:
         """The note's ``F_i = (2 M_i omega_i^2 / (rho u^2 S c) - C^{eta_i}_{eta_i})^{-1}`` per mode."""
-        k = self.stiffness_ratios()
-        diag = np.array([m.C_eta[i] for i, m in enumerate(self.modes)])
-        return 1.0 / (k - diag)
+        return 1.0 / (self.stiffness_ratios() - self.aerodynamic_stiffness())
 
     # -- parameter view -------------------------------------------------------------------------
     def quantities(self) -> dict[str, tuple[float, str, str]]:
@@ -334,8 +336,7 @@ def parse_aircraft(text: str, source: str = "<string>") -> Aircraft:
                   description=doc.get("description", ""), reference=doc.get("reference", ""),
                   source=source, **values)
     if modes:
-        k = ac.stiffness_ratios()
-        diag = np.array([m.C_eta[i] for i, m in enumerate(modes)])
+        k, diag = ac.stiffness_ratios(), ac.aerodynamic_stiffness()
         bad = np.flatnonzero(k - diag <= 0)
         if bad.size:
             i = int(bad[0]) + 1
