@@ -29,8 +29,8 @@ from pathlib import Path
 import numpy as np
 
 import aeframe
-from aeframe import fourier
-from aeframe.errors import EstimationWarning
+from aeframe.core.errors import EstimationWarning
+from aeframe.signals import fourier
 
 
 def _best(fn, repeat: int) -> float:

@@ -44,8 +44,8 @@ from pathlib import Path
 import numpy as np
 
 import aeframe
-from aeframe.errors import EstimationWarning
-from aeframe.io import atomic_write_json
+from aeframe.core.errors import EstimationWarning
+from aeframe.core.io import atomic_write_json
 
 DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "bench_freqresp.json"
 

@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 import aeframe
-from aeframe.errors import EstimationWarning
+from aeframe.core.errors import EstimationWarning
 from aeframe_plugins.mcmc import default_nwalkers
 
 
@@ -112,7 +112,7 @@ def main(argv: list[str] | None = None) -> int:
     text = json.dumps(res, indent=2)
     print(text)
     if args.out:
-        from aeframe.io import atomic_write_text
+        from aeframe.core.io import atomic_write_text
         atomic_write_text(args.out, text + "\n")
     return 0
 

@@ -27,8 +27,8 @@ import time
 import warnings
 from pathlib import Path
 
-from aeframe import study
-from aeframe.executors import DaskExecutor, LocalExecutor, SerialExecutor
+from aeframe import studies as study
+from aeframe.studies.executors import DaskExecutor, LocalExecutor, SerialExecutor
 
 
 def make_spec(replicates: int, netcdf: bool) -> study.StudySpec:

@@ -35,7 +35,7 @@ from pathlib import Path
 import numpy as np
 
 import aeframe
-from aeframe.errors import EstimationWarning
+from aeframe.core.errors import EstimationWarning
 
 HERE = Path(__file__).resolve().parent
 DEFAULT_DATA = HERE.parents[1] / "shared" / "data" / "flight"

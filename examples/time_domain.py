@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 
 import aeframe
-from aeframe.errors import AeframeError, EstimationWarning, PluginError
+from aeframe.core.errors import AeframeError, EstimationWarning, PluginError
 
 MODELS = ("rigid", "full")
 ESTIMATORS = ("fd-mle", "ekf", "ukf", "mcmc")
@@ -127,7 +127,7 @@ def run(out: Path | None, quick: bool = False, seed: int = 1) -> dict:
 def forest(idatas: dict, truth: dict):
     """aeframe's forest plot when available, else a plain errorbar forest."""
     try:
-        from aeframe import plotting
+        from aeframe.inference import plotting
         plot_forest = plotting.plot_forest
     except (ImportError, AttributeError):
         plot_forest = None

@@ -26,8 +26,9 @@ import warnings
 from pathlib import Path
 
 import aeframe
-from aeframe import diagnostics, inference, plotting
-from aeframe.errors import EstimationWarning
+from aeframe.core.errors import EstimationWarning
+from aeframe import inference
+from aeframe.inference import diagnostics, plotting
 
 MODELS = [("full", {}), ("truncated", {"keep": [1, 2]}), ("residualized", {}), ("rigid", {})]
 AIRCRAFT = ("c2", "c3")

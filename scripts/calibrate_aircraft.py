@@ -40,11 +40,13 @@ from scipy.optimize import least_squares
 ROOT = Path(__file__).resolve().parents[1]
 sys.path[:0] = [str(ROOT / "src"), str(ROOT / "plugins")]
 
-from aeframe.aeroelastic import equivalent_derivatives  # noqa: E402
-from aeframe.aircraft import Aircraft, Mode, parse_aircraft  # noqa: E402
-from aeframe.parameters import RIGID_DERIVATIVES  # noqa: E402
-from aeframe.statespace import equivalent_coefficients  # noqa: E402
-from aeframe.units import FT, SLUG  # noqa: E402
+from aeframe.aero.aircraft import Aircraft, Mode, parse_aircraft  # noqa: E402
+from aeframe.aero.equations import (  # noqa: E402
+    equivalent_coefficients,
+    equivalent_derivatives,  # noqa: E402
+)
+from aeframe.core.parameters import RIGID_DERIVATIVES  # noqa: E402
+from aeframe.core.units import FT, SLUG  # noqa: E402
 
 DATA = ROOT / "src" / "aeframe" / "data"
 
@@ -179,8 +181,8 @@ def estimation_residuals(p: np.ndarray, lam: float) -> np.ndarray:
     import warnings
 
     import aeframe
-    from aeframe.data import frequency_grid
-    from aeframe.table1 import N_FREQ, OMEGA_MAX, OMEGA_MIN
+    from aeframe.core.data import frequency_grid
+    from aeframe.studies.table1 import N_FREQ, OMEGA_MAX, OMEGA_MIN
 
     w = frequency_grid(OMEGA_MIN, OMEGA_MAX, N_FREQ)
     c2, c3 = build_aircraft(p)
@@ -268,7 +270,7 @@ def report(c2: Aircraft, c3: Aircraft) -> dict:
         }
     out["soft_targets"] = {}
     for c, (folded, vals) in CASES.items():
-        from aeframe.aeroelastic import modal_system
+        from aeframe.aero.equations import modal_system
         sys_ = modal_system(c2)
         g = equivalent_coefficients(sys_.gamma, sys_.stiffness, folded)[0:2, 0:3].ravel()
         proxy = {n: float(g[k]) for k, n in enumerate(RIGID_DERIVATIVES)}
@@ -280,7 +282,7 @@ def report(c2: Aircraft, c3: Aircraft) -> dict:
 def write_docs() -> Path:
     """Regenerate docs/example_aircraft_calibration.md from the shipped files and aeframe's Table 1."""
     import aeframe
-    from aeframe.table1 import PAPER, compute_table1
+    from aeframe.studies.table1 import PAPER, compute_table1
 
     rep = json.loads((DATA / "calibration.json").read_text())
     lines = ["# Example aircraft: calibration record", "",

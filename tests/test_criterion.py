@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 import aeframe
-from aeframe.criterion import (
+from aeframe.core.errors import AircraftError, InputError
+from aeframe.studies.criterion import (
     FIVE_PERCENT,
     TWO_SIGMA,
     crossing,
@@ -19,7 +20,6 @@ from aeframe.criterion import (
     flexibility_criterion,
     flexibility_table,
 )
-from aeframe.errors import AircraftError, InputError
 
 
 def _F_closed_form(spec: dict, scale: float = 1.0) -> np.ndarray:

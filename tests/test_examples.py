@@ -56,4 +56,4 @@ def test_readme_python_snippets_run():
         exec(compile(block, "README.md", "exec"), ns)   # noqa: S102 - our own documentation
     model = ns["model"]
     assert "omega_1" in model.free_names and model.name == "rigid-plus-mode-1"
-    aeframe.registry.REGISTRY.unregister("model", "rigid-plus-mode-1")
+    aeframe.core.registry.REGISTRY.unregister("model", "rigid-plus-mode-1")

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import aeframe
-from aeframe.errors import DataError, EstimationWarning, InputError
+from aeframe.core.errors import DataError, EstimationWarning, InputError
 
 
 def simulate(aircraft, **options):

@@ -11,8 +11,8 @@ import pytest
 import scipy.io
 
 import aeframe
-from aeframe.errors import DataError
-from aeframe.units import G0
+from aeframe.core.errors import DataError
+from aeframe.core.units import G0
 
 FLIGHT = Path(__file__).resolve().parents[2] / "shared" / "data" / "flight"
 
@@ -305,7 +305,7 @@ def test_recorded_flight_example(capsys):
 
 def test_channel_map_units_are_the_models_units():
     # flight-file converts to these units; the models' outputs are in statespace's
-    from aeframe.statespace import INPUT_NAMES, INPUT_UNITS, OUTPUT_NAMES, OUTPUT_UNITS
+    from aeframe.aero.equations import INPUT_NAMES, INPUT_UNITS, OUTPUT_NAMES, OUTPUT_UNITS
     from aeframe_plugins.timedomain import CHANNELS
     for name, unit in zip(OUTPUT_NAMES + INPUT_NAMES, OUTPUT_UNITS + INPUT_UNITS, strict=True):
         assert CHANNELS[name][1] == unit

@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 
 import aeframe
-from aeframe import fourier, signals
-from aeframe.data import TimeSeriesData
-from aeframe.errors import DataError, InputError
+from aeframe import signals
+from aeframe.core.data import TimeSeriesData
+from aeframe.core.errors import DataError, InputError
+from aeframe.signals import fourier
 
 
 def _exp_integral(a: np.ndarray, T: float) -> np.ndarray:

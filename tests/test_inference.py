@@ -10,18 +10,19 @@ import pytest
 from scipy import integrate, stats
 
 import aeframe
-from aeframe import diagnostics, inference
-from aeframe.errors import DataError, EstimationWarning, InputError, ParameterError
-from aeframe.likelihood import (
+from aeframe.core.errors import DataError, EstimationWarning, InputError, ParameterError
+from aeframe.core.model import Model
+from aeframe.core.parameters import Parameter, ParameterSet
+from aeframe.core.priors import Normal
+from aeframe import inference
+from aeframe.inference import diagnostics
+from aeframe.inference.likelihood import (
     FrequencyLikelihood,
     complex_gaussian_loglik,
     marginal_loglik,
     pointwise_loglik,
 )
-from aeframe.model import Model
-from aeframe.parameters import Parameter, ParameterSet
-from aeframe.priors import Normal
-from aeframe.statespace import StateSpace
+from aeframe.lti.statespace import StateSpace
 
 POLES = (1.0, 5.0)
 

@@ -14,7 +14,7 @@ import pytest
 
 import aeframe
 from aeframe.cli import main as cli_main
-from aeframe.errors import AircraftError, DataError, InputError
+from aeframe.core.errors import AircraftError, DataError, InputError
 from aeframe_plugins.datasources import read_frequency_file, write_frequency_file
 
 

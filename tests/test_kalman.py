@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import aeframe
-from aeframe.errors import DataError, InputError
+from aeframe.core.errors import DataError, InputError
 from aeframe_plugins.kalman import AugmentedModel, chi2_quantile, expm_small
 
 NOISE = {"alpha": 3e-4, "q": 6e-4, "a_z": 6e-3}

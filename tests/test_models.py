@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 import aeframe
-from aeframe.errors import ParameterError
+from aeframe.core.errors import ParameterError
 
 RTOL = 1e-9
 

@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 
 import aeframe
-from aeframe.errors import PluginError
-from aeframe.registry import KINDS, REGISTRY
+from aeframe.core.errors import PluginError
+from aeframe.core.registry import KINDS, REGISTRY
 from aeframe.testing import (
     check_datasource,
     check_estimator,
@@ -385,7 +385,7 @@ def _fast_settings(cls) -> dict:
     return {k: v for k, v in wanted.items() if k in accepted}
 
 
-@pytest.mark.filterwarnings("ignore::aeframe.errors.EstimationWarning")   # short runs, on purpose
+@pytest.mark.filterwarnings("ignore::aeframe.EstimationWarning")   # short runs, on purpose
 @pytest.mark.parametrize("name", aeframe.available("estimator"))
 def test_estimator_plugin_conforms(name):
     cls = _plugin_class("estimator", name)

@@ -11,8 +11,8 @@ from scipy import stats
 
 import aeframe
 from aeframe import LogNormal, Normal, Parameter, ParameterSet, Uniform
-from aeframe.errors import ParameterError
-from aeframe.priors import prior_from_dict
+from aeframe.core.errors import ParameterError
+from aeframe.core.priors import prior_from_dict
 
 
 # ---------------------------------------------------------------------------------------------

@@ -12,8 +12,9 @@ import numpy as np
 import pytest
 
 import aeframe
-from aeframe.aircraft import Aircraft
-from aeframe.statespace import SchurFrequencyResponse, freqresp
+from aeframe.aero.aircraft import Aircraft
+from aeframe.lti.engine import SchurFrequencyResponse
+from aeframe.lti.statespace import freqresp
 
 RTOL = 1e-12
 

@@ -21,10 +21,11 @@ import numpy as np
 import pytest
 
 import aeframe
-from aeframe import study
-from aeframe.errors import InputError
-from aeframe.executors import DaskExecutor, LocalExecutor, SerialExecutor, make_executor
-from aeframe.report import read_csv
+from aeframe import studies as study
+from aeframe.core.errors import InputError
+from aeframe.studies.executors import DaskExecutor, LocalExecutor, SerialExecutor, make_executor
+from aeframe.studies.report import read_csv
+from aeframe.studies.spec import _build_model
 
 SMALL = """
 [study]
@@ -193,7 +194,7 @@ def test_model_priors_and_bounds_from_tables(tmp_path, ac_path):
         'mean = -4.0, std = 0.5 } }, bounds = { Cm_q = [-30.0, -5.0] } }')
     spec = study.load_spec(_spec_file(tmp_path, text))
     job = next(j for j in study.expand_jobs(spec) if j.model == "rigid")
-    model = study._build_model(job.model_name, aeframe.load_aircraft(ac_path), job.model_options)
+    model = _build_model(job.model_name, aeframe.load_aircraft(ac_path), job.model_options)
     assert model.parameters["Cz_alpha"].prior == aeframe.Normal(mean=-4.0, std=0.5)
     assert (model.parameters["Cm_q"].lower, model.parameters["Cm_q"].upper) == (-30.0, -5.0)
 
@@ -316,7 +317,7 @@ class _Explodes(aeframe.Estimator):
 @pytest.fixture
 def exploding_estimator():
     """A deliberately broken estimator, registered for one test only (serial executor)."""
-    from aeframe.registry import REGISTRY
+    from aeframe.core.registry import REGISTRY
     aeframe.register("estimator", "test-explodes", replace=True)(_Explodes)
     yield "test-explodes"
     REGISTRY.unregister("estimator", "test-explodes")
@@ -467,7 +468,7 @@ def test_mcmc_job_in_a_study(tmp_path, ac_path):
     if "mcmc" not in aeframe.available("estimator"):
         pytest.skip("no mcmc estimator registered")
     try:
-        from aeframe.registry import REGISTRY
+        from aeframe.core.registry import REGISTRY
         REGISTRY.get("estimator", "mcmc")
     except aeframe.PluginError as exc:
         pytest.skip(f"mcmc estimator does not import yet: {exc}")

@@ -12,8 +12,8 @@ import pytest
 
 import aeframe
 import aeframe.cli
-from aeframe.parameters import RIGID_DERIVATIVES
-from aeframe.table1 import PAPER, compute_table1
+from aeframe.core.parameters import RIGID_DERIVATIVES
+from aeframe.studies.table1 import PAPER, compute_table1
 
 
 @pytest.fixture(scope="module")

@@ -10,7 +10,7 @@ from scipy import signal as sps
 
 import aeframe
 from aeframe import signals
-from aeframe.errors import DataError, InputError
+from aeframe.core.errors import DataError, InputError
 
 
 def _random_system(rng, n=4, m=1, p=2):

@@ -9,10 +9,11 @@ from typing import Any
 
 import numpy as np
 
-from aeframe.aircraft import Aircraft, load_aircraft
+from aeframe.aero.aircraft import Aircraft, load_aircraft
+from aeframe.aero.equations import OUTPUT_NAMES, OUTPUT_UNITS
 
 # the frequency-data conventions live in the core; re-exported here for plugin users
-from aeframe.data import (  # noqa: F401,E402
+from aeframe.core.data import (  # noqa: F401,E402
     DEFAULT_OMEGA,
     FrequencyResponseData,
     _check_grid,
@@ -20,11 +21,10 @@ from aeframe.data import (  # noqa: F401,E402
     frequency_grid,
     values_by_name,
 )
-from aeframe.errors import DataError, InputError
-from aeframe.estimator import DataSource
-from aeframe.io import atomic_write
-from aeframe.registry import get_model
-from aeframe.statespace import OUTPUT_NAMES, OUTPUT_UNITS
+from aeframe.core.errors import DataError, InputError
+from aeframe.core.estimator import DataSource
+from aeframe.core.io import atomic_write
+from aeframe.core.registry import get_model
 
 
 def simulation_model(aircraft: Aircraft | str, model: str, model_options: Mapping[str, Any] | None,

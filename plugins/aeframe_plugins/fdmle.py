@@ -7,12 +7,12 @@ from typing import Any
 
 import numpy as np
 
-from aeframe.data import FrequencyResponseData
-from aeframe.errors import DataError, EstimationWarning, InputError
-from aeframe.estimator import Estimator
-from aeframe.likelihood import complex_gaussian_loglik
-from aeframe.model import Model
-from aeframe.result import EstimationResult
+from aeframe.core.data import FrequencyResponseData
+from aeframe.core.errors import DataError, EstimationWarning, InputError
+from aeframe.core.estimator import Estimator
+from aeframe.core.model import Model
+from aeframe.core.result import EstimationResult
+from aeframe.inference.likelihood import complex_gaussian_loglik
 
 
 def as_frequency_data(data: Any, model: Model) -> FrequencyResponseData:

@@ -44,12 +44,12 @@ from typing import Any
 import numpy as np
 import scipy.linalg
 
-from aeframe.data import TimeSeriesData, values_by_name
-from aeframe.errors import DataError, EstimationWarning, InputError
-from aeframe.estimator import Estimator
-from aeframe.model import Model
-from aeframe.priors import LogNormal, Normal, Uniform
-from aeframe.result import EstimationResult
+from aeframe.core.data import TimeSeriesData, values_by_name
+from aeframe.core.errors import DataError, EstimationWarning, InputError
+from aeframe.core.estimator import Estimator
+from aeframe.core.model import Model
+from aeframe.core.priors import LogNormal, Normal, Uniform
+from aeframe.core.result import EstimationResult
 
 PROPAGATIONS = ("expm", "rk4")
 
@@ -875,7 +875,7 @@ def plot_history(result: EstimationResult, true_values: dict[str, float] | None 
     -------
     (figure, axes)
     """
-    from aeframe.plotting import _mpl
+    from aeframe.inference.plotting import _mpl
 
     plt = _mpl()
     info = result.info
@@ -920,7 +920,7 @@ def plot_history(result: EstimationResult, true_values: dict[str, float] | None 
 
 def plot_innovations(result: EstimationResult, ax=None):
     """Innovations of every measured output with their ±2σ predicted bands."""
-    from aeframe.plotting import _mpl
+    from aeframe.inference.plotting import _mpl
 
     plt = _mpl()
     info = result.info

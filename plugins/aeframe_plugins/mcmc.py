@@ -11,14 +11,16 @@ from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
+from emcee.ensemble import walkers_independent as emcee_walkers_independent
 
-from aeframe import diagnostics, inference
-from aeframe.errors import EstimationWarning, InputError, ParameterError
-from aeframe.estimator import Estimator
-from aeframe.likelihood import NOISE_MODES, FrequencyLikelihood
-from aeframe.model import Model
-from aeframe.priors import Normal, Prior, Uniform, prior_from_dict
-from aeframe.result import EstimationResult
+from aeframe.core.errors import EstimationWarning, InputError, ParameterError
+from aeframe.core.estimator import Estimator
+from aeframe.core.model import Model
+from aeframe.core.priors import Normal, Prior, Uniform, prior_from_dict
+from aeframe.core.result import EstimationResult
+from aeframe import inference
+from aeframe.inference import diagnostics
+from aeframe.inference.likelihood import NOISE_MODES, FrequencyLikelihood, Likelihood, likelihood_class
 
 from .fdmle import FrequencyDomainMLE, as_frequency_data
 
@@ -246,16 +248,27 @@ class EmceeSampler(Estimator):
         """The vectorized log-posterior ``f(x (batch, n_dim)) -> (batch,)`` that :meth:`fit`
         samples, with its parameter names (for benchmarks and custom samplers)."""
         self._validate()
-        data = as_frequency_data(data, model)
-        like = FrequencyLikelihood(model, data, self.noise)
+        like = self._likelihood(model, data)
         prob = _LogProbability(model, like, resolve_priors(model, self.priors),
                                self._noise_priors(like))
         return prob, prob.names
 
-    def _noise_priors(self, like: FrequencyLikelihood) -> list[Prior]:
-        if like.noise != "sampled":
+    def _likelihood(self, model: Model, data: Any) -> Likelihood:
+        """The likelihood to sample: ``data`` itself when it is a :class:`Likelihood`, the one
+        registered for the data's type, else the frequency-domain one (time records are
+        Fourier-transformed by :func:`as_frequency_data`)."""
+        if isinstance(data, Likelihood):
+            return data
+        cls = likelihood_class(data)
+        if cls is None or cls is FrequencyLikelihood:
+            return FrequencyLikelihood(model, as_frequency_data(data, model), self.noise)
+        return cls(model, data, self.noise)
+
+    def _noise_priors(self, like: Likelihood) -> list[Prior]:
+        if not like.nuisance_names:
             return []
         outs = like.output_names
+        rms_all = like.output_rms()
         spec = self.noise_prior
         out = []
         for j, o in enumerate(outs):
@@ -263,7 +276,7 @@ class EmceeSampler(Estimator):
             if isinstance(p, Mapping):
                 p = prior_from_dict(p, where=f"mcmc.noise_prior.{o}")
             if p is None:
-                rms = float(np.sqrt(np.mean(np.abs(like.z[:, j]) ** 2)))
+                rms = float(rms_all[j])
                 p = Uniform(math.log(1e-6 * rms), math.log(10.0 * rms))
             if not isinstance(p, Prior):
                 raise ParameterError(f"noise prior {p!r} is not an aeframe.priors.Prior",
@@ -405,7 +418,7 @@ class EmceeSampler(Estimator):
         e = data.response - H
         ls_mean = None if log_sigma is None else log_sigma.mean(axis=0)
         loglik = float(like.from_residuals(e, ls_mean))
-        from aeframe.data import FrequencyResponseData
+        from aeframe.core.data import FrequencyResponseData
         predicted = FrequencyResponseData(
             data.omega, H, data.output_names, data.input_names, data.output_units,
             data.input_units, metadata={"source": f"{attrs['model']} at the posterior mean"})
@@ -476,29 +489,25 @@ class EmceeSampler(Estimator):
                    unit="step", leave=False)
         try:
             if remaining > 0:
-                try:
-                    gen = sampler.sample(initial, iterations=remaining, progress=False,
-                                         skip_initial_state_check=resumed)
-                    for _ in gen:
-                        bar.update(1)
-                        it = sampler.iteration
-                        if it % self.check_every and it < self.max_steps:
-                            continue
-                        chain = sampler.get_chain()
-                        tau = diagnostics.autocorrelation_time(chain[self._burn(tau, it):])
-                        bar.set_postfix(tau=f"{np.max(tau):.1f}", n_tau=f"{it / np.max(tau):.1f}")
-                        done_, state = self._criteria(sampler, it, tau, tau_prev, nw, k)
-                        if done_:
-                            stopped_by = "autocorrelation"
-                            break
-                        tau_prev = tau
-                except ValueError as exc:          # emcee's checks on the initial ensemble
-                    if "condition number" in str(exc) or "dimensions" in str(exc):
-                        raise InputError(f"emcee rejected the initial walkers: {exc}",
-                                         field="mcmc.start",
-                                         fix="start from a wider ball (ball_scale) or from the "
-                                             "prior") from None
-                    raise
+                if not resumed and not emcee_walkers_independent(np.asarray(initial)):
+                    raise InputError("emcee would reject the initial walkers: they are not "
+                                     "linearly independent (or not finite)", field="mcmc.start",
+                                     fix="start from a wider ball (ball_scale) or from the prior")
+                gen = sampler.sample(initial, iterations=remaining, progress=False,
+                                     skip_initial_state_check=resumed)
+                for _ in gen:
+                    bar.update(1)
+                    it = sampler.iteration
+                    if it % self.check_every and it < self.max_steps:
+                        continue
+                    chain = sampler.get_chain()
+                    tau = diagnostics.autocorrelation_time(chain[self._burn(tau, it):])
+                    bar.set_postfix(tau=f"{np.max(tau):.1f}", n_tau=f"{it / np.max(tau):.1f}")
+                    done_, state = self._criteria(sampler, it, tau, tau_prev, nw, k)
+                    if done_:
+                        stopped_by = "autocorrelation"
+                        break
+                    tau_prev = tau
             else:
                 chain = sampler.get_chain()
                 tau = diagnostics.autocorrelation_time(chain[self._burn(
@@ -509,15 +518,14 @@ class EmceeSampler(Estimator):
             bar.close()
         return stopped_by, tau, state
 
-    def _backend(self, nw: int, ndim: int, names: list[str], like: FrequencyLikelihood):
+    def _backend(self, nw: int, ndim: int, names: list[str], like: Likelihood):
         if self.backend is None:
             return None, False
         import emcee
         import h5py
         fp = hashlib.sha256()
         fp.update(repr((names, like.noise, nw, ndim, type(like.model).__name__)).encode())
-        fp.update(np.ascontiguousarray(like.z).tobytes())
-        fp.update(np.ascontiguousarray(like.omega).tobytes())
+        fp.update(like.fingerprint())
         fingerprint = fp.hexdigest()
         be = emcee.backends.HDFBackend(str(self.backend), name="mcmc")
         resumed = False
@@ -615,7 +623,7 @@ class EmceeSampler(Estimator):
 class _LogProbability:
     """Vectorized log-posterior: priors (and bounds) plus the frequency-domain likelihood."""
 
-    def __init__(self, model: Model, like: FrequencyLikelihood, priors: list[Prior],
+    def __init__(self, model: Model, like: Likelihood, priors: list[Prior],
                  noise_priors: list[Prior]) -> None:
         self.model = model
         self.like = like

@@ -6,8 +6,8 @@ from __future__ import annotations
 from collections.abc import Iterable
 from typing import Any
 
-from aeframe.aeroelastic import ModalModel
-from aeframe.aircraft import Aircraft, load_aircraft
+from aeframe.aero.aircraft import Aircraft, load_aircraft
+from aeframe.aero.modal import ModalModel
 
 
 class FullModel(ModalModel):

@@ -24,12 +24,12 @@ from typing import Any
 import numpy as np
 
 from aeframe import signals
-from aeframe.aircraft import Aircraft, load_aircraft
-from aeframe.data import TimeSeriesData
-from aeframe.errors import DataError, InputError
-from aeframe.estimator import DataSource
-from aeframe.statespace import INPUT_NAMES, OUTPUT_NAMES
-from aeframe.units import G0, UNITS
+from aeframe.aero.aircraft import Aircraft, load_aircraft
+from aeframe.aero.equations import INPUT_NAMES, OUTPUT_NAMES
+from aeframe.core.data import TimeSeriesData
+from aeframe.core.errors import DataError, InputError
+from aeframe.core.estimator import DataSource
+from aeframe.core.units import G0, UNITS
 from aeframe_plugins.datasources import simulation_model
 
 #: the default simulated flight test: a 3-2-1-1, then a Schroeder multisine

@@ -31,14 +31,14 @@ from typing import Any
 
 import numpy as np
 
-from .aircraft import Aircraft, load_aircraft
-from .data import FrequencyResponseData, TimeSeriesData
-from .errors import ParameterError
-from .estimator import DataSource, Estimator
-from .model import Model
-from .parameters import ParameterSet
-from .registry import REGISTRY
-from .result import EstimationResult
+from .aero.aircraft import Aircraft, load_aircraft
+from .core.data import FrequencyResponseData, TimeSeriesData
+from .core.errors import ParameterError
+from .core.estimator import DataSource, Estimator
+from .core.model import Model
+from .core.parameters import ParameterSet
+from .core.registry import REGISTRY
+from .core.result import EstimationResult
 
 __all__ = [
     "check_model", "check_estimator", "check_datasource", "check_plugin",

@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from . import extensions
 from .data import FrequencyResponseData
 
 
@@ -111,8 +112,7 @@ class EstimationResult:
         ``N(theta, covariance)`` marked as such in ``attrs``)."""
         if self.idata is not None:
             return self.idata
-        from .inference import result_to_inference_data
-        return result_to_inference_data(self, **kwargs)
+        return extensions.call("result_to_inference_data", self, **kwargs)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready summary (no InferenceData; see :meth:`save`)."""

@@ -1,4 +1,9 @@
-r"""The complex-Gaussian frequency-domain likelihood shared by ``fd-mle`` and ``mcmc``.
+r"""Likelihoods: the :class:`Likelihood` interface and the frequency-domain one.
+
+A sampler (``mcmc``) asks a :class:`Likelihood` for log-likelihoods of a batch of parameter
+sets and knows nothing about frequency or time (as bilby separates likelihood from sampler).
+:class:`FrequencyLikelihood` is the complex-Gaussian frequency-domain likelihood shared by
+``fd-mle`` and ``mcmc``:
 
 The residual at frequency :math:`\omega_k`, output *j*, input *u*,
 :math:`e_{kju} = z_{kju} - H_{ju}(j\omega_k;\theta)`, is modelled as circular complex Gaussian
@@ -39,14 +44,96 @@ Every function is vectorized over leading batch axes (a batch of parameter sets)
 from __future__ import annotations
 
 import math
+from abc import ABC, abstractmethod
 from typing import Any
 
 import numpy as np
 from scipy.special import gammaln
 
-from .data import FrequencyResponseData
-from .errors import DataError, InputError
-from .model import Model
+from ..core.data import FrequencyResponseData
+from ..core.errors import DataError, InputError
+from ..core.model import Model
+
+#: registered likelihood classes, most recent first (see :func:`register_likelihood`)
+_LIKELIHOODS: list[type[Likelihood]] = []
+
+
+class Likelihood(ABC):
+    """A log-likelihood of a model's free parameters, vectorized over parameter sets.
+
+    Implementations hold the model and the data they were built with. Besides the model's free
+    parameters a likelihood may need *nuisance* parameters (``nuisance_names``, e.g. one log
+    noise std per output when the noise is sampled); a sampler appends them to its state.
+
+    Attributes
+    ----------
+    model
+        The model whose free parameters are the first arguments.
+    data
+        The data the likelihood was built from.
+    noise
+        The noise treatment, one of :data:`NOISE_MODES` (``"known"``, ``"sampled"``,
+        ``"marginal"``).
+    data_types
+        Class attribute: the data classes :func:`likelihood_for` builds this likelihood for.
+    """
+
+    model: Any
+    data: Any
+    noise: str
+    data_types: tuple[type, ...] = ()
+
+    @property
+    @abstractmethod
+    def output_names(self) -> list[str]:
+        """Names of the observed channels."""
+
+    @property
+    def nuisance_names(self) -> list[str]:
+        """Names of the nuisance parameters the likelihood needs beyond the model's."""
+        return [f"log_sigma_{o}" for o in self.output_names] if self.noise == "sampled" else []
+
+    @abstractmethod
+    def __call__(self, theta: np.ndarray, nuisance: np.ndarray | None = None, *,
+                 per_output: bool = False) -> np.ndarray:
+        """Log-likelihood of ``theta (batch, n_free)`` (and ``nuisance (batch, n_nuisance)``),
+        shape ``(batch,)`` (``(batch, n_out)`` with ``per_output``)."""
+
+    @abstractmethod
+    def predictive(self, theta: np.ndarray, rng: np.random.Generator,
+                   nuisance: np.ndarray | None = None) -> dict[str, np.ndarray]:
+        """Pointwise log-likelihood terms (``"log_likelihood"``), model predictions
+        (``"model"``), replicated data (``"replicate"``) and the noise std per draw and output
+        (``"sigma"``) at draws ``theta (n, n_free)``."""
+
+    @abstractmethod
+    def output_rms(self) -> np.ndarray:
+        """RMS of the observed data per output (scale for default noise priors)."""
+
+    @abstractmethod
+    def fingerprint(self) -> bytes:
+        """Bytes identifying the data (a resumed chain must belong to the same data)."""
+
+
+def register_likelihood(cls: type[Likelihood]) -> type[Likelihood]:
+    """Class decorator: let :func:`likelihood_for` build ``cls`` for its ``data_types``."""
+    _LIKELIHOODS.insert(0, cls)
+    return cls
+
+
+def likelihood_class(data: Any) -> type[Likelihood] | None:
+    """The registered likelihood class for ``data``'s type (most recent first), or ``None``."""
+    return next((c for c in _LIKELIHOODS if isinstance(data, c.data_types)), None)
+
+
+def likelihood_for(model: Any, data: Any, noise: str = "auto") -> Likelihood:
+    """The registered likelihood for ``data``'s type, built for ``model``."""
+    cls = likelihood_class(data)
+    if cls is None:
+        raise DataError(f"no likelihood is registered for {type(data).__name__}",
+                        field="data", fix="convert the data (e.g. TimeSeriesData.to_frequency_data()) "
+                        "or register a Likelihood for it with register_likelihood")
+    return cls(model, data, noise)
 
 NOISE_MODES = ("auto", "known", "sampled", "marginal")
 
@@ -123,7 +210,8 @@ def marginal_loglik(residuals: np.ndarray, profile: np.ndarray | None = None, *,
     return out if per_output else out.sum(axis=-1)
 
 
-class FrequencyLikelihood:
+@register_likelihood
+class FrequencyLikelihood(Likelihood):
     """Log-likelihood of a model's free parameters given frequency-response data.
 
     Parameters
@@ -143,6 +231,8 @@ class FrequencyLikelihood:
         Override the known noise variance ``E|n|^2`` (broadcastable to the response), e.g. the
         residual variance an fd-mle fit estimated; implies ``noise="known"``.
     """
+
+    data_types = (FrequencyResponseData,)
 
     def __init__(self, model: Any, data: FrequencyResponseData, noise: str = "auto",
                  variance: np.ndarray | None = None) -> None:
@@ -238,6 +328,13 @@ class FrequencyLikelihood:
     @property
     def n_outputs(self) -> int:
         return self.z.shape[1]
+
+    def output_rms(self) -> np.ndarray:
+        return np.sqrt(np.mean(np.abs(self.z) ** 2, axis=(0, 2)))
+
+    def fingerprint(self) -> bytes:
+        return (np.ascontiguousarray(self.z).tobytes()
+                + np.ascontiguousarray(self.omega).tobytes())
 
     # -- responses --------------------------------------------------------------------------
     def response(self, theta: np.ndarray) -> np.ndarray:

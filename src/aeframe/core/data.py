@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from . import extensions
 from .errors import DataError, InputError
 
 
@@ -161,8 +162,7 @@ class FrequencyResponseData:
 
     def plot(self, ax=None, **kwargs):
         """Bode plot of every output/input pair (see :func:`aeframe.plotting.bode`)."""
-        from .plotting import bode
-        return bode([self], ax=ax, **kwargs)
+        return extensions.call("bode", [self], ax=ax, **kwargs)
 
 
 @dataclass
@@ -234,14 +234,12 @@ class TimeSeriesData:
         """Fourier transforms as frequency-response data for output error in the frequency domain
         (the empirical transfer function with ``|U|``-scaled noise levels; see
         :func:`aeframe.fourier.time_to_frequency` for the equivalence and its conditions)."""
-        from .fourier import time_to_frequency
-        return time_to_frequency(self, omega, **options)
+        return extensions.call("time_to_frequency", self, omega, **options)
 
     def frequency_response_estimate(self, **options: Any) -> FrequencyResponseData:
         """H1 frequency-response estimate with Welch averaging and coherence
         (:func:`aeframe.fourier.h1_estimate`)."""
-        from .fourier import h1_estimate
-        return h1_estimate(self, **options)
+        return extensions.call("h1_estimate", self, **options)
 
     def remove_trim(self, method: str = "initial", duration: float = 1.0) -> TimeSeriesData:
         """The record with each channel's trim value subtracted.

@@ -65,7 +65,7 @@ class Report:
 def collect(out_dir: str | Path, jobs: Sequence[Any]) -> tuple[list[dict], list[dict], list[Any]]:
     """Records of ``jobs`` found in ``out_dir/jobs``: ``(ok records, error records, missing jobs)``,
     each in job order. Files of jobs no longer in the spec are ignored."""
-    from .study import job_paths
+    from .store import job_paths
     ok, errors, missing = [], [], []
     for job in jobs:
         p = job_paths(Path(out_dir), job.id)
@@ -161,7 +161,7 @@ def summarize(rows: Sequence[dict[str, Any]], interval: float = 0.9) -> list[dic
 
 def write_csv(path: Path, rows: Sequence[dict[str, Any]], columns: Sequence[str]) -> Path:
     """Write ``rows`` atomically; floats in ``repr`` precision (exact round trip)."""
-    from .io import atomic_write_text
+    from ..core.io import atomic_write_text
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(columns)
@@ -522,7 +522,7 @@ def write_report(out_dir: str | Path, jobs: Sequence[Any], spec: Any = None, *,
     figures
         Draw the plots (``False``: tables and an HTML page without figures, much quicker).
     """
-    from .io import atomic_write_text
+    from ..core.io import atomic_write_text
     out = Path(out_dir)
     records, errors, missing = collect(out, jobs)
     interval = spec.study.interval if spec is not None else (jobs[0].interval if jobs else 0.9)

@@ -51,7 +51,8 @@ from typing import Any
 
 import numpy as np
 
-from .errors import DataError, InputError
+from ..core import extensions
+from ..core.errors import DataError, InputError
 
 QUADRATURES = ("cubic", "zoh", "zoh-mid", "rectangle")
 METHODS = ("auto", "direct", "czt")
@@ -269,6 +270,7 @@ def bin_frequencies(T: float, band: tuple[float, float]) -> np.ndarray:
     return k * dw
 
 
+@extensions.provides("time_to_frequency")
 def time_to_frequency(data: Any, omega=None, *, band: tuple[float, float] | None = None,
                       hold: str | None = None, method: str = "auto",
                       min_input: float = 1e-3):
@@ -323,8 +325,8 @@ def time_to_frequency(data: Any, omega=None, *, band: tuple[float, float] | None
     ``metadata["noise_profile"]`` tells estimators that the per-point profile matters even when
     they estimate the noise level.
     """
-    from .data import FrequencyResponseData
-    from .signals import excited_band
+    from ..core.data import FrequencyResponseData
+    from .inputs import excited_band
 
     src = str(data.metadata.get("source", "time-series data"))
     if data.inputs.shape[1] != 1:
@@ -385,6 +387,7 @@ def time_to_frequency(data: Any, omega=None, *, band: tuple[float, float] | None
 # ---------------------------------------------------------------------------------------------
 
 
+@extensions.provides("h1_estimate")
 def h1_estimate(data: Any, nperseg: int | None = None, noverlap: int | None = None,
                 window: str = "hann", band: tuple[float, float] | None = None,
                 min_coherence: float = 0.0):
@@ -414,7 +417,7 @@ def h1_estimate(data: Any, nperseg: int | None = None, noverlap: int | None = No
     """
     from scipy.signal import csd, welch
 
-    from .data import FrequencyResponseData
+    from ..core.data import FrequencyResponseData
 
     src = str(data.metadata.get("source", "time-series data"))
     if data.inputs.shape[1] != 1:

@@ -19,7 +19,7 @@ from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterator, Sequence
 from typing import Any
 
-from .errors import AeframeError, InputError, PluginError
+from ..core.errors import AeframeError, InputError, PluginError
 
 EXECUTORS = ("local", "dask", "serial")
 
@@ -126,7 +126,7 @@ class LocalExecutor(Executor):
             ctx = multiprocessing.get_context(self.start_method)
             if self.start_method == "forkserver":
                 # workers fork from a server that has numpy, scipy and aeframe imported already
-                ctx.set_forkserver_preload(["aeframe.study"])
+                ctx.set_forkserver_preload(["aeframe.studies.runner"])
             self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx)
         return self._pool
 

@@ -11,22 +11,22 @@ import importlib
 import sys
 import warnings
 
-from .errors import AeframeError
+from ..core.errors import AeframeError
 
 #: sub-command -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    "plugins": ("aeframe.cli_basic", "list every model, estimator and data-source plugin"),
-    "aircraft": ("aeframe.cli_basic", "show an aircraft's data and the flexibility index F"),
-    "table1": ("aeframe.table1", "recompute the note's Table 1 and Fig. 1"),
-    "plot": ("aeframe.plotting", "posterior plots from saved InferenceData (.nc) files"),
-    "study": ("aeframe.study", "run a comparative estimator study from a TOML spec"),
-    "criterion": ("aeframe.criterion", "flexibility criterion: when is a rigid model adequate?"),
+    "plugins": ("aeframe.cli.basic", "list every model, estimator and data-source plugin"),
+    "aircraft": ("aeframe.cli.basic", "show an aircraft's data and the flexibility index F"),
+    "table1": ("aeframe.cli.table1", "recompute the note's Table 1 and Fig. 1"),
+    "plot": ("aeframe.cli.plot", "posterior plots from saved InferenceData (.nc) files"),
+    "study": ("aeframe.cli.study", "run a comparative estimator study from a TOML spec"),
+    "criterion": ("aeframe.cli.criterion", "flexibility criterion: when is a rigid model adequate?"),
 }
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="aeframe", description=__doc__.splitlines()[0])
-    from . import __version__
+    from ..core.version import __version__
     parser.add_argument("--version", action="version", version=f"aeframe {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (mod, help_) in COMMANDS.items():

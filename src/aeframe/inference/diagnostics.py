@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from . import inference
-from .errors import DataError, EstimationWarning, InputError
+from ..core.errors import DataError, EstimationWarning, InputError
+from . import adapter as inference
 
 RHAT_MAX = 1.01
 ESS_MIN = 400.0

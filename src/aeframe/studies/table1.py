@@ -13,7 +13,6 @@ Everything goes through the public plugin interfaces (``get_datasource``, ``get_
 
 from __future__ import annotations
 
-import argparse
 import csv
 import io
 import time
@@ -23,16 +22,17 @@ from pathlib import Path
 
 import numpy as np
 
-from .aeroelastic import equivalent_derivatives
-from .aircraft import load_aircraft
-from .data import frequency_grid
-from .errors import EstimationWarning
-from .io import atomic_write, atomic_write_text
-from .parameters import RIGID_DERIVATIVES
-from .registry import get_datasource, get_estimator, get_model
+from ..aero.aircraft import load_aircraft
+from ..aero.equations import equivalent_derivatives
+from ..core.data import frequency_grid
+from ..core.errors import EstimationWarning
+from ..core.io import atomic_write
+from ..core.parameters import RIGID_DERIVATIVES
+from ..core.registry import get_datasource, get_estimator, get_model
 
 #: frequency grid of the study, rad/s (the note does not state its grid; Fig. 1 spans about 1-100 rad/s)
 OMEGA_MIN, OMEGA_MAX, N_FREQ = 0.5, 50.0, 200
+
 
 #: the note's Table 1, with each value's own sign (the note prints -Cz_alpha, Cz_q, -Cz_delta, -Cm_...;
 #: Cz_q lost its minus sign in the OCR: the aircraft's Cz_q is -14.70 in the usual convention)
@@ -55,6 +55,7 @@ PAPER: dict[str, dict[str, float]] = {
                "Cm_alpha": -0.631, "Cm_q": -28.17, "Cm_delta": -1.688},
 }
 
+
 #: estimated columns: column -> (aircraft, model, model options, note's description)
 CASES: dict[str, tuple[str, str, dict, str]] = {
     "all_modes_C2": ("c2", "full", {}, "case 1: all modes included (C2)"),
@@ -65,7 +66,11 @@ CASES: dict[str, tuple[str, str, dict, str]] = {
     "residualized_C2": ("c2", "residualized", {}, "all modes quasi-static (C2), not in the note"),
     "residualized_C3": ("c3", "residualized", {}, "all modes quasi-static (C3), not in the note"),
 }
+
+
 COLUMNS = ["true", "all_modes_C2", "modes_1_2_C2", "mode_1_C2", "rigid_C2", "rigid_C3", "eq4_C2", "eq4_C3"]
+
+
 LABELS = {"true": "True", "all_modes_C2": "All modes C2", "modes_1_2_C2": "Modes 1+2 C2",
           "mode_1_C2": "Mode 1 C2", "rigid_C2": "None C2", "rigid_C3": "None C3",
           "eq4_C2": "Eq.(4) C2", "eq4_C3": "Eq.(4) C3"}
@@ -125,8 +130,8 @@ class Table1:
 
     def figure(self, path: Path | None = None):
         """The note's Fig. 1: Bode plots of alpha/delta, q/delta, a_z/delta, true vs. cases 1-4 (C2)."""
-        from .data import FrequencyResponseData
-        from .plotting import bode
+        from ..core.data import FrequencyResponseData
+        from ..inference.plotting import bode
 
         true = self.data["c2"]
         sets, labels = [true], ["true (all modes)"]
@@ -169,38 +174,3 @@ def compute_table1(omega: np.ndarray | None = None) -> Table1:
     return Table1(values=values, std=std, omega=w, data=data, results=results,
                   seconds=time.perf_counter() - t0)
 
-
-# -- CLI ------------------------------------------------------------------------------------------
-def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--out", default="out", help="output directory (default: ./out)")
-    p.add_argument("--no-figure", action="store_true", help="skip fig1.png")
-
-
-def run(args: argparse.Namespace) -> int:
-    out = Path(args.out)
-    tab = compute_table1()
-    print("Table 1 recomputed by aeframe: estimate (% error vs true) [the note's value]")
-    print(f"fd-mle on noise-free full-model responses, {N_FREQ} frequencies "
-          f"{OMEGA_MIN:g}-{OMEGA_MAX:g} rad/s; Eq.(4) columns from aeframe.equivalent_derivatives\n")
-    print(tab.to_text())
-    print("\nBeyond the note: the residualized model (all modes quasi-static, Eq. 4 inside the model), "
-          "estimate (% error vs true):")
-    for cfg in ("C2", "C3"):
-        col = f"residualized_{cfg}"
-        print(f"  {cfg}: " + "  ".join(f"{p}={tab.values[col][p]:.3f} ({tab.error_percent(col, p):+.1f}%)"
-                                       for p in RIGID_DERIVATIVES))
-    print("\nCramér-Rao std of each estimate (from the residual level of the fit):")
-    for col in CASES:
-        print(f"  {col:<16} " + "  ".join(f"{p}={tab.std[col][p]:.2g}" for p in RIGID_DERIVATIVES))
-    atomic_write_text(out / "table1.csv", tab.to_csv())
-    md = ["# Table 1 recomputed by aeframe", "",
-          "Each cell: aeframe's estimate (% error vs. true) [the note's value]. Signs are the derivatives' "
-          "own (the note prints -Cz_alpha, Cz_q, -Cz_delta, -Cm_alpha, -Cm_q, -Cm_delta).", "",
-          tab.to_text(markdown=True), ""]
-    atomic_write_text(out / "table1.md", "\n".join(md))
-    written = [out / "table1.csv", out / "table1.md"]
-    if not args.no_figure:
-        tab.figure(out / "fig1.png")
-        written.append(out / "fig1.png")
-    print(f"\nwrote {', '.join(str(p) for p in written)}  ({tab.seconds:.2f} s of estimation)")
-    return 0

@@ -12,13 +12,14 @@ from __future__ import annotations
 from abc import ABC, abstractmethod
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
-from typing import ClassVar
+from typing import Any, ClassVar
 
 import numpy as np
 
+from ..lti.engine import SchurFrequencyResponse
+from ..lti.statespace import StateSpace, _check_omega
 from .errors import ParameterError
 from .parameters import ParameterSet, edit_count
-from .statespace import SchurFrequencyResponse, StateSpace, _check_omega
 
 _CS_STEP = 1e-30
 
@@ -82,6 +83,11 @@ class Model(ABC):
 
     def describe(self) -> str:
         return f"{type(self).__name__} '{self.name}'\n{self.parameters.table()}"
+
+    def context(self) -> dict[str, Any]:
+        """Facts about the model worth recording beside a result (``aircraft`` name, an
+        ``eq4_prediction`` of the rigid derivatives, ...). Default: none."""
+        return {}
 
     def free(self, names: Iterable[str]) -> Model:
         """Free the named parameters (estimate them). Returns ``self`` for chaining."""

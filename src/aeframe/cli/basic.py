@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from .aircraft import load_aircraft
-from .registry import REGISTRY
+from ..aero.aircraft import load_aircraft
+from ..core.registry import REGISTRY
 
 
 def add_arguments_plugins(p: argparse.ArgumentParser) -> None:

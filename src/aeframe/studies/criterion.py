@@ -23,7 +23,6 @@ mode. The verdict for the aircraft itself uses its own sweep point (``s = 1``). 
 
 from __future__ import annotations
 
-import argparse
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -32,16 +31,18 @@ from typing import Any
 
 import numpy as np
 
-from .errors import AircraftError, InputError
+from ..core.errors import AircraftError, InputError
 
 TWO_SIGMA = 2.0
+
+
 FIVE_PERCENT = 0.05
 
 
 def flexibility_table(aircraft: Any) -> list[dict[str, float]]:
     """Per mode: in-vacuo frequency, stiffness ratio ``K_i = 2 M_i omega_i^2/(rho u^2 S c)``, the
     diagonal coupling ``C^{eta_i}_{eta_i}`` and ``F_i`` (from :meth:`Aircraft.flexibility_index`)."""
-    from .aircraft import load_aircraft
+    from ..aero.aircraft import load_aircraft
     ac = load_aircraft(aircraft)
     K = ac.stiffness_ratios()
     F = ac.flexibility_index()
@@ -330,8 +331,10 @@ def flexibility_criterion(aircraft: Any, *, noise: float = 0.05, scales: Sequenc
     executor
         Where the fits run (default: in this process).
     """
-    from .aircraft import load_aircraft
-    from .study import execute, expand_jobs, parse_spec
+    from ..aero.aircraft import load_aircraft
+    from .jobs import expand_jobs
+    from .runner import execute
+    from .spec import parse_spec
     ac = load_aircraft(aircraft)
     if ac.n_modes == 0:
         raise AircraftError("the aircraft has no elastic modes, so F is undefined and a rigid "
@@ -371,7 +374,7 @@ def flexibility_criterion(aircraft: Any, *, noise: float = 0.05, scales: Sequenc
 
 def _analyse(ac: Any, scales: np.ndarray, jobs: Sequence[Any], outcomes: Sequence[dict], model: str,
              estimator: str, noise: float, replicates: int) -> CriterionResult:
-    from .aeroelastic import equivalent_derivatives
+    from ..aero.equations import equivalent_derivatives
     failures = [f"{o['job']['id']}: {o.get('error_type')}: {o.get('message')}" for o in outcomes
                 if o["status"] != "ok"]
     ok = [o for o in outcomes if o["status"] == "ok"]
@@ -413,51 +416,3 @@ def _analyse(ac: Any, scales: np.ndarray, jobs: Sequence[Any], outcomes: Sequenc
         bias_se=bias_se, sigma=sigma, eq4=eq4, n_ok=np.array([p[6] for p in pts]),
         crossings_2sigma=c2, crossings_5pct=c5, eq4_crossings_5pct=q5, failures=failures)
 
-
-# ---------------------------------------------------------------------------------------------
-# command line
-# ---------------------------------------------------------------------------------------------
-def add_arguments_criterion(p: argparse.ArgumentParser) -> None:
-    p.add_argument("aircraft", help="built-in aircraft (c2, c3) or an aircraft TOML path")
-    p.add_argument("--noise", type=float, default=0.05,
-                   help="relative noise of the simulated responses (default 0.05 = 5 %% of RMS)")
-    p.add_argument("--replicates", type=int, default=10, help="noisy replicates per sweep point")
-    p.add_argument("--scales", type=float, nargs="+", default=None,
-                   help="frequency scale factors of the sweep (default: 10 ... 0.4, and 1)")
-    p.add_argument("--model", default="rigid", help="estimation model under test (default rigid)")
-    p.add_argument("--keep", type=int, nargs="+", default=None,
-                   help="modes kept by a truncated/residualized --model (1-based)")
-    p.add_argument("--estimator", default="fd-mle", help="estimator (default fd-mle)")
-    p.add_argument("--n-freq", type=int, default=100, help="frequencies of the simulated data")
-    p.add_argument("--omega-min", type=float, default=0.5, help="lowest frequency [rad/s]")
-    p.add_argument("--omega-max", type=float, default=60.0, help="highest frequency [rad/s]")
-    p.add_argument("--seed", type=int, default=0, help="seed of the noise draws")
-    p.add_argument("--workers", type=int, default=None,
-                   help="run the fits on a local process pool of this many workers")
-    p.add_argument("--out", default=None,
-                   help="directory for criterion.png, criterion.json and criterion.txt")
-
-
-def run_criterion(args: argparse.Namespace) -> int:
-    from .executors import make_executor
-    ex = make_executor("local", workers=args.workers) if args.workers else None
-    res = flexibility_criterion(
-        args.aircraft, noise=args.noise, scales=args.scales, replicates=args.replicates,
-        model=args.model, model_options={"keep": args.keep} if args.keep else None,
-        estimator=args.estimator, seed=args.seed, executor=ex,
-        data_options={"n_freq": args.n_freq, "omega_min": args.omega_min,
-                      "omega_max": args.omega_max})
-    if ex is not None:
-        ex.close()
-    text = res.report()
-    print(text)
-    if args.out:
-        from .io import atomic_write_json, atomic_write_text
-        out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
-        atomic_write_json(out / "criterion.json", res.to_dict())
-        atomic_write_text(out / "criterion.txt", text + "\n")
-        res.plot(out / "criterion.png")
-        print(f"\nwritten: {out / 'criterion.png'}, {out / 'criterion.json'}, "
-              f"{out / 'criterion.txt'}")
-    return 0

@@ -23,9 +23,9 @@ from typing import Any
 
 import numpy as np
 
-from .errors import AircraftError
-from .parameters import RIGID_DERIVATIVES
-from .units import G0, UNITS, to_si
+from ..core.errors import AircraftError
+from ..core.parameters import RIGID_DERIVATIVES
+from ..core.units import G0, UNITS, to_si
 
 BUILTIN_AIRCRAFT = ("c2", "c3")
 

@@ -9,95 +9,18 @@ different partitions; the state-space assembly is :func:`aeframe.statespace.asse
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Mapping
+from typing import Any
 
 import numpy as np
 
+from ..core.errors import ParameterError
+from ..core.model import Model
+from ..core.parameters import RIGID_DERIVATIVES, Parameter, ParameterSet
+from ..core.priors import Prior
+from ..lti.statespace import StateSpace
 from .aircraft import Aircraft, load_aircraft
-from .errors import ParameterError
-from .model import Model
-from .parameters import RIGID_DERIVATIVES, Parameter, ParameterSet
-from .priors import Prior
-from .statespace import ModalSystem, StateSpace, equivalent_coefficients
-
-
-def modal_system(aircraft: Aircraft, values: Mapping[str, complex] | None = None) -> ModalSystem:
-    """Coefficient-matrix form of the aircraft's Eqs. (1)-(2).
-
-    ``values`` overrides aircraft quantities by parameter name (see
-    :meth:`Aircraft.quantities`); values may be complex (complex-step differentiation).
-    """
-    ac = aircraft
-    v = values or {}
-    n = ac.n_modes
-
-    def get(name, default):
-        return v.get(name, default)
-
-    qsc = ac.dynamic_pressure * ac.wing_area * ac.chord
-    dtype = complex if any(isinstance(x, complex) or np.iscomplexobj(x) for x in v.values()) \
-        else float
-    gamma = np.zeros((2 + n, 3 + 2 * n), dtype=dtype)
-    for r, axis in enumerate(("z", "m")):
-        for c, x in enumerate(("alpha", "q", "delta")):
-            name = f"C{axis}_{x}"
-            gamma[r, c] = get(name, ac.derivatives[name])
-    omega = np.zeros(n, dtype=dtype)
-    zeta = np.zeros(n, dtype=dtype)
-    mass = np.zeros(n, dtype=dtype)
-    for i, m in enumerate(ac.modes):
-        k = i + 1
-        omega[i] = get(f"omega_{k}", m.omega)
-        zeta[i] = get(f"zeta_{k}", m.zeta)
-        mass[i] = get(f"M_{k}", m.generalized_mass)
-        gamma[0, 3 + i] = get(f"Cz_eta_{k}", m.Cz_eta)
-        gamma[0, 3 + n + i] = get(f"Cz_etadot_{k}", m.Cz_etadot)
-        gamma[1, 3 + i] = get(f"Cm_eta_{k}", m.Cm_eta)
-        gamma[1, 3 + n + i] = get(f"Cm_etadot_{k}", m.Cm_etadot)
-        gamma[2 + i, 0] = get(f"Ceta_{k}_alpha", m.C_alpha)
-        gamma[2 + i, 1] = get(f"Ceta_{k}_q", m.C_q)
-        gamma[2 + i, 2] = get(f"Ceta_{k}_delta", m.C_delta)
-        for j in range(n):
-            gamma[2 + i, 3 + j] = get(f"Ceta_{k}_eta_{j + 1}", m.C_eta[j])
-            gamma[2 + i, 3 + n + j] = get(f"Ceta_{k}_etadot_{j + 1}", m.C_etadot[j])
-    return ModalSystem(
-        kz=ac.density * ac.airspeed * ac.wing_area / (2 * ac.mass),
-        km=qsc / ac.pitch_inertia,
-        tau=ac.chord / (2 * ac.airspeed),
-        u_over_g=ac.airspeed / ac.gravity,
-        gamma=gamma, omega=omega, zeta=zeta, k_eta=qsc / mass,
-        mode_labels=[str(i + 1) for i in range(n)],
-    )
-
-
-def equivalent_derivatives(aircraft: Aircraft, residualize: Sequence[int] | None = None
-                           ) -> dict[str, float]:
-    """Equivalent rigid derivatives with modes folded in quasi-statically (Eqs. 3-4, any modes).
-
-    Parameters
-    ----------
-    aircraft
-        The aircraft.
-    residualize
-        1-based mode numbers to fold in (default: all). The others are *dropped*, as a rigid
-        estimation model that ignores them would.
-
-    Returns
-    -------
-    dict
-        ``{"Cz_alpha": ..., ..., "Cm_delta": ...}``: the note's :math:`C'_{z_x}, C'_{m_x}`.
-    """
-    sys = modal_system(aircraft)
-    res = list(range(sys.n_modes)) if residualize is None else [i - 1 for i in residualize]
-    sub = sys.subset(res)
-    g = equivalent_coefficients(sub.gamma, sub.stiffness, range(sub.n_modes)) if res else sub.gamma
-    return _rigid_derivatives(g)
-
-
-def _rigid_derivatives(gamma: np.ndarray) -> dict[str, float]:
-    """The six derivatives in rows z, m and columns alpha, q_hat, delta of a coefficient matrix."""
-    return {f"C{axis}_{x}": float(np.real(gamma[r, c]))
-            for r, axis in enumerate(("z", "m")) for c, x in enumerate(("alpha", "q", "delta"))}
+from .equations import ModalSystem, _rigid_derivatives, equivalent_derivatives, modal_system
 
 
 def _parse_modes(spec: Iterable[int] | None, n: int, option: str) -> list[int]:
@@ -233,7 +156,14 @@ class ModalModel(Model):
         """Rigid derivatives with this model's residualized modes folded in (Eq. 4)."""
         return _rigid_derivatives(self.system(self._values(self.parameters.full_vector())).gamma)
 
+    def context(self) -> dict[str, Any]:
+        """The aircraft's name and the Eq. (4) prediction of the rigid derivatives (all modes
+        folded in), recorded beside results."""
+        return {"aircraft": self.aircraft.name,
+                "eq4_prediction": equivalent_derivatives(self.aircraft)}
+
     def __repr__(self) -> str:
         return (f"{type(self).__name__}(aircraft={self.aircraft.name!r}, dynamic="
                 f"{[i + 1 for i in self.dynamic_modes]}, residualized="
                 f"{[i + 1 for i in self.residualized_modes]}, free={self.free_names})")
+

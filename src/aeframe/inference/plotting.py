@@ -8,6 +8,8 @@ from typing import Any
 
 import numpy as np
 
+from ..core import extensions
+
 
 def _mpl():
     import matplotlib
@@ -23,6 +25,7 @@ def _has_display() -> bool:
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
+@extensions.provides("bode")
 def bode(datasets: Sequence[Any], labels: Sequence[str] | None = None, outputs: Sequence[str] | None = None,
          input_index: int = 0, styles: Sequence[dict] | None = None, title: str | None = None,
          ax=None, unwrap: bool = True):
@@ -88,20 +91,16 @@ def _label_bode_axes(ax, outs: Sequence[str], input_name: str, units: Sequence[s
             a.grid(True, which="both", alpha=0.3)
 
 
-# =============================================================================================
-# posterior plots (numpy arrays from aeframe.inference; no arviz plotting API, so these survive
-# the move to arviz 1.x unchanged)
-# =============================================================================================
 _EST_COLORS = {"mcmc": "C0", "fd-mle": "C1", "ekf": "C2", "ukf": "C3"}
 
 
 def _idata(obj: Any):
-    from . import inference
+    from . import adapter as inference
     return inference.as_inference_data(obj)
 
 
 def _label(idata, default: str = "") -> str:
-    from . import inference
+    from . import adapter as inference
     at = inference.get_attrs(idata)
     parts = [str(at[k]) for k in ("model", "estimator", "aircraft") if at.get(k)]
     return " / ".join(parts) or default
@@ -111,7 +110,7 @@ def _entries(objs: Any, labels: Sequence[str] | None = None) -> list[tuple[str, 
     """``[(label, idata)]`` from a mapping, a sequence or a single object."""
     from collections.abc import Mapping
 
-    from .errors import InputError
+    from ..core.errors import InputError
     if isinstance(objs, Mapping):
         items = [(str(k), _idata(v)) for k, v in objs.items()]
     else:
@@ -130,8 +129,8 @@ def _entries(objs: Any, labels: Sequence[str] | None = None) -> list[tuple[str, 
 
 
 def _names(idata, var_names: Sequence[str] | None) -> list[str]:
-    from . import inference
-    from .errors import ParameterError
+    from ..core.errors import ParameterError
+    from . import adapter as inference
     names = inference.parameter_names(idata)
     if var_names is None:
         return names
@@ -144,7 +143,7 @@ def _names(idata, var_names: Sequence[str] | None) -> list[str]:
 
 def _reference(idata, which: str, given: Any) -> dict[str, float]:
     """True values / Eq. (4) prediction: ``True`` -> from the attrs, a mapping -> as given."""
-    from . import inference
+    from . import adapter as inference
     if given is None or given is False:
         return {}
     if given is True:
@@ -172,7 +171,7 @@ def plot_trace(result: Any, var_names: Sequence[str] | None = None, true_values:
     -------
     (figure, axes) with axes of shape ``(n_par, 2)``.
     """
-    from . import inference
+    from . import adapter as inference
     plt = _mpl()
     idata = _idata(result)
     names = _names(idata, var_names)
@@ -208,7 +207,7 @@ def plot_rank(result: Any, var_names: Sequence[str] | None = None, bins: int | N
     to about eight draws per bin and chain; at most ``max_chains`` chains are shown."""
     from scipy.stats import rankdata
 
-    from . import inference
+    from . import adapter as inference
     plt = _mpl()
     idata = _idata(result)
     names = _names(idata, var_names)
@@ -248,7 +247,7 @@ def plot_pair(result: Any, var_names: Sequence[str] | None = None, true_values: 
     -------
     (figure, axes) with axes of shape ``(n_par, n_par)`` (upper triangle hidden).
     """
-    from . import inference
+    from . import adapter as inference
     plt = _mpl()
     idata = _idata(result)
     names = _names(idata, var_names)
@@ -299,7 +298,7 @@ def forest_rows(results: Any, var_names: Sequence[str] | None = None, hdi_prob: 
     """The numbers a forest plot shows, one dict per (result, parameter): ``label``,
     ``parameter``, ``mean``, ``sd``, ``hdi`` (``hdi_prob``), ``iqr`` (central 50 %), ``true``,
     ``eq4``, ``z`` ((mean - true) / sd), ``estimator``, ``kind``, ``aircraft``."""
-    from . import inference
+    from . import adapter as inference
     rows = []
     for lab, idata in _entries(results, labels):
         at = inference.get_attrs(idata)
@@ -430,8 +429,8 @@ def plot_ppc(results: Any, outputs: Sequence[str] | None = None, prob: float = 0
     -------
     (figure, axes) with axes of shape ``(2, n_out)``.
     """
-    from . import inference
-    from .errors import InputError
+    from ..core.errors import InputError
+    from . import adapter as inference
     plt = _mpl()
     items = _entries(results, labels)
     obs = inference.observed_data(items[0][1])
@@ -488,64 +487,3 @@ def plot_ppc(results: Any, outputs: Sequence[str] | None = None, prob: float = 0
     fig.tight_layout()
     return fig, ax
 
-
-# -- command line: aeframe plot {trace,pair,forest,ppc,rank} RESULT.nc [more.nc ...] --out PNG --
-PLOT_KINDS = ("trace", "pair", "forest", "ppc", "rank")
-
-
-def add_arguments_plot(p) -> None:
-    """Arguments of ``aeframe plot``."""
-    p.add_argument("kind", choices=PLOT_KINDS, help="which plot")
-    p.add_argument("results", nargs="+", metavar="RESULT.nc",
-                   help="InferenceData netCDF files (aeframe.inference.save_netcdf); forest and "
-                        "ppc overlay several")
-    p.add_argument("--out", required=True, metavar="PNG", help="image to write (png, pdf, svg)")
-    p.add_argument("--var", action="append", dest="var_names", metavar="NAME",
-                   help="parameter to show (repeatable; default all)")
-    p.add_argument("--label", action="append", dest="labels", metavar="TEXT",
-                   help="label per result file (repeatable; default model / estimator / aircraft)")
-    p.add_argument("--hdi-prob", type=float, default=0.94, help="interval probability (0.94)")
-    p.add_argument("--no-true", action="store_true", help="do not mark true values")
-    p.add_argument("--replicate", action="store_true",
-                   help="ppc: bands of replicated data instead of the model response")
-    p.add_argument("--output", action="append", dest="outputs", metavar="NAME",
-                   help="ppc: output channel to show (repeatable)")
-    p.add_argument("--dpi", type=int, default=150)
-
-
-def run_plot(args) -> int:
-    """``aeframe plot``: load the netCDF results, draw, write the image atomically."""
-    from pathlib import Path
-
-    from . import inference
-    from .errors import InputError
-    from .io import atomic_write
-    if not 0 < args.hdi_prob < 1:
-        raise InputError(f"--hdi-prob must be in (0, 1), got {args.hdi_prob}", field="--hdi-prob",
-                         fix="e.g. --hdi-prob 0.94")
-    out = Path(args.out)
-    if out.suffix.lower() not in (".png", ".pdf", ".svg"):
-        raise InputError(f"unsupported image type '{out.suffix}'", field="--out",
-                         fix="write .png, .pdf or .svg")
-    single = args.kind in ("trace", "pair", "rank")
-    if single and len(args.results) != 1:
-        raise InputError(f"'{args.kind}' shows one result, got {len(args.results)} files",
-                         field="RESULT.nc", fix="pass one file (forest and ppc take several)")
-    ids = [inference.load_netcdf(f) for f in args.results]
-    truth = None if args.no_true else True
-    if args.kind == "trace":
-        fig, _ = plot_trace(ids[0], args.var_names, true_values=truth)
-    elif args.kind == "pair":
-        fig, _ = plot_pair(ids[0], args.var_names, true_values=truth)
-    elif args.kind == "rank":
-        fig, _ = plot_rank(ids[0], args.var_names)
-    elif args.kind == "forest":
-        fig, _ = plot_forest(ids, args.var_names, hdi_prob=args.hdi_prob, labels=args.labels,
-                             true_values=truth, eq4_prediction=None if args.no_true else True)
-    else:
-        fig, _ = plot_ppc(ids, args.outputs, prob=args.hdi_prob,
-                          kind="replicate" if args.replicate else "model", labels=args.labels)
-    atomic_write(out, lambda p: fig.savefig(p, dpi=args.dpi, format=out.suffix[1:]))
-    _mpl().close(fig)
-    print(f"wrote {out}")
-    return 0

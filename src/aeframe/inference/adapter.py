@@ -43,8 +43,8 @@ from typing import Any
 
 import numpy as np
 
-from .data import FrequencyResponseData
-from .errors import DataError, InputError, ParameterError
+from ..core.data import FrequencyResponseData
+from ..core.errors import DataError, InputError, ParameterError
 
 #: attrs stored as JSON text (netCDF attributes hold only strings and numbers)
 JSON_ATTRS = ("settings", "parameter_names", "units", "true_values", "eq4_prediction", "tau",
@@ -73,7 +73,7 @@ def _attr_value(v: Any) -> Any:
         return v.item()
     if isinstance(v, str | int | float):
         return v
-    from .io import _jsonable
+    from ..core.io import _jsonable
     return json.dumps(_jsonable(v))
 
 
@@ -98,32 +98,6 @@ def get_attrs(idata: Any) -> dict[str, Any]:
                 pass
         out[k] = v
     return out
-
-
-def model_context(model: Any = None, data: FrequencyResponseData | None = None,
-                  names: Sequence[str] | None = None) -> dict[str, Any]:
-    """Aircraft name, true values (simulated data) and Eq. (4) prediction for the attrs."""
-    ctx: dict[str, Any] = {}
-    ac = getattr(model, "aircraft", None)
-    if ac is not None:
-        ctx["aircraft"] = ac.name
-        try:
-            from .aeroelastic import equivalent_derivatives
-            eq4 = equivalent_derivatives(ac)
-            ctx["eq4_prediction"] = {k: v for k, v in eq4.items() if names is None or k in names}
-        except Exception:     # a custom aircraft without modes: no Eq. (4) prediction
-            pass
-    if data is not None:
-        meta = data.metadata
-        if "aircraft" in meta and "aircraft" not in ctx:
-            ctx["aircraft"] = str(meta["aircraft"])
-        tv = meta.get("true_values")
-        if isinstance(tv, Mapping):
-            ctx["true_values"] = {k: float(v) for k, v in tv.items() if names is None or k in names}
-        if "noise_std" in meta:
-            ctx["data_noise_std"] = json.dumps(meta["noise_std"])
-        ctx["data_source"] = str(meta.get("source", ""))
-    return ctx
 
 
 # -- building -----------------------------------------------------------------------------------
@@ -194,119 +168,6 @@ def build_inference_data(posterior: Mapping[str, np.ndarray], *,
     return idata
 
 
-def _psd_sqrt(cov: np.ndarray) -> np.ndarray:
-    w, v = np.linalg.eigh(0.5 * (cov + cov.T))
-    if w.min() < -1e-8 * max(w.max(), 0.0):
-        raise ParameterError("covariance is not positive semi-definite", field="covariance",
-                             fix="check the estimator's uncertainty output")
-    return v * np.sqrt(np.clip(w, 0.0, None))
-
-
-def result_to_inference_data(result: Any, model: Any = None, data: Any = None, *,
-                             n_chains: int = 4, n_draws: int = 500, seed: int = 0,
-                             true_values: Mapping[str, float] | None = None,
-                             eq4_prediction: Mapping[str, float] | None = None) -> Any:
-    r"""InferenceData of any :class:`~aeframe.result.EstimationResult`.
-
-    A result that carries samples (``result.idata``, e.g. from ``mcmc``) is returned as is. For a
-    point estimator (fd-mle, Kalman filters) the posterior is the Gaussian (Laplace) approximation
-    :math:`N(\hat\theta, \mathrm{cov})` (the Cramér-Rao bound for fd-mle), represented by
-    ``n_chains x n_draws`` seeded draws and marked ``posterior_kind = "laplace"`` in the attrs, so
-    every estimator's result can go into the same forest plot or model comparison.
-
-    Parameters
-    ----------
-    result
-        The estimation result.
-    model, data
-        Optional: the model and frequency data that were fitted. With both, the pointwise
-        log-likelihood (for PSIS-LOO), posterior-predictive responses and observed data are added,
-        using the noise variance the estimator reported (``info["noise_variance"]``) or, for known
-        noise, the data's ``noise_std``; ``attrs`` gain the aircraft, its Eq. (4) prediction and the
-        data's true values.
-    n_chains, n_draws, seed
-        Size and seed of the Gaussian draws.
-    true_values, eq4_prediction
-        Reference values to record in the attrs (override what ``model``/``data`` provide).
-    """
-    if getattr(result, "idata", None) is not None:
-        return result.idata
-    names = list(result.parameter_names)
-    theta = np.asarray(result.theta, dtype=float)
-    cov = np.asarray(result.covariance, dtype=float)
-    if cov.shape != (theta.size, theta.size) or not np.all(np.isfinite(cov)):
-        raise ParameterError("the result has no finite covariance, so it has no Gaussian "
-                             "approximation", field=f"{result.estimator_name}.covariance",
-                             fix="fix the estimation problem (identifiability, convergence) first")
-    if not (isinstance(n_chains, int) and isinstance(n_draws, int) and n_chains > 0 and n_draws > 3):
-        raise InputError("n_chains must be >= 1 and n_draws >= 4", field="n_draws",
-                         fix="e.g. n_chains=4, n_draws=1000")
-    rng = np.random.default_rng(seed)
-    L = _psd_sqrt(cov)
-    z = rng.standard_normal((n_chains * n_draws, theta.size))
-    th = theta + z @ L.T
-    posterior = {n: th[:, i].reshape(n_chains, n_draws) for i, n in enumerate(names)}
-    info = result.info or {}
-    attrs: dict[str, Any] = {
-        "model": result.model_name, "estimator": result.estimator_name,
-        "posterior_kind": "laplace",
-        "approximation": f"Gaussian (Laplace) approximation N(theta_hat, covariance) of the "
-                         f"{result.estimator_name} estimate; draws, not posterior samples",
-        "noise_mode": info.get("noise_mode"), "parameter_names": names,
-        "units": dict(result.units), "settings": info.get("settings"),
-        "point_estimate": json.dumps(dict(zip(names, theta.tolist(), strict=True))),
-        "converged": bool(result.converged), "log_likelihood_at_estimate": result.log_likelihood,
-        "warnings": list(result.warnings),
-    }
-    from . import __version__
-    attrs["aeframe_version"] = __version__
-    ll = model_resp = rep = None
-    observed = None
-    sample_stats = None
-    if model is not None and data is not None:
-        from .likelihood import FrequencyLikelihood
-        if list(model.free_names) != names:
-            raise ParameterError(f"the model's free parameters {model.free_names} differ from the "
-                                 f"result's {names}", field="model",
-                                 fix="pass the model the result was fitted with")
-        if not isinstance(data, FrequencyResponseData):
-            conv = getattr(data, "to_frequency_data", None)
-            if conv is None:
-                raise DataError(f"got {type(data).__name__}; need frequency-response data",
-                                field="data", fix="pass FrequencyResponseData")
-            data = conv()
-        outs = info.get("output_names") or [n for n in model.output_names if n in data.output_names]
-        observed = data.select_outputs(list(outs))
-        if info.get("noise_mode") == "known" and observed.noise_std is not None:
-            var = observed.noise_std ** 2
-        elif info.get("noise_variance") is not None:
-            var = np.asarray(info["noise_variance"], dtype=float)[None, :, None]
-        else:
-            var = None
-        like = FrequencyLikelihood(model, observed, noise="known" if var is not None else "auto",
-                                   variance=var)
-        attrs["noise_mode"] = attrs["noise_mode"] or like.noise
-        pred = like.predictive(th, rng)
-        shp = (n_chains, n_draws) + observed.response.shape
-        ll = pred["log_likelihood"].reshape(shp)
-        model_resp = pred["model"].reshape(shp)
-        rep = pred["replicate"].reshape(shp)
-        sample_stats = {"log_lik": ll.sum(axis=(2, 3, 4))}
-        attrs.update(model_context(model, observed, names))
-    elif result.predicted is not None and result.residuals is not None:
-        p = result.predicted
-        observed = FrequencyResponseData(p.omega, p.response + result.residuals, p.output_names,
-                                         p.input_names, p.output_units, p.input_units,
-                                         metadata={"source": "data reconstructed from the result"})
-    if true_values is not None:
-        attrs["true_values"] = {k: float(v) for k, v in true_values.items() if k in names}
-    if eq4_prediction is not None:
-        attrs["eq4_prediction"] = {k: float(v) for k, v in eq4_prediction.items() if k in names}
-    return build_inference_data(posterior, sample_stats=sample_stats, pointwise_loglik=ll,
-                                model_response=model_resp, replicate=rep, observed=observed,
-                                attrs=attrs)
-
-
 def as_inference_data(obj: Any, **kwargs: Any) -> Any:
     """InferenceData from an InferenceData, a result, or a netCDF path."""
     if is_inference_data(obj):
@@ -322,7 +183,7 @@ def as_inference_data(obj: Any, **kwargs: Any) -> Any:
 # -- persistence --------------------------------------------------------------------------------
 def save_netcdf(obj: Any, path: str | Path) -> Path:
     """Write a result's (or an InferenceData's) InferenceData to netCDF (h5netcdf), atomically."""
-    from .io import atomic_write
+    from ..core.io import atomic_write
     idata = as_inference_data(obj)
     path = Path(path)
 
@@ -564,3 +425,32 @@ def compare(idatas: Mapping[str, Any]) -> tuple[Any, list[str]]:
         _need_loglik(v, repr(k))
     table, msgs = _captured(_az().compare, dict(idatas), ic="loo")
     return table, msgs
+
+
+__all__ = [
+    "JSON_ATTRS",
+    "is_inference_data",
+    "encode_attrs",
+    "get_attrs",
+    "build_inference_data",
+    "as_inference_data",
+    "save_netcdf",
+    "load_netcdf",
+    "groups",
+    "has_group",
+    "parameter_names",
+    "posterior_draws",
+    "observed_data",
+    "predictive",
+    "pointwise_log_likelihood",
+    "rhat",
+    "ess",
+    "mcse",
+    "hdi",
+    "hdi_of",
+    "chain_diagnostics",
+    "summary",
+    "LooResult",
+    "loo",
+    "compare",
+]

@@ -1,0 +1,10 @@
+"""The layer order of ``src/aeframe``, declared once (checked by ``tests/test_architecture.py``).
+
+A module may import from its own layer and from layers *earlier* in :data:`LAYERS`, never from a
+later one; there are no import circles between modules. ``aeframe/__init__.py`` (the facade),
+:mod:`aeframe.testing` (the conformance suite) and :mod:`aeframe._compat` (old module paths)
+sit on top of every layer.
+"""
+
+LAYERS: tuple[str, ...] = ("lti", "core", "signals", "aero", "inference", "studies", "cli")
+TOP: tuple[str, ...] = ("__init__", "testing", "_compat", "_layers")

@@ -1,0 +1,64 @@
+"""``aeframe study``: run, resume, check or report a comparative estimator study."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+from ..core.errors import InputError
+from ..studies.jobs import describe_jobs, expand_jobs
+from ..studies.runner import run
+from ..studies.spec import load_spec
+
+
+def add_arguments_study(p: argparse.ArgumentParser) -> None:
+    p.add_argument("spec", help="study spec TOML (format: docs/studies.md)")
+    p.add_argument("--out", required=False, help="output directory (required unless --check)")
+    p.add_argument("--executor", choices=["local", "dask", "serial"], default="local",
+                   help="local process pool (default), Dask distributed, or in-process")
+    p.add_argument("--workers", type=int, default=None,
+                   help="worker processes (local) or LocalCluster workers (dask); default: cores")
+    p.add_argument("--scheduler", default=None,
+                   help="Dask scheduler address tcp://host:port (default: start a LocalCluster)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue the study in --out, skipping finished jobs")
+    p.add_argument("--max-jobs", type=int, default=None,
+                   help="run at most this many pending jobs now (resume later for the rest)")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--check", action="store_true",
+                   help="validate the spec and list the job counts, run nothing")
+    p.add_argument("--report-only", action="store_true",
+                   help="rebuild tables, plots and report.html from the results in --out")
+
+
+def run_study(args: argparse.Namespace) -> int:
+    spec = load_spec(args.spec)
+    jobs = expand_jobs(spec)
+    if args.check:
+        print(describe_jobs(spec, jobs))
+        return 0
+    if not args.out:
+        raise InputError("no output directory", field="--out", fix="add --out DIR")
+    if args.report_only:
+        from ..studies.report import write_report
+        rep = write_report(Path(args.out), jobs, spec)
+        print("\n".join([f"report: {rep.html}", *rep.notes]))
+        return 0
+    from ..studies.executors import make_executor
+    ex = make_executor(args.executor, workers=args.workers, scheduler=args.scheduler)
+    try:
+        res = run(spec, args.out, ex, resume=args.resume, max_jobs=args.max_jobs,
+                  progress=not args.no_progress)
+    except KeyboardInterrupt:
+        print(f"\ninterrupted; finished jobs are saved. Continue with: aeframe study {args.spec} "
+              f"--out {args.out} --resume", file=sys.stderr)
+        return 130
+    print(res.summary())
+    if res.report:
+        print(f"report: {res.report}")
+    if res.n_failed:
+        print(f"{res.n_failed} job(s) failed; tracebacks in {Path(args.out) / 'jobs'}/*.error.json",
+              file=sys.stderr)
+    return 0 if res.n_failed == 0 else 1
+

@@ -1,0 +1,15 @@
+"""Layer ``signals``: what happens in time.
+
+Input design (:mod:`~aeframe.signals.inputs`), discretization, flight-test simulation, Dryden
+turbulence and sensor noise (:mod:`~aeframe.signals.simulation`), Fourier transforms of records
+(:mod:`~aeframe.signals.fourier`).
+
+May import: :mod:`aeframe.core`, :mod:`aeframe.lti`.
+"""
+
+from .inputs import *  # noqa: F401,F403  (``aeframe.signals.doublet`` etc., as before the split)
+from .inputs import __all__ as _inputs_all
+from .simulation import *  # noqa: F401,F403
+from .simulation import __all__ as _simulation_all
+
+__all__ = [*_inputs_all, *_simulation_all]

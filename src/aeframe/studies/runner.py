@@ -1,0 +1,286 @@
+"""Running studies: one job in a worker (:func:`run_job`), a whole study in the client (:func:`run`)."""
+
+from __future__ import annotations
+
+import math
+import os
+import socket
+import time
+import traceback
+import warnings
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ..core.errors import InputError
+from .jobs import Job, _init_params, _sha, derive_seed, expand_jobs
+from .spec import SPEC_VERSION, DataSection, StudySpec, _build_model, _data_options
+from .store import _log, _now, _write_outcome, is_complete
+
+_AIRCRAFT_CACHE: dict[str, Any] = {}
+
+
+def _aircraft_from_toml(text: str, source: str) -> Any:
+    key = _sha(text)
+    if key not in _AIRCRAFT_CACHE:
+        from ..aero.aircraft import parse_aircraft
+        if len(_AIRCRAFT_CACHE) > 64:
+            _AIRCRAFT_CACHE.clear()
+        _AIRCRAFT_CACHE[key] = parse_aircraft(text, source=source)
+    return _AIRCRAFT_CACHE[key]
+
+
+def run_job(job: Job) -> dict[str, Any]:
+    """Run one job and return its outcome as plain data; never raises for a failing job.
+
+    The outcome holds ``status`` (``"ok"`` or ``"error"``), the job's record, the estimator's
+    JSON summary, the true values, the Eq. (4) prediction, the flexibility index of every mode,
+    the interval bounds, the warnings, and the netCDF bytes of the InferenceData (when wanted
+    and available). A failure carries the phase it happened in and the full traceback.
+    """
+    import numpy as np
+
+    from ..aero.equations import equivalent_derivatives
+    from ..core.registry import REGISTRY, get_datasource, get_estimator
+
+    t0 = time.perf_counter()
+    phase = "aircraft"
+    base = {"job": job.record(), "host": socket.gethostname(), "pid": os.getpid()}
+    try:
+        ac = _aircraft_from_toml(job.aircraft_toml, f"{job.aircraft_source} x{job.scale:g}")
+        phase = "data"
+        d = DataSection(source=job.data_source, label=job.data, noise_option=job.noise_option
+                        or "noise_relative", options=job.data_options)
+        params = _init_params(REGISTRY.get("datasource", job.data_source))
+        data = get_datasource(job.data_source, **_data_options(
+            d, params, ac, job.noise, job.replicate, job.data_seed)).load()
+        phase = "model"
+        model = _build_model(job.model_name, ac, job.model_options)
+        phase = "estimator"
+        settings = dict(job.estimator_settings)
+        if job.estimator_seed is not None:
+            settings["seed"] = job.estimator_seed
+        est = get_estimator(job.estimator_name, **settings)
+        phase = "fit"
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            result = est.fit(model, data)
+        phase = "summary"
+        names = list(result.parameter_names)
+        quantities = ac.quantities()
+        true_meta = (getattr(data, "metadata", None) or {}).get("true_values", {}) or {}
+        truth = {n: float(true_meta.get(n, quantities[n][0] if n in quantities else math.nan))
+                 for n in names}
+        eq4 = equivalent_derivatives(ac) if ac.n_modes else dict(ac.derivatives)
+        interval, method = _intervals(result, job.interval)
+        dyn = getattr(model, "dynamic_modes", None)
+        res_modes = getattr(model, "residualized_modes", None)
+        out = {**base, "status": "ok", "result": result.to_dict(), "truth": truth,
+               "eq4": {n: eq4[n] for n in names if n in eq4},
+               # Eq. (4) predicts the estimates of a model that drops every mode
+               "eq4_applies": bool(dyn is not None and not dyn and not res_modes and ac.n_modes),
+               "flexibility": np.asarray(ac.flexibility_index()).tolist() if ac.n_modes else [],
+               "interval": interval, "interval_method": method,
+               "warnings": sorted({str(w.message) for w in caught}),
+               "netcdf_bytes": None, "netcdf_note": ""}
+        if job.netcdf:
+            phase = "netcdf"
+            out["netcdf_bytes"], out["netcdf_note"] = _netcdf_bytes(
+                result, truth, out["eq4"], derive_seed(job.id, "netcdf"), job.netcdf_draws)
+        out["elapsed"] = time.perf_counter() - t0
+        return out
+    except BaseException as exc:   # noqa: BLE001 - a failing job is data, not a crash
+        if isinstance(exc, KeyboardInterrupt | SystemExit):
+            raise
+        return {**base, "status": "error", "phase": phase, "error_type": type(exc).__name__,
+                "message": str(exc), "traceback": traceback.format_exc(),
+                "elapsed": time.perf_counter() - t0}
+
+
+def _intervals(result: Any, p: float) -> tuple[dict[str, list[float]], str]:
+    """Equal-tailed ``p`` intervals: sample quantiles if the result carries posterior samples,
+    else the Gaussian ``theta +- z sigma``."""
+    import numpy as np
+    lo_q, hi_q = (1 - p) / 2, (1 + p) / 2
+    names = list(result.parameter_names)
+    if getattr(result, "idata", None) is not None:
+        from ..inference.adapter import posterior_draws
+        draws = posterior_draws(result.idata, names)
+        return ({n: [float(np.quantile(draws[n], lo_q)), float(np.quantile(draws[n], hi_q))]
+                 for n in names}, "samples")
+    from statistics import NormalDist
+    z = NormalDist().inv_cdf(hi_q)
+    return ({n: [result.estimates[n] - z * result.std[n], result.estimates[n] + z * result.std[n]]
+             for n in names}, "gaussian")
+
+
+def _netcdf_bytes(result: Any, truth: Mapping[str, float], eq4: Mapping[str, float], seed: int,
+                  draws: int) -> tuple[bytes | None, str]:
+    """The result's InferenceData as netCDF bytes (or ``None`` and the reason).
+
+    Point estimators get the Gaussian approximation as ``draws`` seeded draws (4 chains); the
+    pointwise log-likelihood and predictive groups are left out on purpose (they would make each
+    file tens of MB; refit a single job with :mod:`aeframe.inference` when they are wanted).
+    """
+    import importlib.util
+    import tempfile
+    if importlib.util.find_spec("aeframe.inference") is None:
+        return None, "aeframe.inference is not available: netCDF not written"
+    from ..inference.adapter import save_netcdf
+    from ..inference.results import result_to_inference_data
+    if getattr(result, "idata", None) is not None:
+        idata = result.idata
+    else:
+        idata = result_to_inference_data(result, n_chains=4, n_draws=max(4, draws // 4),
+                                         seed=seed, true_values=dict(truth),
+                                         eq4_prediction=dict(eq4))
+    with tempfile.TemporaryDirectory() as tmp:
+        path = save_netcdf(idata, Path(tmp) / "result.nc")
+        return path.read_bytes(), ""
+
+
+@dataclass
+class StudyRun:
+    """What :func:`run` did."""
+
+    out_dir: Path
+    n_jobs: int
+    n_done_before: int
+    n_run: int
+    n_ok: int
+    n_failed: int
+    n_remaining: int
+    executor: str
+    elapsed: float
+    report: Path | None = None
+    notes: list[str] = field(default_factory=list)
+
+    def summary(self) -> str:
+        line = (f"{self.n_jobs} jobs: {self.n_done_before} already done, {self.n_run} run now "
+                f"({self.n_ok} ok, {self.n_failed} failed), {self.n_remaining} left; "
+                f"{self.executor}; {self.elapsed:.1f} s")
+        return "\n".join([line, *self.notes])
+
+
+def run(spec: StudySpec, out_dir: str | Path, executor: Any = None, *, resume: bool = False,
+        max_jobs: int | None = None, progress: bool = True, report: bool = True,
+        figures: bool = True) -> StudyRun:
+    """Run (or resume) a study and write its results and report under ``out_dir``.
+
+    Parameters
+    ----------
+    spec
+        A validated spec (:func:`load_spec`).
+    out_dir
+        Output directory: ``spec.toml`` (copy), ``jobs.json`` (manifest), ``jobs/<id>.json`` and
+        ``.nc`` per finished job, ``jobs/<id>.error.json`` per failed job, ``run_log.jsonl``, and
+        the report files (:func:`aeframe.report.write_report`).
+    executor
+        An :class:`~aeframe.executors.Executor` (default: a local process pool). It is closed on
+        return.
+    resume
+        Continue a study in ``out_dir``: jobs whose results are complete are skipped; failed and
+        missing jobs run. Without it, ``out_dir`` must not hold results yet.
+    max_jobs
+        Run at most this many of the pending jobs (the rest stay pending for a later ``resume``).
+    progress
+        Show a tqdm progress bar.
+    report
+        Write the tables and ``report.html`` at the end.
+    figures
+        Include the plots in the report.
+    """
+    from ..core.io import atomic_write_json, atomic_write_text
+    from .executors import LocalExecutor
+
+    out = Path(out_dir)
+    jobs = expand_jobs(spec)
+    jobs_dir = out / "jobs"
+    if jobs_dir.exists() and any(jobs_dir.iterdir()) and not resume:
+        raise InputError(f"{out} already holds study results", field="--out",
+                         fix="pass --resume to continue that study, or choose a new directory")
+    if max_jobs is not None and (isinstance(max_jobs, bool) or not isinstance(max_jobs, int)
+                                 or max_jobs < 0):
+        raise InputError(f"max_jobs must be a non-negative integer, got {max_jobs!r}",
+                         field="--max-jobs", fix="e.g. --max-jobs 100")
+    done = {j.id for j in jobs if is_complete(out, j)} if resume else set()
+    pending = [j for j in jobs if j.id not in done]
+    todo = pending if max_jobs is None else pending[:max_jobs]
+    ex = executor if executor is not None else LocalExecutor()
+    if todo:
+        try:
+            ex.start()           # before anything is written: a bad scheduler address fails here
+        except BaseException:
+            ex.close()
+            raise
+    jobs_dir.mkdir(parents=True, exist_ok=True)
+    for tmp in jobs_dir.glob(".*.tmp"):      # left by a run killed while writing
+        tmp.unlink(missing_ok=True)
+    if spec.text:
+        atomic_write_text(out / "spec.toml", spec.text)
+    atomic_write_json(out / "jobs.json", {"study": spec.study.name, "source": spec.source,
+                                          "version": SPEC_VERSION,
+                                          "jobs": [j.record() for j in jobs]})
+    run_id = _sha(f"{_now()}-{os.getpid()}")[:8]
+    _log(out, {"event": "start", "run": run_id, "jobs": len(jobs), "done": len(done),
+               "to_run": len(todo), "executor": ex.describe()})
+    t0 = time.perf_counter()
+    n_ok = n_failed = 0
+    bar = None
+    if progress and todo:
+        from tqdm.auto import tqdm
+        bar = tqdm(total=len(todo), desc=spec.study.name, unit="job", dynamic_ncols=True)
+    try:
+        if todo:
+            for i, outcome in ex.imap_unordered(run_job, todo):
+                job = todo[i]
+                rec = _write_outcome(out, job, outcome)
+                ok = rec.get("status") == "ok"
+                n_ok += ok
+                n_failed += not ok
+                _log(out, {"event": "job", "run": run_id, "id": job.id,
+                           "status": rec.get("status"), "elapsed": rec.get("elapsed")})
+                if bar is not None:
+                    bar.update(1)
+                    if n_failed:
+                        bar.set_postfix(failed=n_failed)
+    except KeyboardInterrupt:
+        _log(out, {"event": "interrupted", "run": run_id, "ok": n_ok, "failed": n_failed})
+        raise
+    finally:
+        if bar is not None:
+            bar.close()
+        ex.close()
+    elapsed = time.perf_counter() - t0
+    remaining = len(pending) - len(todo) + n_failed
+    _log(out, {"event": "end", "run": run_id, "ok": n_ok, "failed": n_failed,
+               "remaining": remaining, "elapsed": elapsed})
+    res = StudyRun(out_dir=out, n_jobs=len(jobs), n_done_before=len(done), n_run=len(todo),
+                   n_ok=n_ok, n_failed=n_failed, n_remaining=remaining, executor=ex.describe(),
+                   elapsed=elapsed)
+    if report:
+        from .report import write_report
+        rep = write_report(out, jobs, spec, figures=figures)
+        res.report = rep.html
+        res.notes += rep.notes
+    return res
+
+
+def execute(jobs: Sequence[Job], executor: Any = None) -> list[dict[str, Any]]:
+    """Run ``jobs`` without writing files; outcomes in job order (used by the criterion)."""
+    from .executors import SerialExecutor
+    ex = executor if executor is not None else SerialExecutor()
+    outcomes: list[dict[str, Any] | None] = [None] * len(jobs)
+    try:
+        for i, oc in ex.imap_unordered(run_job, list(jobs)):
+            if isinstance(oc, BaseException):
+                oc = {"job": jobs[i].record(), "status": "error", "phase": "executor",
+                      "error_type": type(oc).__name__, "message": str(oc), "traceback": ""}
+            oc.pop("netcdf_bytes", None)
+            outcomes[i] = oc
+    finally:
+        if executor is None:
+            ex.close()
+    return outcomes   # type: ignore[return-value]
+

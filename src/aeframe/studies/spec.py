@@ -1,0 +1,528 @@
+"""Comparative estimator studies: many data x model x estimator x replicate jobs from one TOML spec.
+
+A study spec names aircraft (with an optional sweep of in-vacuo frequency scale factors), data
+sources (with noise levels and a number of seeded replicates), estimation models and estimators,
+all by their registry names. :func:`load_spec` validates the whole spec before anything runs;
+:func:`expand_jobs` turns it into independent, deterministic :class:`Job` objects; :func:`run`
+executes them on an :mod:`~aeframe.executors` executor (local processes, Dask, or in-process),
+writes each job's result atomically under ``DIR/jobs/`` as it arrives, and resumes an interrupted
+study from what is on disk. :mod:`aeframe.report` turns the results into tables, plots and
+``DIR/report.html``.
+
+The spec schema is one dataclass per section (:class:`StudySection`, :class:`AircraftSection`,
+:class:`DataSection`, :class:`ModelSection`, :class:`EstimatorSection`); its field types, defaults
+and descriptions drive both validation and the reference table in ``docs/studies.md``
+(:func:`schema_markdown`).
+
+Seeds
+-----
+A job's seeds derive from ``[study].seed`` and the job's identity, never from execution order, so
+any executor, worker count or resume gives the same numbers. The *data* seed depends only on the
+data label and the replicate number: every aircraft, frequency scale, noise level, model and
+estimator sees the same underlying noise draw for a given replicate (common random numbers), so
+differences between conditions are not masked by different noise realizations.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+import json
+import math
+import tomllib
+import typing
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import MISSING, dataclass, field
+from pathlib import Path
+from typing import Any
+
+from ..core.errors import AeframeError, InputError, PluginError
+from .jobs import _init_params, expand_jobs
+
+SPEC_VERSION = 1
+
+
+def _key(default: Any = MISSING, doc: str = "") -> Any:
+    """A spec key: its default (``MISSING``: required) and its one-line meaning."""
+    if isinstance(default, list | dict):
+        return field(default_factory=lambda d=default: type(d)(d), metadata={"doc": doc})
+    return field(default=default, metadata={"doc": doc})
+
+
+@dataclass(kw_only=True)
+class StudySection:
+    """``[study]`` -- the study as a whole (optional table)."""
+
+    name: str = _key("", "Study name shown in the report (default: the spec file's name).")
+    description: str = _key("", "Free text shown at the top of the report.")
+    seed: int = _key(0, "Study seed; every job's seeds derive from it and the job's identity.")
+    replicates: int = _key(1, "Seeded noisy replicates per data source and noise level "
+                              "(a `[[data]]` entry may override it).")
+    interval: float = _key(0.9, "Probability content of the credible/confidence interval whose "
+                                "coverage the report gives (0 < p < 1).")
+    netcdf: bool = _key(True, "Also write each job's InferenceData as netCDF (`jobs/<id>.nc`).")
+    netcdf_draws: int = _key(1000, "Draws stored per job for point estimators (their Gaussian "
+                                   "approximation; 1000 draws ~ 0.1 MB per job).")
+
+
+@dataclass(kw_only=True)
+class AircraftSection:
+    """``[[aircraft]]`` -- one aircraft per table (at least one; a single ``[aircraft]`` table is
+    accepted too)."""
+
+    source: str = _key(MISSING, "Built-in aircraft (`c2`, `c3`) or an aircraft TOML path, relative "
+                                "to the spec file.")
+    label: str = _key("", "Name in tables, plots and job ids (default: the aircraft's `name`).")
+    frequency_scale: list[float] = _key([1.0], "Factors on every in-vacuo frequency: a "
+                                                "flexibility sweep (factors < 1: more flexible).")
+
+
+@dataclass(kw_only=True)
+class DataSection:
+    """``[[data]]`` -- a data source (optional; default: one noise-free `simulated-frequency`)."""
+
+    source: str = _key("simulated-frequency", "Data-source plugin name "
+                                              "(`aeframe plugins --kind datasource`).")
+    label: str = _key("", "Name in tables and job ids (default: `source`).")
+    noise: list[float] = _key([], "Noise levels (>= 0), one set of jobs each, passed to the data "
+                                  "source as option `noise_option`; empty: the source's default.")
+    noise_option: str = _key("noise_relative", "The data-source option that receives each noise "
+                                               "level (`noise_relative`: fraction of RMS response).")
+    replicates: int = _key(0, "Replicates per noise level (0: `[study].replicates`). A noise level "
+                              "of exactly 0 runs once.")
+    options: dict[str, Any] = _key({}, "Other options of the data source; `aircraft` and `seed` "
+                                       "are set by the study.")
+
+
+@dataclass(kw_only=True)
+class ModelSection:
+    """``[[models]]`` -- an estimation model (at least one)."""
+
+    name: str = _key(MISSING, "Model plugin name (`full`, `truncated`, `residualized`, `rigid`, "
+                              "...).")
+    label: str = _key("", "Name in tables and job ids (default: `name`, plus `keep` if given, "
+                          "e.g. `truncated[1,2]`).")
+    options: dict[str, Any] = _key({}, "Model options (`keep`, `free`, `fixed`, `values`, `bounds`, "
+                                       "`priors` as `{kind = \"normal\", mean = .., std = ..}`).")
+    aircraft: list[str] = _key([], "Only for these aircraft labels (default: all).")
+
+
+@dataclass(kw_only=True)
+class EstimatorSection:
+    """``[[estimators]]`` -- an estimator with its settings (at least one)."""
+
+    name: str = _key(MISSING, "Estimator plugin name (`fd-mle`, `mcmc`, `ekf`, `ukf`, ...).")
+    label: str = _key("", "Name in tables and job ids (default: `name`).")
+    settings: dict[str, Any] = _key({}, "Estimator settings. Unless given here, a `seed` setting "
+                                        "is derived per job and `progress` is set to false (if the "
+                                        "estimator has them).")
+    models: list[str] = _key([], "Only with these model labels (default: all).")
+    data: list[str] = _key([], "Only on these data labels (default: all).")
+
+
+#: top-level key -> (section class, is an array of tables, required)
+SECTIONS: dict[str, tuple[type, bool, bool]] = {
+    "study": (StudySection, False, False),
+    "aircraft": (AircraftSection, True, True),
+    "data": (DataSection, True, False),
+    "models": (ModelSection, True, True),
+    "estimators": (EstimatorSection, True, True),
+}
+
+
+_TYPE_WORDS = {int: "integer", float: "number", str: "string", bool: "boolean"}
+
+
+def _type_name(tp: Any) -> str:
+    origin = typing.get_origin(tp)
+    if origin is list:
+        (arg,) = typing.get_args(tp)
+        return f"list of {_TYPE_WORDS[arg]}s (or one {_TYPE_WORDS[arg]})"
+    if origin is dict:
+        return "table"
+    return _TYPE_WORDS[tp]
+
+
+def _coerce(value: Any, tp: Any, err: Callable[[str, str], InputError]) -> Any:
+    """Check ``value`` against annotation ``tp``; ints are accepted as numbers, a scalar as a
+    one-element list."""
+    origin = typing.get_origin(tp)
+    if origin is list:
+        (arg,) = typing.get_args(tp)
+        items = value if isinstance(value, list) else [value]
+        return [_coerce(v, arg, err) for v in items]
+    if origin is dict:
+        if not isinstance(value, dict):
+            raise err(f"must be a table, got {type(value).__name__} {value!r}",
+                      "write it as an inline table { key = value, ... }")
+        return dict(value)
+    if tp is bool:
+        if not isinstance(value, bool):
+            raise err(f"must be true or false, got {value!r}", "write true or false (no quotes)")
+        return value
+    if tp is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise err(f"must be an integer, got {type(value).__name__} {value!r}",
+                      "give a whole number without quotes")
+        return value
+    if tp is float:
+        if isinstance(value, bool) or not isinstance(value, int | float):
+            raise err(f"must be a number, got {type(value).__name__} {value!r}",
+                      "give a number without quotes")
+        if not math.isfinite(value):
+            raise err(f"must be finite, got {value}", "give a finite number")
+        return float(value)
+    if tp is str:
+        if not isinstance(value, str):
+            raise err(f"must be a string, got {type(value).__name__} {value!r}", "quote it")
+        return value
+    raise TypeError(f"unsupported schema type {tp!r}")   # pragma: no cover - schema bug
+
+
+def _parse_section(cls: type, doc: Any, where: str, source: str) -> Any:
+    def err_at(key: str | None) -> Callable[[str, str], InputError]:
+        fld = f"{where}.{key}" if key else where
+        return lambda msg, fix: InputError(msg, source=source, field=fld, fix=fix)
+
+    if not isinstance(doc, dict):
+        raise err_at(None)(f"must be a table, got {type(doc).__name__}",
+                           f"write it as [{where.split('[')[0]}]")
+    hints = typing.get_type_hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    unknown = sorted(set(doc) - set(fields))
+    if unknown:
+        import difflib
+        close = difflib.get_close_matches(unknown[0], list(fields), n=1)
+        hint = f"did you mean '{close[0]}'? " if close else ""
+        raise err_at(unknown[0])(f"unknown key '{unknown[0]}'",
+                                 f"{hint}valid keys in {where.split('[')[0]} are {sorted(fields)}")
+    kwargs = {}
+    for name, f in fields.items():
+        if name not in doc:
+            if f.default is MISSING and f.default_factory is MISSING:
+                raise err_at(name)("missing required key",
+                                   f"add {name} = ... ({f.metadata['doc']})")
+            continue
+        kwargs[name] = _coerce(doc[name], hints[name], err_at(name))
+    return cls(**kwargs)
+
+
+def schema_markdown() -> str:
+    """The spec reference table (Markdown) generated from the section dataclasses."""
+    out = []
+    for key, (cls, array, required) in SECTIONS.items():
+        head = f"[[{key}]]" if array else f"[{key}]"
+        out.append(f"### `{head}`{' (required)' if required else ''}\n")
+        text = " ".join(inspect.cleandoc(cls.__doc__ or "").split("--", 1)[-1].split())
+        out.append(text[:1].upper() + text[1:].replace("``", "`") + "\n")
+        out.append("| key | type | default | meaning |")
+        out.append("|---|---|---|---|")
+        hints = typing.get_type_hints(cls)
+        for f in dataclasses.fields(cls):
+            if f.default is not MISSING:
+                default = f"`{_toml_value(f.default)}`"
+            elif f.default_factory is not MISSING:
+                default = f"`{_toml_value(f.default_factory())}`"
+            else:
+                default = "**required**"
+            out.append(f"| `{f.name}` | {_type_name(hints[f.name])} | {default} | "
+                       f"{f.metadata['doc']} |")
+        out.append("")
+    return "\n".join(out)
+
+
+def _toml_value(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, str):
+        return json.dumps(v)
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml_value(x) for x in v) + "]"
+    if isinstance(v, dict):
+        return "{" + ", ".join(f"{k} = {_toml_value(x)}" for k, x in v.items()) + "}"
+    return repr(v)
+
+
+@dataclass
+class StudySpec:
+    """A validated study spec (see :func:`load_spec`)."""
+
+    study: StudySection
+    aircraft: list[AircraftSection]
+    data: list[DataSection]
+    models: list[ModelSection]
+    estimators: list[EstimatorSection]
+    source: str = "<spec>"
+    text: str = ""
+    #: aircraft label -> aeframe.Aircraft (resolved, unscaled)
+    resolved_aircraft: dict[str, Any] = field(default_factory=dict, repr=False)
+
+    @property
+    def name(self) -> str:
+        return self.study.name
+
+
+def load_spec(path: str | Path) -> StudySpec:
+    """Read and validate a study spec TOML file.
+
+    Raises
+    ------
+    InputError
+        Anything wrong with the spec, before any job runs; the message names the file, the key
+        (e.g. ``models[2].options.keep``) and the fix.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise InputError("no such study spec", source=str(path),
+                         fix="give the path of a study TOML file (see docs/studies.md)")
+    text = p.read_text("utf-8")
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(f"not valid TOML ({exc})", source=str(p),
+                         fix="correct the TOML syntax at the reported line") from None
+    return parse_spec(doc, source=str(p), base_dir=p.parent, text=text, default_name=p.stem)
+
+
+def parse_spec(doc: Mapping[str, Any], *, source: str = "<spec>", base_dir: str | Path = ".",
+               text: str = "", default_name: str = "study",
+               aircraft_objects: Mapping[str, Any] | None = None) -> StudySpec:
+    """Validate a spec given as a parsed TOML document (see :func:`load_spec`).
+
+    ``aircraft_objects`` maps ``source`` strings to ready :class:`~aeframe.Aircraft` objects
+    (programmatic use, e.g. by :mod:`aeframe.criterion`).
+    """
+    from ..core.registry import REGISTRY
+    base = Path(base_dir)
+
+    def err(msg: str, fld: str, fix: str) -> InputError:
+        return InputError(msg, source=source, field=fld, fix=fix)
+
+    if not isinstance(doc, Mapping):
+        raise err("a study spec is a TOML document", "<top>", "see docs/studies.md")
+    unknown = sorted(set(doc) - set(SECTIONS))
+    if unknown:
+        import difflib
+        close = difflib.get_close_matches(unknown[0], list(SECTIONS), n=1)
+        raise err(f"unknown top-level key '{unknown[0]}'", unknown[0],
+                  (f"did you mean '{close[0]}'? " if close else "")
+                  + f"the sections are {list(SECTIONS)}")
+    parsed: dict[str, Any] = {}
+    for key, (cls, array, required) in SECTIONS.items():
+        raw = doc.get(key)
+        if raw is None:
+            if required:
+                raise err("missing section", key, f"add at least one [[{key}]] table")
+            parsed[key] = [] if array else cls()
+            continue
+        if not array:
+            parsed[key] = _parse_section(cls, raw, key, source)
+            continue
+        if isinstance(raw, dict):
+            raw = [raw]
+        if not isinstance(raw, list) or not raw:
+            raise err("must be a non-empty array of tables", key, f"write each entry as [[{key}]]")
+        parsed[key] = [_parse_section(cls, r, f"{key}[{i}]", source)
+                       for i, r in enumerate(raw, start=1)]
+    st: StudySection = parsed["study"]
+    st.name = st.name or default_name
+    if st.replicates < 1:
+        raise err(f"must be >= 1, got {st.replicates}", "study.replicates",
+                  "give the number of noisy replicates, e.g. 100")
+    if st.netcdf_draws < 16:
+        raise err(f"must be >= 16, got {st.netcdf_draws}", "study.netcdf_draws",
+                  "e.g. netcdf_draws = 1000, or netcdf = false for no netCDF files")
+    if not 0.0 < st.interval < 1.0:
+        raise err(f"must lie in (0, 1), got {st.interval}", "study.interval", "e.g. interval = 0.9")
+    if not parsed["data"]:
+        parsed["data"] = [DataSection()]
+
+    # -- aircraft -----------------------------------------------------------------------------
+    from ..aero.aircraft import load_aircraft
+    resolved: dict[str, Any] = {}
+    for i, a in enumerate(parsed["aircraft"], start=1):
+        where = f"aircraft[{i}]"
+        if aircraft_objects and a.source in aircraft_objects:
+            ac = aircraft_objects[a.source]
+        else:
+            src = a.source
+            cand = base / src
+            if not Path(src).is_absolute() and cand.exists():
+                src = str(cand)
+            try:
+                ac = load_aircraft(src)
+            except AeframeError as exc:
+                raise err(f"cannot load aircraft '{a.source}': {exc}", f"{where}.source",
+                          "give c2, c3 or the path of an aircraft TOML file (relative to the "
+                          "spec file)") from None
+            a.source = src
+        a.label = a.label or ac.name
+        if not a.frequency_scale:
+            raise err("is empty", f"{where}.frequency_scale", "give at least one factor, e.g. [1.0]")
+        for s in a.frequency_scale:
+            if not s > 0:
+                raise err(f"scale factor {s} is not > 0", f"{where}.frequency_scale",
+                          "give positive factors on the in-vacuo frequencies")
+        _no_duplicates(a.frequency_scale, f"{where}.frequency_scale", err)
+        if ac.n_modes:
+            import numpy as np
+            for s in a.frequency_scale:
+                if not np.all(ac.with_frequency_scale(s).flexibility_index() > 0):
+                    raise err(f"at scale {s} a mode diverges statically "
+                              "(2 M omega^2/(rho u^2 S c) <= C_eta_ii)", f"{where}.frequency_scale",
+                              "use larger scale factors")
+        resolved[a.label] = ac
+    _unique_labels([a.label for a in parsed["aircraft"]], "aircraft", err)
+
+    # -- data sources ----------------------------------------------------------------------------
+    for i, d in enumerate(parsed["data"], start=1):
+        where = f"data[{i}]"
+        cls = _plugin(REGISTRY, "datasource", d.source, f"{where}.source", err)
+        params = _init_params(cls)
+        d.label = d.label or d.source
+        for reserved, why in (("aircraft", "[[aircraft]]"), ("seed", "[study].seed")):
+            if reserved in d.options:
+                raise err(f"'{reserved}' is set by the study (from {why})",
+                          f"{where}.options.{reserved}", f"remove it; set {why} instead")
+        if d.noise and d.noise_option in d.options:
+            raise err(f"'{d.noise_option}' is also given as 'noise'", f"{where}.options."
+                      f"{d.noise_option}", "give the noise levels only as noise = [...]")
+        if params is not None:
+            bad = sorted(set(d.options) - params)
+            if bad:
+                raise err(f"data source '{d.source}' has no option '{bad[0]}'",
+                          f"{where}.options.{bad[0]}", f"valid options are {sorted(params)}")
+            if d.noise and d.noise_option not in params:
+                raise err(f"data source '{d.source}' has no option '{d.noise_option}' to take the "
+                          "noise levels", f"{where}.noise_option",
+                          f"name one of its noise options: {sorted(p for p in params if 'noise' in p)}"
+                          " (or drop noise)")
+        for lvl in d.noise:
+            if lvl < 0:
+                raise err(f"noise level {lvl} is negative", f"{where}.noise",
+                          "give levels >= 0 (e.g. 0.05 for 5 % of the RMS response)")
+        _no_duplicates(d.noise, f"{where}.noise", err)
+        if d.replicates < 0:
+            raise err(f"must be >= 0, got {d.replicates}", f"{where}.replicates",
+                      "give a number of replicates, or 0 for [study].replicates")
+        reps = d.replicates or st.replicates
+        noisy = any(lvl > 0 for lvl in d.noise) or not d.noise
+        if reps > 1 and noisy and params is not None and "seed" not in params:
+            raise err(f"data source '{d.source}' takes no seed, so its {reps} replicates would be "
+                      "identical", f"{where}.replicates", "set replicates = 1 for this source")
+        for k, v in list(d.options.items()):
+            if k == "path" and isinstance(v, str) and not Path(v).is_absolute():
+                d.options[k] = str(base / v)
+        try:
+            _instantiate(REGISTRY, "datasource", d.source, _data_options(d, params, None, None,
+                                                                         0, None))
+        except AeframeError as exc:
+            raise err(str(exc), f"{where}.options", "correct the data-source options") from None
+    _unique_labels([d.label for d in parsed["data"]], "data", err)
+
+    # -- models ----------------------------------------------------------------------------------
+    for i, m in enumerate(parsed["models"], start=1):
+        where = f"models[{i}]"
+        _plugin(REGISTRY, "model", m.name, f"{where}.name", err)
+        if not m.label:
+            keep = m.options.get("keep")
+            m.label = m.name + (f"[{','.join(str(k) for k in keep)}]" if isinstance(keep, list)
+                                else "")
+        for lab in m.aircraft:
+            if lab not in resolved:
+                raise err(f"no aircraft labelled '{lab}'", f"{where}.aircraft",
+                          f"use labels of [[aircraft]]: {sorted(resolved)}")
+        for lab in (m.aircraft or list(resolved)):
+            try:
+                _build_model(m.name, resolved[lab], m.options)
+            except AeframeError as exc:
+                raise err(f"model '{m.name}' rejects its options on aircraft '{lab}': {exc}",
+                          f"{where}.options", "correct the model options") from None
+    _unique_labels([m.label for m in parsed["models"]], "models", err)
+
+    # -- estimators ------------------------------------------------------------------------------
+    model_labels = [m.label for m in parsed["models"]]
+    data_labels = [d.label for d in parsed["data"]]
+    for i, e in enumerate(parsed["estimators"], start=1):
+        where = f"estimators[{i}]"
+        cls = _plugin(REGISTRY, "estimator", e.name, f"{where}.name", err)
+        e.label = e.label or e.name
+        try:
+            _instantiate(REGISTRY, "estimator", e.name, e.settings)
+        except AeframeError as exc:
+            raise err(f"estimator '{e.name}': {exc}", f"{where}.settings",
+                      f"valid settings are {sorted(_init_params(cls) or [])}") from None
+        for key, labels, pool in (("models", e.models, model_labels),
+                                  ("data", e.data, data_labels)):
+            for lab in labels:
+                if lab not in pool:
+                    raise err(f"no {key} entry labelled '{lab}'", f"{where}.{key}",
+                              f"use labels of [[{key}]]: {pool}")
+    _unique_labels([e.label for e in parsed["estimators"]], "estimators", err)
+
+    spec = StudySpec(study=st, aircraft=parsed["aircraft"], data=parsed["data"],
+                     models=parsed["models"], estimators=parsed["estimators"], source=source,
+                     text=text, resolved_aircraft=resolved)
+    if not expand_jobs(spec):
+        raise err("the spec defines no job (every estimator is restricted away from every model "
+                  "or data source)", "estimators", "loosen the models/data/aircraft restrictions")
+    return spec
+
+
+def _no_duplicates(values: Sequence[float], fld: str, err) -> None:
+    if len(set(values)) != len(values):
+        raise err(f"lists a value twice: {values}", fld, "list each value once")
+
+
+def _unique_labels(labels: Sequence[str], section: str, err) -> None:
+    seen: set[str] = set()
+    for i, lab in enumerate(labels, start=1):
+        if lab in seen:
+            raise err(f"label '{lab}' is used twice", f"{section}[{i}].label",
+                      "give each entry its own label = \"...\"")
+        seen.add(lab)
+
+
+def _plugin(registry, kind: str, name: str, fld: str, err) -> type:
+    try:
+        return registry.get(kind, name)
+    except PluginError as exc:
+        raise err(str(exc), fld, f"use a registered {kind} name (aeframe plugins --kind {kind})") \
+            from None
+
+
+
+
+def _instantiate(registry, kind: str, name: str, options: Mapping[str, Any]) -> Any:
+    return registry.create(kind, name, **options)
+
+
+def _build_model(name: str, aircraft: Any, options: Mapping[str, Any]) -> Any:
+    from ..core.priors import prior_from_dict
+    from ..core.registry import get_model
+    opts = dict(options)
+    if "priors" in opts:
+        pri = opts["priors"]
+        if not isinstance(pri, dict):
+            raise InputError("priors must be a table {name = {kind = ..., ...}}", field="priors",
+                             fix="e.g. priors = { Cz_alpha = { kind = \"normal\", mean = -2.9, "
+                                 "std = 0.5 } }")
+        opts["priors"] = {k: (prior_from_dict(v, where=f"priors.{k}") if isinstance(v, dict) else v)
+                          for k, v in pri.items()}
+    if "bounds" in opts and isinstance(opts["bounds"], dict):
+        opts["bounds"] = {k: tuple(v) for k, v in opts["bounds"].items()}
+    return get_model(name, aircraft, **opts)
+
+
+def _data_options(d: DataSection, params: set[str] | None, aircraft: Any, noise: float | None,
+                  replicate: int, seed: int | None) -> dict[str, Any]:
+    opts = dict(d.options)
+    accepts = (lambda k: True) if params is None else (lambda k: k in params)
+    if aircraft is not None and accepts("aircraft"):
+        opts["aircraft"] = aircraft
+    if seed is not None and accepts("seed"):
+        opts["seed"] = seed
+    if noise is not None:
+        opts[d.noise_option] = noise
+    return opts
+
