@@ -369,12 +369,13 @@ class EmceeSampler(Estimator):
         sample_stats = {"lp": lp, "acceptance_rate": acc_rate}
         if self.predictive:
             pred = like.predictive(th_flat, rng_post, log_sigma)
-            full = shp + data.response.shape
+            full = shp + pred["log_likelihood"].shape[1:]
             idata_kw.update(pointwise_loglik=pred["log_likelihood"].reshape(full),
                             model_response=pred["model"].reshape(full),
                             replicate=pred["replicate"].reshape(full))
-            sample_stats["log_lik"] = pred["log_likelihood"].reshape(full).sum(axis=(2, 3, 4))
-            sig = pred["sigma"].reshape(shp + (like.n_outputs,))
+            sample_stats["log_lik"] = pred["log_likelihood"].reshape(full).sum(
+                axis=tuple(range(2, len(full))))
+            sig = pred["sigma"].reshape(shp + (len(like.output_names),))
         elif like.noise == "sampled":
             sig = np.exp(x[:, :, k:])
         else:
@@ -413,15 +414,15 @@ class EmceeSampler(Estimator):
         for msg in notes:
             warnings.warn(msg, EstimationWarning, stacklevel=2)
 
-        # response and fit at the posterior mean
-        H = like.response(mean)[0]
-        e = data.response - H
+        # response and fit at the posterior mean (when the likelihood has a data view of it)
         ls_mean = None if log_sigma is None else log_sigma.mean(axis=0)
-        loglik = float(like.from_residuals(e, ls_mean))
-        from aeframe.core.data import FrequencyResponseData
-        predicted = FrequencyResponseData(
-            data.omega, H, data.output_names, data.input_names, data.output_units,
-            data.input_units, metadata={"source": f"{attrs['model']} at the posterior mean"})
+        fitted = like.prediction(mean, ls_mean)
+        if fitted is None:
+            predicted, e = None, None
+            loglik = float(like(mean[None], None if ls_mean is None else ls_mean[None])[0])
+        else:
+            predicted, e, loglik = fitted
+            predicted.metadata["source"] = f"{attrs['model']} at the posterior mean"
         converged = stopped_by == "autocorrelation" and conv.ok
         message = (f"{n_steps} steps = {n_tau_reached:.1f} autocorrelation times "
                    f"(tau_max {tau_max:.1f}); stopped by the "

@@ -19,7 +19,7 @@ import numpy as np
 from ..lti.engine import SchurFrequencyResponse
 from ..lti.statespace import StateSpace, _check_omega
 from .errors import ParameterError
-from .parameters import ParameterSet, edit_count
+from .parameters import ParameterSet
 
 _CS_STEP = 1e-30
 
@@ -206,12 +206,12 @@ class Model(ABC):
         return tuple(np.stack([o[k] for o in out]) for k in range(4))
 
     def _linearization(self) -> _Linearization:
-        # O(1) check first: the same ParameterSet and no parameter edited anywhere since the last
-        # call (parameters.edit_count() counts every assignment to a Parameter attribute and every
-        # ParameterSet.add), so the key below -- free names and values -- is unchanged too. The
-        # count is read before the key is built: an edit in between only makes the memo stale.
+        # O(1) check first: the same ParameterSet at the same version (bumped by every edit of a
+        # member Parameter and every add), so the key below -- free names and values -- is
+        # unchanged too. The version is read before the key is built: an edit in between only
+        # makes the memo stale.
         ps = self.parameters
-        stamp = edit_count()
+        stamp = ps.version
         memo = self.__dict__.get("_lin_memo")
         if memo is not None and memo[0] is ps and memo[1] == stamp:
             return memo[2]

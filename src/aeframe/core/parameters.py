@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-import os
+import weakref
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, replace
 from typing import TYPE_CHECKING
@@ -14,18 +14,6 @@ from .errors import ParameterError
 
 if TYPE_CHECKING:
     from .priors import Prior
-
-# Edits (attribute assignments) of any Parameter and additions to any ParameterSet, counted so
-# that caches of derived state (Model._linearization) can tell in O(1) that nothing has changed.
-# The count starts at a random offset so that a count stored with a model pickled in another
-# process cannot match this process's count by coincidence.
-_edits = int.from_bytes(os.urandom(7), "little")
-
-
-def edit_count() -> int:
-    """Number of parameter edits so far in this process (see ``_edits``)."""
-    return _edits
-
 
 @dataclass
 class Parameter:
@@ -60,9 +48,18 @@ class Parameter:
     description: str = ""
 
     def __setattr__(self, name: str, value) -> None:
-        global _edits
         object.__setattr__(self, name, value)
-        _edits += 1                  # after the assignment: a reader never pairs new count, old value
+        # after the assignment: a reader never pairs a new version with the old value
+        for owner in self.__dict__.get("_owners", ()):
+            owner._version += 1
+
+    def __getstate__(self) -> dict:
+        d = dict(self.__dict__)
+        d.pop("_owners", None)       # the owning sets re-attach themselves when unpickled
+        return d
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
 
     def __post_init__(self) -> None:
         self.value = float(self.value)
@@ -87,16 +84,28 @@ class ParameterSet:
 
     def __init__(self, parameters: Iterable[Parameter] = ()) -> None:
         self._params: dict[str, Parameter] = {}
+        self._version = 0
         for p in parameters:
             self.add(p)
+
+    @property
+    def version(self) -> int:
+        """Changes on every edit of a member parameter and every :meth:`add`, so caches of
+        derived state (``Model._linearization``) can tell in O(1) that nothing changed."""
+        return self._version
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        for p in self._params.values():
+            p.__dict__.setdefault("_owners", weakref.WeakSet()).add(self)
 
     # -- container protocol -------------------------------------------------------------------
     def add(self, p: Parameter) -> None:
         if p.name in self._params:
             raise ParameterError("declared twice", field=p.name, fix="give each parameter a unique name")
         self._params[p.name] = p
-        global _edits
-        _edits += 1
+        p.__dict__.setdefault("_owners", weakref.WeakSet()).add(self)
+        self._version += 1
 
     def __getitem__(self, name: str) -> Parameter:
         try:

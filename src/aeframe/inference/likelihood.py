@@ -114,6 +114,12 @@ class Likelihood(ABC):
     def fingerprint(self) -> bytes:
         """Bytes identifying the data (a resumed chain must belong to the same data)."""
 
+    def prediction(self, theta: np.ndarray, nuisance: np.ndarray | None = None
+                   ) -> tuple[Any, np.ndarray, float] | None:
+        """The model's prediction at one parameter set as a data object, its residuals and the
+        log-likelihood there (for a result's fit); ``None`` if the likelihood has no such view."""
+        return None
+
 
 def register_likelihood(cls: type[Likelihood]) -> type[Likelihood]:
     """Class decorator: let :func:`likelihood_for` build ``cls`` for its ``data_types``."""
@@ -335,6 +341,15 @@ class FrequencyLikelihood(Likelihood):
     def fingerprint(self) -> bytes:
         return (np.ascontiguousarray(self.z).tobytes()
                 + np.ascontiguousarray(self.omega).tobytes())
+
+    def prediction(self, theta: np.ndarray, nuisance: np.ndarray | None = None
+                   ) -> tuple[FrequencyResponseData, np.ndarray, float]:
+        d = self.data
+        H = self.response(theta)[0]
+        e = d.response - H
+        pred = FrequencyResponseData(d.omega, H, d.output_names, d.input_names, d.output_units,
+                                     d.input_units, metadata={"source": "model prediction"})
+        return pred, e, float(self.from_residuals(e, nuisance))
 
     # -- responses --------------------------------------------------------------------------
     def response(self, theta: np.ndarray) -> np.ndarray:
