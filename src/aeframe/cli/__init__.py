@@ -21,6 +21,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "plot": ("aeframe.cli.plot", "posterior plots from saved InferenceData (.nc) files"),
     "study": ("aeframe.cli.study", "run a comparative estimator study from a TOML spec"),
     "criterion": ("aeframe.cli.criterion", "flexibility criterion: when is a rigid model adequate?"),
+    "fit": ("aeframe.cli.fit", "estimate a model from a recording or measured frequency responses"),
+    "validate": ("aeframe.cli.validate", "run a fitted model on another manoeuvre: fit metrics"),
 }
 
 
@@ -42,7 +44,7 @@ def build_parser() -> argparse.ArgumentParser:
             p.set_defaults(_missing=mod)
             continue
         add(p)
-        p.set_defaults(_run=run)
+        p.set_defaults(_run=run, _parser=p)
     return parser
 
 

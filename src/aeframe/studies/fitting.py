@@ -1,0 +1,619 @@
+"""Fit a recorded manoeuvre (or measured frequency responses) and validate the model on another.
+
+This is the library behind ``aeframe fit`` and ``aeframe validate``; the commands only parse
+arguments. :func:`fit_file` loads a data file (``flight-file`` recording or ``frequency-file``
+responses, detected from the file), fits a model with an estimator and checks the estimated
+model against the same data; :func:`write_fit` writes ``result.json`` (everything needed to
+rebuild the model: model name and options, the aircraft's TOML, free/fixed names, every
+parameter value; and the provenance of the data with its SHA-256), ``result.nc`` (InferenceData)
+and the plots. :func:`validate_file` rebuilds the model from ``result.json`` and runs it on
+another record with the same processing.
+
+The check on a recording is a simulation of the recorded input through the estimated model
+(:func:`aeframe.inference.validation.simulate_record`) with the initial state and one bias per
+output estimated by linear least squares on that record, every model parameter held at its
+estimate: the nuisance quantities an engineer allows on a validation manoeuvre, and the only
+ones. The fit's own metrics are computed the same way, so validating on the fitted record
+reproduces them exactly.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import tomllib
+import warnings
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from ..aero.aircraft import load_aircraft, parse_aircraft
+from ..core.data import FrequencyResponseData, TimeSeriesData
+from ..core.errors import DataError, EstimationWarning, InputError
+from ..core.io import atomic_write_json, atomic_write_text
+from ..core.registry import REGISTRY, get_datasource, get_estimator, get_model
+from ..core.result import EstimationResult
+from ..core.version import __version__
+from ..inference.validation import (
+    FrequencyCheck,
+    RecordCheck,
+    compare_frequency,
+    metrics_table,
+    residual_autocorrelation,
+    simulate_record,
+)
+
+#: Estimator used on a recording when none is named. ``fd-mle`` fits the record's Fourier
+#: transform (output error in the frequency domain); switch this one constant to ``"td-mle"``
+#: (time-domain output error) once that estimator is registered.
+RECORD_ESTIMATOR = "fd-mle"
+#: Estimator used on measured frequency responses when none is named.
+FREQUENCY_ESTIMATOR = "fd-mle"
+#: the data sources a data file can be read with
+SOURCES = ("flight-file", "frequency-file")
+#: format tag of result.json
+RESULT_FORMAT = "aeframe-fit/1"
+#: residual autocorrelation: warn when more than this fraction of lags 1..max lie outside the
+#: 95 % band (a white sequence leaves about 5 % outside)
+COLOURED_FRACTION = 0.10
+
+
+# ---------------------------------------------------------------------------------------------
+# data files
+# ---------------------------------------------------------------------------------------------
+def detect_source(path: str | Path) -> str:
+    """``"frequency-file"`` or ``"flight-file"``, from the file's content.
+
+    An NPZ with arrays ``omega`` and ``response`` or a CSV/text file whose header names an
+    ``omega`` (or ``frequency_hz``) column holds frequency responses; every other NPZ, text,
+    ``.asc``/``.dat``/``.tsv`` or ``.mat`` file is a recording.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise DataError("data file not found", source=str(p), fix="check the path")
+    suffix = p.suffix.lower()
+    if suffix == ".npz":
+        try:
+            with np.load(p, allow_pickle=False) as z:
+                files = set(z.files)
+        except Exception as exc:
+            raise DataError(f"cannot read NPZ ({exc})", source=str(p),
+                            fix="write it with numpy.savez") from None
+        return "frequency-file" if {"omega", "response"} <= files else "flight-file"
+    if suffix in (".csv", ".txt"):
+        with p.open(encoding="utf-8", errors="replace") as fh:
+            for line in fh:
+                s = line.strip()
+                if s and not s.startswith(("#", "%")):
+                    cells = {c.strip().lower() for c in s.replace(",", " ").split()}
+                    return "frequency-file" if cells & {"omega", "frequency_hz"} else "flight-file"
+        raise DataError("no data lines", source=str(p), fix="write a header and numeric rows")
+    if suffix in (".mat", ".asc", ".dat", ".tsv"):
+        return "flight-file"
+    raise DataError(f"cannot tell what '{suffix}' files hold", source=str(p), field="source",
+                    fix="give --source flight-file or --source frequency-file, or use .csv, .npz, "
+                        ".mat, .asc/.dat/.txt")
+
+
+def file_provenance(path: str | Path) -> dict[str, Any]:
+    """``{"path", "name", "bytes", "sha256"}`` of a data file (hashed in 1 MiB blocks)."""
+    p = Path(path)
+    h = hashlib.sha256()
+    with p.open("rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return {"path": str(p.resolve()), "name": p.name, "bytes": p.stat().st_size,
+            "sha256": h.hexdigest()}
+
+
+def _window(window: Sequence[float] | None) -> tuple[float, float] | None:
+    if window is None:
+        return None
+    try:
+        t0, t1 = (float(v) for v in window)
+    except (TypeError, ValueError):
+        raise InputError(f"window must be two times T0 T1 in seconds, got {window!r}",
+                         field="window", fix="e.g. --window 0 30") from None
+    if not (np.isfinite(t0) and np.isfinite(t1) and t0 < t1):
+        raise InputError(f"window needs T0 < T1, got {t0:g} {t1:g}", field="window",
+                         fix="e.g. --window 0 30")
+    return t0, t1
+
+
+def _channel_table(channels: Mapping[str, Any] | str | Path | None) -> dict[str, Any] | None:
+    """The channel map as a plain table, to store beside the result (read after the data source
+    accepted it, so its errors are the data source's)."""
+    if channels is None or isinstance(channels, Mapping):
+        return None if channels is None else json.loads(json.dumps(dict(channels)))
+    return tomllib.loads(Path(channels).read_text("utf-8"))["channels"]
+
+
+def load_data(path: str | Path, source: str | None = None, *, aircraft: Any = None,
+              channels: Mapping[str, Any] | str | Path | None = None,
+              window: Sequence[float] | None = None, trim: str | None = "initial",
+              trim_duration: float = 1.0) -> tuple[TimeSeriesData | FrequencyResponseData,
+                                                    dict[str, Any]]:
+    """Read a data file with the ``flight-file`` or ``frequency-file`` data source.
+
+    Parameters
+    ----------
+    path
+        The file.
+    source
+        ``"flight-file"`` or ``"frequency-file"``; default :func:`detect_source`.
+    aircraft
+        The aircraft the record belongs to (its gravity converts ``a_z`` to g).
+    channels
+        Channel map of a recording (dict or TOML file with a ``[channels]`` table).
+    window
+        ``(T0, T1)``: keep the recording's samples with ``T0 <= t <= T1`` (s, the file's time).
+    trim, trim_duration
+        Trim removal of a recording (see the ``flight-file`` data source).
+
+    Returns
+    -------
+    (data, spec)
+        The data and ``spec``, a JSON-ready description of how they were read (source, channel
+        map as a table, window, trim) plus the file's provenance (:func:`file_provenance`).
+    """
+    source = source or detect_source(path)
+    if source not in SOURCES:
+        raise InputError(f"unknown data source {source!r}", field="source",
+                         fix=f"use one of {', '.join(SOURCES)}")
+    win = _window(window)
+    if source == "frequency-file":
+        if channels is not None:
+            raise InputError("a channel map applies to recordings, not to frequency responses",
+                             field="channels", fix="drop --channels (the columns are named in "
+                             "the file), or give --source flight-file")
+        if win is not None:
+            raise InputError("a time window applies to recordings, not to frequency responses",
+                             field="window", fix="drop --window")
+        data = get_datasource("frequency-file", path=path).load()
+    else:
+        data = get_datasource("flight-file", path=path, channels=channels, aircraft=aircraft,
+                              start=None if win is None else win[0],
+                              stop=None if win is None else win[1], trim=trim,
+                              trim_duration=trim_duration).load()
+    spec: dict[str, Any] = {"source": source, **file_provenance(path)}
+    if source == "flight-file":
+        spec.update({"channels": _channel_table(channels), "window": win, "trim": trim,
+                     "trim_duration": trim_duration, "n_samples": int(data.n_samples),
+                     "sample_rate": float(1.0 / data.dt), "t_start": float(data.t[0]),
+                     "t_end": float(data.t[-1]),
+                     "trim_values": data.metadata.get("trim", {})})
+    else:
+        spec.update({"n_freq": int(data.n_freq), "omega_min": float(data.omega[0]),
+                     "omega_max": float(data.omega[-1])})
+    return data, spec
+
+
+# ---------------------------------------------------------------------------------------------
+# fit
+# ---------------------------------------------------------------------------------------------
+@dataclass
+class FitOutcome:
+    """Everything one fit produced.
+
+    Attributes
+    ----------
+    result
+        The estimator's :class:`~aeframe.core.result.EstimationResult`.
+    model
+        The model, its parameters set to the estimates.
+    data
+        The data as read (a recording or frequency responses).
+    fitted
+        What the estimator was given: ``data`` itself, or the recording's Fourier transform.
+    check
+        The estimated model against ``data`` (:class:`RecordCheck` or :class:`FrequencyCheck`).
+    frequency_check
+        For a recording fitted in the frequency domain: the model against the transform.
+    record
+        The JSON-ready ``result.json`` content.
+    """
+
+    result: EstimationResult
+    model: Any
+    data: TimeSeriesData | FrequencyResponseData
+    fitted: TimeSeriesData | FrequencyResponseData
+    check: RecordCheck | FrequencyCheck
+    frequency_check: FrequencyCheck | None
+    record: dict[str, Any]
+    notes: list[str] = field(default_factory=list)
+
+
+def _accepts_time_data(name: str) -> bool:
+    return "TimeSeriesData" in tuple(getattr(REGISTRY.get("estimator", name), "accepts", ()))
+
+
+def check_notes(check: RecordCheck | FrequencyCheck) -> list[str]:
+    """Warnings an engineer wants from a model check: coloured residuals and channels the model
+    does not reproduce (fit below 50 %)."""
+    notes = []
+    if isinstance(check, RecordCheck):
+        _, acf, band = residual_autocorrelation(check.residuals)
+        outside = np.mean(np.abs(acf[1:]) > band, axis=0)
+        for name, f in zip(check.output_names, outside, strict=True):
+            if f > COLOURED_FRACTION:
+                notes.append(f"residuals of '{name}' are coloured ({100 * f:.0f} % of the lags "
+                             "outside the 95 % whiteness band): model error or unmodelled "
+                             "dynamics; white-noise Cramér-Rao bounds are then optimistic")
+    for name, m in check.metrics.items():
+        if np.isfinite(m["fit_percent"]) and m["fit_percent"] < 50.0:
+            notes.append(f"'{name}' is poorly reproduced (fit {m['fit_percent']:.1f} %, Theil "
+                         f"U {m['theil']:.2f})")
+    return notes
+
+
+def _check(model: Any, data: Any, theta: Any) -> RecordCheck | FrequencyCheck:
+    if isinstance(data, TimeSeriesData):
+        return simulate_record(model, data, theta)
+    return compare_frequency(model, data, theta)
+
+
+def _check_record(check: RecordCheck | FrequencyCheck) -> dict[str, Any]:
+    out: dict[str, Any] = {"metrics": check.metrics}
+    if isinstance(check, RecordCheck):
+        out["nuisance"] = {"x0": dict(zip(check.state_names, check.x0.tolist(), strict=True)),
+                           "bias": dict(zip(check.output_names, check.bias.tolist(), strict=True))}
+        out["check"] = check.settings
+    return out
+
+
+def fit_file(data_path: str | Path, aircraft: Any, *, channels: Any = None,
+             model: str = "rigid", model_options: Mapping[str, Any] | None = None,
+             estimator: str | None = None, settings: Mapping[str, Any] | None = None,
+             window: Sequence[float] | None = None, source: str | None = None,
+             band: Sequence[float] | None = None, trim: str | None = "initial",
+             trim_duration: float = 1.0) -> FitOutcome:
+    """Fit ``model`` of ``aircraft`` to a data file with ``estimator`` and check the result.
+
+    Parameters
+    ----------
+    data_path
+        Recording or frequency-response file (see :func:`load_data`).
+    aircraft
+        Built-in name, TOML path or :class:`~aeframe.aero.aircraft.Aircraft`.
+    channels, window, source, trim, trim_duration
+        See :func:`load_data`.
+    model, model_options
+        Model plugin and its options (``keep``, ``free``, ``fixed``, ``values``, ...).
+    estimator, settings
+        Estimator plugin and its settings. Default :data:`RECORD_ESTIMATOR` on recordings,
+        :data:`FREQUENCY_ESTIMATOR` on frequency responses.
+    band
+        ``(low, high)`` rad/s of the Fourier transform when a recording is fitted by a
+        frequency-domain estimator (default: the band the input excites).
+
+    Returns
+    -------
+    FitOutcome
+    """
+    ac = load_aircraft(aircraft)
+    data, spec = load_data(data_path, source, aircraft=ac, channels=channels, window=window,
+                           trim=trim, trim_duration=trim_duration)
+    recording = isinstance(data, TimeSeriesData)
+    name = estimator or (RECORD_ESTIMATOR if recording else FREQUENCY_ESTIMATOR)
+    est = get_estimator(name, **dict(settings or {}))
+    mdl = get_model(model, ac, **dict(model_options or {}))
+    band_t = None
+    if band is not None:
+        try:
+            band_t = tuple(float(b) for b in band)
+        except (TypeError, ValueError):
+            band_t = ()
+        if len(band_t) != 2 or not 0 <= band_t[0] < band_t[1]:
+            raise InputError(f"band must be LOW HIGH in rad/s with 0 <= LOW < HIGH, got {band}",
+                             field="band", fix="e.g. --band 0.5 8")
+    if recording and not _accepts_time_data(name):
+        fitted = data.to_frequency_data(band=band_t)
+    else:
+        if band_t is not None:
+            raise InputError(f"--band sets the Fourier transform of a recording for a "
+                             f"frequency-domain estimator; '{name}' on this data uses none",
+                             field="band", fix="drop --band")
+        fitted = data
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", EstimationWarning)
+        result = est.fit(mdl, fitted)
+    msgs = list(result.warnings)
+    msgs += [str(w.message) for w in caught if issubclass(w.category, EstimationWarning)
+             and str(w.message) not in msgs]
+    if list(result.parameter_names) != list(mdl.free_names):
+        raise DataError(f"estimator returned parameters {result.parameter_names}, the model frees "
+                        f"{mdl.free_names}", field="parameters", fix="report this as a bug")
+    mdl.parameters.set_values(result.estimates)
+    check = _check(mdl, data, None)
+    fcheck = (compare_frequency(mdl, fitted, None)
+              if recording and isinstance(fitted, FrequencyResponseData) else None)
+    notes = check_notes(check)
+    run_settings = {
+        "model": model, "model_options": dict(model_options or {}), "estimator": name,
+        "estimator_settings": dict(settings or {}), "source": spec["source"],
+        "window": spec.get("window"), "band": band_t,
+        "fitted_domain": "frequency" if isinstance(fitted, FrequencyResponseData) else "time",
+        "trim": spec.get("trim"), "trim_duration": spec.get("trim_duration")}
+    if isinstance(fitted, FrequencyResponseData) and recording:
+        run_settings["fitted_band"] = [float(fitted.omega[0]), float(fitted.omega[-1])]
+        run_settings["fitted_n_freq"] = int(fitted.n_freq)
+    record = {
+        "format": RESULT_FORMAT, "aeframe_version": __version__,
+        "parameters": list(result.parameter_names), "estimates": result.estimates,
+        "std": result.std, "covariance": result.covariance.tolist(),
+        "units": dict(result.units), "settings": run_settings,
+        "model": {"name": model, "options": dict(model_options or {}),
+                  "free": list(mdl.free_names),
+                  "fixed": [n for n in mdl.parameters.names if n not in mdl.free_names],
+                  "values": dict(zip(mdl.parameters.names,
+                                     mdl.parameters.full_vector().tolist(), strict=True))},
+        "aircraft": {"name": ac.name, "source": ac.source, "toml": ac.to_toml()},
+        "data": spec, **_check_record(check),
+        "fit": {"converged": bool(result.converged), "n_iterations": int(result.n_iterations),
+                "cost": float(result.cost), "log_likelihood": float(result.log_likelihood),
+                "message": result.message},
+        "warnings": msgs + notes,
+    }
+    if fcheck is not None:
+        record["frequency_metrics"] = fcheck.metrics
+    result.warnings = msgs
+    return FitOutcome(result, mdl, data, fitted, check, fcheck, record, notes)
+
+
+def _correlation_table(result: EstimationResult) -> str:
+    names = result.parameter_names
+    if not names:
+        return ""
+    R = result.correlation
+    w = max(8, *(len(n) for n in names))
+    lines = ["correlation", " " * (w + 1) + " ".join(f"{n:>{w}}" for n in names)]
+    for i, n in enumerate(names):
+        lines.append(f"{n:<{w}} " + " ".join(f"{R[i, j]:>{w}.3f}" if j <= i else " " * w
+                                             for j in range(len(names))))
+    return "\n".join(lines)
+
+
+def _units(check: RecordCheck | FrequencyCheck) -> list[str]:
+    return list(check.output_units)
+
+
+def _data_line(spec: Mapping[str, Any]) -> str:
+    if spec["source"] == "flight-file":
+        return (f"data: {spec['name']} (flight-file, sha256 {spec['sha256'][:12]}...), "
+                f"{spec['n_samples']} samples at {spec['sample_rate']:g} Hz, "
+                f"t = {spec['t_start']:g}..{spec['t_end']:g} s")
+    return (f"data: {spec['name']} (frequency-file, sha256 {spec['sha256'][:12]}...), "
+            f"{spec['n_freq']} frequencies {spec['omega_min']:g}..{spec['omega_max']:g} rad/s")
+
+
+def _check_text(check: RecordCheck | FrequencyCheck, what: str) -> str:
+    if isinstance(check, RecordCheck):
+        head = (f"{what}: simulation of the recorded input through the estimated model "
+                "(initial state and output biases estimated on this record)")
+    else:
+        head = f"{what}: model vs measured frequency responses"
+    return metrics_table(check.metrics, _units(check), head)
+
+
+def fit_report(outcome: FitOutcome) -> str:
+    """The text ``aeframe fit`` prints: data, estimates and std, correlation, fit metrics,
+    warnings."""
+    r, rec = outcome.result, outcome.record
+    s = rec["settings"]
+    lines = [_data_line(rec["data"]),
+             f"model: {s['model']} {s['model_options'] or ''} of {rec['aircraft']['name']}; "
+             f"estimator {s['estimator']} {s['estimator_settings'] or ''}".replace("  ", " ")]
+    if s.get("fitted_band"):
+        lines.append(f"fitted in the frequency domain: {s['fitted_n_freq']} Fourier bins in "
+                     f"{s['fitted_band'][0]:.3g}..{s['fitted_band'][1]:.3g} rad/s")
+    summary = r.summary().splitlines()
+    lines += ["", *[ln for ln in summary if not ln.startswith("warning:")], ""]
+    corr = _correlation_table(r)
+    if corr:
+        lines += [corr, ""]
+    lines.append(_check_text(outcome.check, "fit metrics"))
+    if outcome.frequency_check is not None:
+        lines += ["", metrics_table(outcome.frequency_check.metrics,
+                                    _units(outcome.frequency_check),
+                                    "frequency-domain fit metrics (model vs the record's "
+                                    "Fourier transform, on the output transforms Z = H U)")]
+    if rec["warnings"]:
+        lines += ["", *[f"warning: {w}" for w in rec["warnings"]]]
+    return "\n".join(lines)
+
+
+def _plots(check: RecordCheck | FrequencyCheck, fcheck: FrequencyCheck | None, out: Path,
+           label: str, coherence: Any = None) -> list[Path]:
+    from ..inference import plotting
+    written = []
+    if isinstance(check, RecordCheck):
+        figs = [("time_fit.png", plotting.plot_time_fit(check, title=label)[0]),
+                ("residuals.png", plotting.plot_residuals(check, title=label)[0])]
+    else:
+        figs = [("bode_fit.png", plotting.plot_frequency_fit(check, title=label)[0])]
+    if fcheck is not None:
+        figs.append(("bode_fit.png", plotting.plot_frequency_fit(
+            fcheck, title=f"{label}: model vs the record's Fourier transform",
+            coherence=coherence)[0]))
+    import matplotlib.pyplot as plt
+
+    from ..core.io import atomic_write
+    for name, fig in figs:
+        p = out / name
+        atomic_write(p, lambda tmp, f=fig: f.savefig(tmp, dpi=110, format="png"))
+        plt.close(fig)
+        written.append(p)
+    return written
+
+
+def _coherence(data: Any, names: Sequence[str]) -> tuple[np.ndarray, np.ndarray] | None:
+    """H1 coherence of a recording (Welch) for the outputs ``names``, for the Bode plot;
+    ``None`` when the record is too short for it."""
+    try:
+        h1 = data.frequency_response_estimate()
+    except Exception:     # a plot extra: never fail a fit over it
+        return None
+    coh = h1.metadata.get("coherence")
+    if coh is None or any(n not in h1.output_names for n in names):
+        return None
+    idx = [h1.output_names.index(n) for n in names]
+    return np.asarray(h1.omega), np.asarray(coh)[:, idx]
+
+
+def write_fit(outcome: FitOutcome, out: str | Path) -> list[Path]:
+    """Write ``result.json``, ``result.nc``, ``summary.txt`` and the plots into ``out``
+    (each file atomically). Returns the paths written."""
+    from ..inference.adapter import save_netcdf
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = [atomic_write_json(out / "result.json", outcome.record)]
+    fitted = outcome.fitted if isinstance(outcome.fitted, FrequencyResponseData) else None
+    idata = outcome.result.to_inference_data(model=outcome.model, data=fitted) \
+        if fitted is not None else outcome.result.to_inference_data()
+    paths.append(save_netcdf(idata, out / "result.nc"))
+    paths.append(atomic_write_text(out / "summary.txt", fit_report(outcome) + "\n"))
+    coh = (_coherence(outcome.data, outcome.frequency_check.output_names)
+           if outcome.frequency_check is not None else None)
+    paths += _plots(outcome.check, outcome.frequency_check, out,
+                    f"fit: {outcome.record['data']['name']}", coh)
+    return paths
+
+
+# ---------------------------------------------------------------------------------------------
+# validate
+# ---------------------------------------------------------------------------------------------
+def read_result(path: str | Path) -> dict[str, Any]:
+    """Read and check a ``result.json`` written by :func:`write_fit`."""
+    p = Path(path)
+    if not p.is_file():
+        raise DataError("result file not found", source=str(p),
+                        fix="give the result.json that 'aeframe fit --out DIR' wrote")
+    try:
+        rec = json.loads(p.read_text("utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise DataError(f"not valid JSON ({exc})", source=str(p),
+                        fix="give the result.json that 'aeframe fit' wrote") from None
+    fmt = rec.get("format") if isinstance(rec, dict) else None
+    if fmt != RESULT_FORMAT:
+        raise DataError(f"not an aeframe fit result (format {fmt!r}, expected {RESULT_FORMAT!r})",
+                        source=str(p), field="format",
+                        fix="give the result.json that 'aeframe fit' wrote")
+    for key in ("model", "aircraft", "settings", "estimates", "parameters"):
+        if key not in rec:
+            raise DataError(f"missing '{key}'", source=str(p), field=key,
+                            fix="re-run 'aeframe fit' to write a complete result")
+    return rec
+
+
+def rebuild_model(record: Mapping[str, Any], source: str = "result.json") -> Any:
+    """The estimated model from a ``result.json`` record: the model plugin with its options, the
+    embedded aircraft, every parameter value and the free/fixed split of the fit."""
+    ac = parse_aircraft(record["aircraft"]["toml"], source=f"{source} (embedded aircraft)")
+    m = record["model"]
+    mdl = get_model(m["name"], ac, **dict(m.get("options", {})))
+    values = dict(m.get("values", {}))
+    unknown = [n for n in values if n not in mdl.parameters]
+    if unknown:
+        raise DataError(f"the model '{m['name']}' has no parameter(s) {unknown}", source=source,
+                        field="model.values", fix="rebuild with the aeframe that wrote the result")
+    mdl.parameters.set_values(values)
+    mdl.parameters.set_free(mdl.parameters.names, False)
+    mdl.parameters.set_free(list(m.get("free", record["parameters"])), True)
+    if list(mdl.free_names) != list(record["parameters"]):
+        raise DataError(f"rebuilt model frees {mdl.free_names}, the result has "
+                        f"{record['parameters']}", source=source, field="parameters",
+                        fix="rebuild with the aeframe that wrote the result")
+    return mdl
+
+
+@dataclass
+class ValidationOutcome:
+    """A fitted model run on another data set."""
+
+    model: Any
+    data: TimeSeriesData | FrequencyResponseData
+    check: RecordCheck | FrequencyCheck
+    fit_record: dict[str, Any]
+    record: dict[str, Any]
+
+
+def validate_file(result_path: str | Path, data_path: str | Path, *, channels: Any = None,
+                  window: Sequence[float] | None = None, source: str | None = None
+                  ) -> ValidationOutcome:
+    """Run the model of ``result_path`` on another data file and report the same metrics.
+
+    Parameters
+    ----------
+    result_path
+        ``result.json`` of :func:`write_fit`.
+    data_path
+        The validation record (or frequency responses).
+    channels
+        Channel map; default the fit's (stored in ``result.json``).
+    window
+        ``(T0, T1)`` of the validation record (default: all of it).
+    source
+        Data source; default: the fit's when the file type agrees, else detected.
+    """
+    fit = read_result(result_path)
+    mdl = rebuild_model(fit, str(result_path))
+    s = fit["settings"]
+    source = source or detect_source(data_path)
+    if channels is None and source == "flight-file":
+        channels = fit["data"].get("channels")
+    trim = s.get("trim", "initial") if source == "flight-file" else None
+    trim_duration = s.get("trim_duration") or 1.0
+    data, spec = load_data(data_path, source, aircraft=mdl.aircraft if hasattr(mdl, "aircraft")
+                           else None, channels=channels, window=window, trim=trim,
+                           trim_duration=trim_duration)
+    check = _check(mdl, data, None)
+    notes = check_notes(check)
+    same = (spec["sha256"] == fit["data"].get("sha256")
+            and spec.get("window") == _tuple(fit["data"].get("window")))
+    if same:
+        notes.insert(0, "validation data are the fitted data (same file and window): this "
+                        "re-checks the fit, it does not validate the model")
+    record = {"format": "aeframe-validation/1", "aeframe_version": __version__,
+              "result": str(Path(result_path).resolve()),
+              "fit_data": {k: fit["data"].get(k) for k in ("name", "sha256", "window")},
+              "model": fit["model"]["name"], "estimates": fit["estimates"], "data": spec,
+              **_check_record(check), "fit_metrics": fit.get("metrics"),
+              "warnings": notes}
+    return ValidationOutcome(mdl, data, check, fit, record)
+
+
+def _tuple(w: Any) -> tuple[float, float] | None:
+    return None if w is None else (float(w[0]), float(w[1]))
+
+
+def validation_report(outcome: ValidationOutcome) -> str:
+    """The text ``aeframe validate`` prints: the data, the metrics beside the fit's, warnings."""
+    rec = outcome.record
+    lines = [_data_line(rec["data"]),
+             f"model: {outcome.fit_record['model']['name']} estimated by "
+             f"{outcome.fit_record['settings']['estimator']} on "
+             f"{outcome.fit_record['data'].get('name')}", "",
+             _check_text(outcome.check, "validation metrics")]
+    fm = rec.get("fit_metrics") or {}
+    shared = [n for n in outcome.check.metrics if n in fm]
+    if shared:
+        lines += ["", "fit % on the fitted record vs this one"]
+        for n in shared:
+            lines.append(f"  {n:<8} {fm[n]['fit_percent']:8.2f} -> "
+                         f"{outcome.check.metrics[n]['fit_percent']:8.2f}")
+    if rec["warnings"]:
+        lines += ["", *[f"warning: {w}" for w in rec["warnings"]]]
+    return "\n".join(lines)
+
+
+def write_validation(outcome: ValidationOutcome, out: str | Path) -> list[Path]:
+    """Write ``validation.json``, ``validation.txt`` and the plots into ``out``."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = [atomic_write_json(out / "validation.json", outcome.record),
+             atomic_write_text(out / "validation.txt", validation_report(outcome) + "\n")]
+    paths += _plots(outcome.check, None, out, f"validation: {outcome.record['data']['name']}")
+    return paths
