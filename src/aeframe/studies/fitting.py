@@ -463,22 +463,27 @@ def _coherence(data: Any, names: Sequence[str]) -> tuple[np.ndarray, np.ndarray]
     return np.asarray(h1.omega), np.asarray(coh)[:, idx]
 
 
-def write_fit(outcome: FitOutcome, out: str | Path) -> list[Path]:
-    """Write ``result.json``, ``result.nc``, ``summary.txt`` and the plots into ``out``
-    (each file atomically). Returns the paths written."""
-    from ..inference.adapter import save_netcdf
+def write_fit(outcome: FitOutcome, out: str | Path, *, netcdf: bool = True,
+              plots: bool = True) -> list[Path]:
+    """Write ``result.json``, ``summary.txt``, ``result.nc`` (InferenceData; with the model and
+    frequency data: posterior-predictive responses and pointwise log-likelihood) and the plots
+    (``time_fit.png``, ``residuals.png``, ``bode_fit.png``) into ``out``, each file atomically.
+    ``netcdf``/``plots`` False skip those files. Returns the paths written."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    paths = [atomic_write_json(out / "result.json", outcome.record)]
-    fitted = outcome.fitted if isinstance(outcome.fitted, FrequencyResponseData) else None
-    idata = outcome.result.to_inference_data(model=outcome.model, data=fitted) \
-        if fitted is not None else outcome.result.to_inference_data()
-    paths.append(save_netcdf(idata, out / "result.nc"))
-    paths.append(atomic_write_text(out / "summary.txt", fit_report(outcome) + "\n"))
-    coh = (_coherence(outcome.data, outcome.frequency_check.output_names)
-           if outcome.frequency_check is not None else None)
-    paths += _plots(outcome.check, outcome.frequency_check, out,
-                    f"fit: {outcome.record['data']['name']}", coh)
+    paths = [atomic_write_json(out / "result.json", outcome.record),
+             atomic_write_text(out / "summary.txt", fit_report(outcome) + "\n")]
+    if netcdf:
+        from ..inference.adapter import save_netcdf
+        fitted = outcome.fitted if isinstance(outcome.fitted, FrequencyResponseData) else None
+        idata = outcome.result.to_inference_data(model=outcome.model, data=fitted) \
+            if fitted is not None else outcome.result.to_inference_data()
+        paths.append(save_netcdf(idata, out / "result.nc"))
+    if plots:
+        coh = (_coherence(outcome.data, outcome.frequency_check.output_names)
+               if outcome.frequency_check is not None else None)
+        paths += _plots(outcome.check, outcome.frequency_check, out,
+                        f"fit: {outcome.record['data']['name']}", coh)
     return paths
 
 
@@ -609,11 +614,14 @@ def validation_report(outcome: ValidationOutcome) -> str:
     return "\n".join(lines)
 
 
-def write_validation(outcome: ValidationOutcome, out: str | Path) -> list[Path]:
-    """Write ``validation.json``, ``validation.txt`` and the plots into ``out``."""
+def write_validation(outcome: ValidationOutcome, out: str | Path, *, plots: bool = True
+                     ) -> list[Path]:
+    """Write ``validation.json``, ``validation.txt`` and (``plots``) the plots into ``out``."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     paths = [atomic_write_json(out / "validation.json", outcome.record),
              atomic_write_text(out / "validation.txt", validation_report(outcome) + "\n")]
-    paths += _plots(outcome.check, None, out, f"validation: {outcome.record['data']['name']}")
+    if plots:
+        paths += _plots(outcome.check, None, out,
+                        f"validation: {outcome.record['data']['name']}")
     return paths
