@@ -227,7 +227,9 @@ class FitOutcome:
 
 
 def _accepts_time_data(name: str) -> bool:
-    return "TimeSeriesData" in tuple(getattr(REGISTRY.get("estimator", name), "accepts", ()))
+    # by the declared data types: an estimator that takes records (ekf, ukf, td-mle) gets the record
+    return any("TimeSeriesData" in str(a)
+               for a in getattr(REGISTRY.get("estimator", name), "accepts", ()))
 
 
 def check_notes(check: RecordCheck | FrequencyCheck) -> list[str]:
