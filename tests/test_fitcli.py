@@ -378,3 +378,30 @@ def test_attas_fit_and_validate(tmp_path, capsys):
     assert all(m["theil"] < 0.15 for m in val["metrics"].values())
     v = fitting.validate_file(out / "result.json", ATTAS, window=(0, 10))
     assert v.record["metrics"] == rec["metrics"]
+
+
+def test_frequency_check_carries_coherence_and_plots(tiny):
+    from aeframe.inference import plotting
+    rec = aeframe.get_datasource("simulated-time", aircraft=tiny, model="rigid", sample_rate=50.0,
+                                 noise_std=NOISE, seed=1).load()
+    h1 = rec.frequency_response_estimate()
+    model = aeframe.get_model("rigid", tiny)
+    chk = validation.compare_frequency(model, h1)
+    assert chk.basis == "responses"
+    np.testing.assert_array_equal(chk.coherence, np.asarray(h1.metadata["coherence"]))
+    np.testing.assert_allclose(chk.predicted, model.frequency_response(h1.omega)[:, :, 0])
+    fig, ax = plotting.plot_frequency_fit(chk)
+    assert ax.shape == (3, 3)                                   # magnitude, phase, coherence
+    # the record's Fourier transform: metrics on the output transforms Z = H U
+    fd = rec.to_frequency_data()
+    chk_fd = validation.compare_frequency(model, fd)
+    U = fd.metadata["input_transform"][:, None]
+    assert chk_fd.basis == "output transforms"
+    assert chk_fd.metrics == validation.fit_metrics(chk_fd.measured * U, chk_fd.predicted * U,
+                                                    chk_fd.output_names)
+    assert plotting.plot_frequency_fit(chk_fd)[1].shape == (2, 3)
+    t_chk = validation.simulate_record(model, rec)
+    assert plotting.plot_time_fit(t_chk)[1].shape == (4,)      # input + three outputs
+    assert plotting.plot_residuals(t_chk)[1].shape == (3, 2)
+    import matplotlib.pyplot as plt
+    plt.close("all")
