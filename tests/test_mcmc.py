@@ -282,3 +282,22 @@ def test_full_model_credible_intervals_are_calibrated():
                 hits[i] += lo <= truth[n] <= hi
     cover = hits / n_rep
     assert np.all((cover >= 0.80) & (cover <= 0.97)), dict(zip(names, cover, strict=True))
+
+
+def test_very_short_run_is_valid_not_a_nan_crash():
+    # issue 11: with max_steps=4 from the fd-mle optimum of noise-free data no walker moves, emcee's
+    # tau is 0/0 = NaN and the burn-in computation used to crash; now such a chain counts as one
+    # autocorrelation time long (its own length) and the run is a short, flagged result
+    data = aeframe.get_datasource("simulated-frequency", aircraft="c2").load()
+    model = aeframe.get_model("rigid", "c2")
+    with pytest.warns(EstimationWarning, match="step cap"):
+        res = aeframe.get_estimator("mcmc", max_steps=4, seed=1, predictive=False).fit(model, data)
+    tau = np.asarray(res.info["tau"])
+    assert np.all(np.isfinite(tau)) and np.all(tau <= 4.0)
+    assert res.info["stopped_by"] == "step cap" and not res.converged
+    assert 0 <= res.info["burn_in"] <= 2 and res.info["n_steps"] == 4
+    assert np.all(np.isfinite(res.theta))
+    # walkers that never left the start: the posterior mean is the mean of 64 starts drawn in a
+    # ball of one Cramér-Rao standard deviation around the fd-mle optimum (3 sigma / sqrt(64))
+    fd = aeframe.get_estimator("fd-mle").fit(aeframe.get_model("rigid", "c2"), data)
+    assert np.all(np.abs(res.theta - fd.theta) < 3.0 * np.sqrt(np.diag(fd.covariance)) / 8.0)

@@ -448,6 +448,15 @@ class EmceeSampler(Estimator):
             warnings=notes, info=info, idata=idata)
 
     # -- pieces -----------------------------------------------------------------------------------
+    @staticmethod
+    def _tau(chain: np.ndarray) -> np.ndarray:
+        """Autocorrelation time per parameter, never NaN: a parameter that no walker moved in a
+        short chain has zero variance and emcee's estimate is 0/0; such a chain is taken as one
+        autocorrelation time long (its own length), so burn-in, thinning and the step-cap note
+        stay defined and say the run is far too short."""
+        tau = diagnostics.autocorrelation_time(chain)
+        return np.where(np.isfinite(tau), tau, float(chain.shape[0]))
+
     def _burn(self, tau, n_steps: int) -> int:
         if tau is None:
             return 0
@@ -501,7 +510,7 @@ class EmceeSampler(Estimator):
                     if it % self.check_every and it < self.max_steps:
                         continue
                     chain = sampler.get_chain()
-                    tau = diagnostics.autocorrelation_time(chain[self._burn(tau, it):])
+                    tau = self._tau(chain[self._burn(tau, it):])
                     bar.set_postfix(tau=f"{np.max(tau):.1f}", n_tau=f"{it / np.max(tau):.1f}")
                     done_, state = self._criteria(sampler, it, tau, tau_prev, nw, k)
                     if done_:
@@ -510,8 +519,7 @@ class EmceeSampler(Estimator):
                     tau_prev = tau
             else:
                 chain = sampler.get_chain()
-                tau = diagnostics.autocorrelation_time(chain[self._burn(
-                    diagnostics.autocorrelation_time(chain), chain.shape[0]):])
+                tau = self._tau(chain[self._burn(self._tau(chain), chain.shape[0]):])
                 done_, state = self._criteria(sampler, chain.shape[0], tau, tau, nw, k)
                 stopped_by = "autocorrelation" if done_ else stopped_by
         finally:
