@@ -18,6 +18,11 @@ values:
   six derivatives), single and batched.
 * ``general_*``: a model that is not affine in its free parameters (``Cz_alpha, omega_1``), which
   assembles every parameter set in Python.
+* ``modal_*``: ``omega_1..4`` and ``zeta_1..4`` free (not affine): ``modal_batched_per_set`` one
+  call with a batch of 64 (batched assembly, row-partition Schur complement, batched elimination),
+  ``modal_single``, ``modal_sensitivities_batched_per_set``; ``modal_before_batched_per_set`` the
+  route this replaced (one ``assemble`` per set, the rows-and-columns Schur engine), re-run here;
+  ``control_modal`` python-control on one of those sets.
 * ``fdmle_fit_case1``: ``get_estimator("fd-mle").fit(get_model("full", "c2"), data)`` on the
   noise-free simulated case 1 -- model construction and its linearization included;
   ``fdmle_fit_case1_prebuilt_model`` reuses one model.
@@ -77,6 +82,23 @@ def control_response(ss, omega) -> np.ndarray:
                        -1, 0)
 
 
+def _before_route(model, omega, thetas) -> np.ndarray:
+    """The non-affine route before issue 11: one Python assembly per parameter set, then the
+    Schur engine partitioned on every state whose rows *or* columns vary."""
+    from aeframe.core.model import Model
+    from aeframe.lti.engine import SchurFrequencyResponse
+    lin = model._linearization()
+    key = ("before", omega.tobytes())
+    eng = lin.engines.get(key)
+    if eng is None:
+        ss = lin.ss0
+        eng = lin.engines[key] = SchurFrequencyResponse(ss.A, ss.B, ss.C, ss.D, lin.p_index, omega)
+    full, _ = model._full_vectors(thetas)
+    ss = Model.assemble_batch(model, model._batch_values(full))     # the per-set loop
+    App, Bp, Cp = eng.blocks(ss.A, ss.B, ss.C)
+    return eng.evaluate(App, Bp, Cp, ss.D)
+
+
 def machine_info() -> dict:
     import control
     import scipy
@@ -126,6 +148,27 @@ def run(repeat: int, n_freq: int, batch: int) -> dict:
                                          repeat, per=batch)
     t["general_sensitivities"] = timed(lambda: general.sensitivities(omega, g_thetas[0]), repeat)
 
+    modal_names = [f"omega_{i}" for i in range(1, 5)] + [f"zeta_{i}" for i in range(1, 5)]
+    modal = aeframe.get_model("full", "c2", free=modal_names)
+    m_thetas = modal.theta0 * (1.0 + 0.05 * rng.standard_normal((batch, len(modal_names))))
+    t["modal_single"] = timed(lambda: modal.frequency_response(omega, m_thetas[0]), repeat)
+    t["modal_batched_per_set"] = timed(lambda: modal.frequency_response(omega, m_thetas), repeat,
+                                       per=batch)
+    t["modal_sensitivities_batched_per_set"] = timed(lambda: modal.sensitivities(omega, m_thetas),
+                                                     repeat, per=batch)
+    t["modal_before_batched_per_set"] = timed(lambda: _before_route(modal, omega, m_thetas),
+                                              max(1, repeat // 3), per=batch)
+    m_ss = modal.statespace(m_thetas[0])
+    t["control_modal"] = timed(
+        lambda: control.StateSpace(m_ss.A, m_ss.B, m_ss.C, m_ss.D).frequency_response(omega), repeat)
+    H_modal = modal.frequency_response(omega, m_thetas)
+    modal_err = 0.0
+    for b in range(batch):
+        ref = control_response(modal.statespace(m_thetas[b]), omega)
+        modal_err = max(modal_err, float(np.max(np.abs(H_modal[b] - ref) / np.abs(ref))))
+    H_before = _before_route(modal, omega, m_thetas)
+    before_diff = float(np.max(np.abs(H_before - H_modal) / np.abs(H_before)))
+
     data = aeframe.get_datasource("simulated-frequency", aircraft="c2").load()
     est = aeframe.get_estimator("fd-mle")
     with warnings.catch_warnings():
@@ -157,6 +200,12 @@ def run(repeat: int, n_freq: int, batch: int) -> dict:
         "loop_over_aeframe_single": ratio("solve_loop", "aeframe_single"),
         "loop_over_aeframe_batched_per_set": ratio("solve_loop", "aeframe_batched_per_set"),
         "control_over_sensitivities": ratio("control", "sensitivities"),
+        "control_over_modal_batched_per_set": ratio("control_modal", "modal_batched_per_set"),
+        "control_over_modal_single": ratio("control_modal", "modal_single"),
+        "control_over_modal_sensitivities_batched_per_set":
+            ratio("control_modal", "modal_sensitivities_batched_per_set"),
+        "modal_before_over_after_batched": ratio("modal_before_batched_per_set",
+                                                 "modal_batched_per_set"),
     }
     return {
         "benchmark": "bench_freqresp",
@@ -167,12 +216,19 @@ def run(repeat: int, n_freq: int, batch: int) -> dict:
         "times": t,
         "ratios": ratios,
         "targets": {"control_over_aeframe_batched_per_set": ">= 100",
+                    "control_over_modal_batched_per_set": ">= 200",
+                    "modal_max_rel_err_vs_control": "<= 1e-10",
                     "fdmle_fit_case1_median_s": "< 0.05"},
         "meets_targets": {
             "control_over_aeframe_batched_per_set":
                 ratios["control_over_aeframe_batched_per_set"] >= 100.0,
+            "control_over_modal_batched_per_set":
+                ratios["control_over_modal_batched_per_set"] >= 200.0,
+            "modal_max_rel_err_vs_control": modal_err <= 1e-10,
             "fdmle_fit_case1": t["fdmle_fit_case1"]["median_s"] < 0.05},
         "accuracy": {"aeframe_max_rel_err_vs_control": err,
+                     "modal_max_rel_err_vs_control": modal_err,
+                     "modal_before_max_rel_diff": before_diff,
                      "solve_loop_max_rel_err_vs_control": loop_err,
                      "fdmle_case1_converged": bool(fit.converged),
                      "fdmle_case1_iterations": int(fit.n_iterations)},

@@ -59,7 +59,10 @@ class ModalSystem:
 
     ``gamma`` has rows ``[z, m, eta_1..eta_n]`` and columns
     ``[alpha, q_hat, delta, eta_1..eta_n, etadot_hat_1..etadot_hat_n]``; entries may be complex
-    (complex-step differentiation passes through unchanged).
+    (complex-step differentiation passes through unchanged). ``gamma``, ``omega``, ``zeta`` and
+    ``k_eta`` may carry the same leading batch axes (one system per parameter set, see
+    :func:`modal_system`): every method here works on the last axes, so one definition serves a
+    single system and a batch.
     """
 
     kz: float
@@ -74,7 +77,7 @@ class ModalSystem:
 
     @property
     def n_modes(self) -> int:
-        return self.omega.shape[0]
+        return self.omega.shape[-1]
 
     @property
     def stiffness(self) -> np.ndarray:
@@ -84,7 +87,7 @@ class ModalSystem:
     def flexibility_index(self) -> np.ndarray:
         """The note's ``F_i = (K_i - C^{eta_i}_{eta_i})^{-1}`` for every mode."""
         n = self.n_modes
-        return 1.0 / (self.stiffness - self.gamma[2 + np.arange(n), 3 + np.arange(n)])
+        return 1.0 / (self.stiffness - self.gamma[..., 2 + np.arange(n), 3 + np.arange(n)])
 
     def subset(self, modes: Sequence[int]) -> ModalSystem:
         """Keep only ``modes`` (0-based), dropping the others' states and coefficients (truncation)."""
@@ -93,8 +96,9 @@ class ModalSystem:
         rows = np.r_[0, 1, 2 + m]
         cols = np.r_[0, 1, 2, 3 + m, 3 + n + m]
         return ModalSystem(self.kz, self.km, self.tau, self.u_over_g,
-                           self.gamma[np.ix_(rows, cols)], self.omega[m], self.zeta[m],
-                           self.k_eta[m], [self.mode_labels[i] for i in m] if self.mode_labels else [])
+                           self.gamma[..., rows[:, None], cols], self.omega[..., m],
+                           self.zeta[..., m], self.k_eta[..., m],
+                           [self.mode_labels[i] for i in m] if self.mode_labels else [])
 
     def residualize(self, modes: Sequence[int]) -> ModalSystem:
         """Treat ``modes`` (0-based) as quasi-static and fold them into the remaining rows (Eq. 4)."""
@@ -104,8 +108,8 @@ class ModalSystem:
             return self
         gamma_red = equivalent_coefficients(self.gamma, self.stiffness, res)
         k = np.asarray(keep, dtype=int)
-        return ModalSystem(self.kz, self.km, self.tau, self.u_over_g, gamma_red, self.omega[k],
-                           self.zeta[k], self.k_eta[k],
+        return ModalSystem(self.kz, self.km, self.tau, self.u_over_g, gamma_red, self.omega[..., k],
+                           self.zeta[..., k], self.k_eta[..., k],
                            [self.mode_labels[i] for i in keep] if self.mode_labels else [])
 
     def statespace(self) -> StateSpace:
@@ -121,7 +125,8 @@ def equivalent_coefficients(gamma: np.ndarray, stiffness: np.ndarray,
     ----------
     gamma
         Coefficient matrix, rows ``[z, m, eta_1..eta_n]``, columns
-        ``[alpha, q_hat, delta, eta_1..eta_n, etadot_hat_1..etadot_hat_n]``.
+        ``[alpha, q_hat, delta, eta_1..eta_n, etadot_hat_1..etadot_hat_n]`` (leading batch axes
+        allowed, shared with ``stiffness``).
     stiffness
         ``K_i = 2 M_i omega_i^2 / (rho u^2 S c)`` for all ``n`` modes.
     residualized
@@ -134,7 +139,7 @@ def equivalent_coefficients(gamma: np.ndarray, stiffness: np.ndarray,
         ``[alpha, q_hat, delta, eta_kept, etadot_hat_kept]``. Rows ``z`` and ``m`` of columns
         ``alpha, q_hat, delta`` are the equivalent derivatives :math:`C'_{z_x}, C'_{m_x}`.
     """
-    n = stiffness.shape[0]
+    n = stiffness.shape[-1]
     res = np.asarray(sorted(set(int(i) for i in residualized)), dtype=int)
     mask = np.ones(n, dtype=bool)
     mask[res] = False
@@ -143,45 +148,53 @@ def equivalent_coefficients(gamma: np.ndarray, stiffness: np.ndarray,
     cols_other = np.r_[0, 1, 2, 3 + keep, 3 + n + keep]   # eta-dot of residualized modes is zero
     rows_r, cols_eta_r = 2 + res, 3 + res
     # (K_R - Gamma_{R,eta_R}) eta_R = Gamma_{R, other} v_other   (Eq. 3 for a set of modes)
-    a_rr = np.diag(stiffness[res]) - gamma[np.ix_(rows_r, cols_eta_r)]
-    eta_ss = np.linalg.solve(a_rr, gamma[np.ix_(rows_r, cols_other)])
-    return (gamma[np.ix_(rows_keep, cols_other)]
-            + gamma[np.ix_(rows_keep, cols_eta_r)] @ eta_ss)
+    # (the diagonal as stiffness * I: exactly np.diag for one system, and batch-shaped)
+    a_rr = stiffness[..., res, None] * np.eye(res.size) - gamma[..., rows_r[:, None], cols_eta_r]
+    eta_ss = np.linalg.solve(a_rr, gamma[..., rows_r[:, None], cols_other])
+    return (gamma[..., rows_keep[:, None], cols_other]
+            + gamma[..., rows_keep[:, None], cols_eta_r] @ eta_ss)
 
 
 def assemble(sys: ModalSystem) -> StateSpace:
-    """Build the state-space matrices of Eqs. (1), (2) and (5). Complex-step safe."""
+    """Build the state-space matrices of Eqs. (1), (2) and (5). Complex-step safe.
+
+    A batched ``sys`` (leading axes on ``gamma, omega, zeta, k_eta``) gives matrices with the same
+    leading axes: one set of array operations for the whole batch, and for a single system the
+    very same arithmetic as before batching existed (``...`` indexing of an unbatched array).
+    """
     n = sys.n_modes
     ns = 2 + 2 * n
     g = sys.gamma
+    lead = np.broadcast_shapes(g.shape[:-2], np.shape(sys.omega)[:-1], np.shape(sys.zeta)[:-1],
+                               np.shape(sys.k_eta)[:-1])
     dtype = np.result_type(g, sys.omega, sys.zeta, sys.k_eta, float)
     # column scaling from state x to v: q and eta-dot carry c/2u
     scale = np.r_[1.0, sys.tau, np.ones(n), np.full(n, sys.tau)]
     state_cols = np.r_[0, 1, 3 + np.arange(2 * n)]
-    gx = g[:, state_cols] * scale
-    gd = g[:, 2]
-    A = np.zeros((ns, ns), dtype=dtype)
-    B = np.zeros((ns, 1), dtype=dtype)
-    A[0] = sys.kz * gx[0]
-    A[0, 1] += 1.0
-    A[1] = sys.km * gx[1]
-    B[0, 0] = sys.kz * gd[0]
-    B[1, 0] = sys.km * gd[1]
+    gx = g[..., state_cols] * scale
+    gd = g[..., 2]
+    A = np.zeros(lead + (ns, ns), dtype=dtype)
+    B = np.zeros(lead + (ns, 1), dtype=dtype)
+    A[..., 0, :] = sys.kz * gx[..., 0, :]
+    A[..., 0, 1] += 1.0
+    A[..., 1, :] = sys.km * gx[..., 1, :]
+    B[..., 0, 0] = sys.kz * gd[..., 0]
+    B[..., 1, 0] = sys.km * gd[..., 1]
     if n:
         i = np.arange(n)
-        A[2 + i, 2 + n + i] = 1.0
-        A[2 + n:] = sys.k_eta[:, None] * gx[2:]
-        A[2 + n + i, 2 + i] -= sys.omega**2
-        A[2 + n + i, 2 + n + i] -= 2.0 * sys.zeta * sys.omega
-        B[2 + n:, 0] = sys.k_eta * gd[2:]
+        A[..., 2 + i, 2 + n + i] = 1.0
+        A[..., 2 + n:, :] = sys.k_eta[..., :, None] * gx[..., 2:, :]
+        A[..., 2 + n + i, 2 + i] -= sys.omega**2
+        A[..., 2 + n + i, 2 + n + i] -= 2.0 * sys.zeta * sys.omega
+        B[..., 2 + n:, 0] = sys.k_eta * gd[..., 2:]
     # outputs alpha, q, a_z = (u/g)(alpha' - q)   (Eq. 5)
-    C = np.zeros((3, ns), dtype=dtype)
-    D = np.zeros((3, 1), dtype=dtype)
-    C[0, 0] = 1.0
-    C[1, 1] = 1.0
-    C[2] = sys.u_over_g * A[0]
-    C[2, 1] -= sys.u_over_g
-    D[2, 0] = sys.u_over_g * B[0, 0]
+    C = np.zeros(lead + (3, ns), dtype=dtype)
+    D = np.zeros(lead + (3, 1), dtype=dtype)
+    C[..., 0, 0] = 1.0
+    C[..., 1, 1] = 1.0
+    C[..., 2, :] = sys.u_over_g * A[..., 0, :]
+    C[..., 2, 1] -= sys.u_over_g
+    D[..., 2, 0] = sys.u_over_g * B[..., 0, 0]
     labels = sys.mode_labels or [str(k + 1) for k in range(n)]
     names = ["alpha", "q"] + [f"eta_{m}" for m in labels] + [f"etadot_{m}" for m in labels]
     return StateSpace(A, B, C, D, state_names=names, input_names=list(INPUT_NAMES),
@@ -189,12 +202,14 @@ def assemble(sys: ModalSystem) -> StateSpace:
                       input_units=list(INPUT_UNITS))
 
 
-
 def modal_system(aircraft: Aircraft, values: Mapping[str, complex] | None = None) -> ModalSystem:
     """Coefficient-matrix form of the aircraft's Eqs. (1)-(2).
 
     ``values`` overrides aircraft quantities by parameter name (see
-    :meth:`Aircraft.quantities`); values may be complex (complex-step differentiation).
+    :meth:`Aircraft.quantities`); values may be complex (complex-step differentiation) and may be
+    arrays of one common batch shape (one entry per parameter set, scalars shared by all), which
+    gives a batched :class:`ModalSystem` -- the per-name loop below then runs once per batch,
+    not once per parameter set.
     """
     ac = aircraft
     v = values or {}
@@ -204,31 +219,33 @@ def modal_system(aircraft: Aircraft, values: Mapping[str, complex] | None = None
         return v.get(name, default)
 
     qsc = ac.dynamic_pressure * ac.wing_area * ac.chord
-    dtype = complex if any(isinstance(x, complex) or np.iscomplexobj(x) for x in v.values()) \
-        else float
-    gamma = np.zeros((2 + n, 3 + 2 * n), dtype=dtype)
+    # (plain floats answered first: a batch passes ~80 fixed scalars beside its arrays)
+    dtype = complex if any(isinstance(x, complex) or (not isinstance(x, float) and np.iscomplexobj(x))
+                           for x in v.values()) else float
+    lead = np.broadcast_shapes(*{np.shape(x) for x in v.values() if not isinstance(x, float)})
+    gamma = np.zeros(lead + (2 + n, 3 + 2 * n), dtype=dtype)
     for r, axis in enumerate(("z", "m")):
         for c, x in enumerate(("alpha", "q", "delta")):
             name = f"C{axis}_{x}"
-            gamma[r, c] = get(name, ac.derivatives[name])
-    omega = np.zeros(n, dtype=dtype)
-    zeta = np.zeros(n, dtype=dtype)
-    mass = np.zeros(n, dtype=dtype)
+            gamma[..., r, c] = get(name, ac.derivatives[name])
+    omega = np.zeros(lead + (n,), dtype=dtype)
+    zeta = np.zeros(lead + (n,), dtype=dtype)
+    mass = np.zeros(lead + (n,), dtype=dtype)
     for i, m in enumerate(ac.modes):
         k = i + 1
-        omega[i] = get(f"omega_{k}", m.omega)
-        zeta[i] = get(f"zeta_{k}", m.zeta)
-        mass[i] = get(f"M_{k}", m.generalized_mass)
-        gamma[0, 3 + i] = get(f"Cz_eta_{k}", m.Cz_eta)
-        gamma[0, 3 + n + i] = get(f"Cz_etadot_{k}", m.Cz_etadot)
-        gamma[1, 3 + i] = get(f"Cm_eta_{k}", m.Cm_eta)
-        gamma[1, 3 + n + i] = get(f"Cm_etadot_{k}", m.Cm_etadot)
-        gamma[2 + i, 0] = get(f"Ceta_{k}_alpha", m.C_alpha)
-        gamma[2 + i, 1] = get(f"Ceta_{k}_q", m.C_q)
-        gamma[2 + i, 2] = get(f"Ceta_{k}_delta", m.C_delta)
+        omega[..., i] = get(f"omega_{k}", m.omega)
+        zeta[..., i] = get(f"zeta_{k}", m.zeta)
+        mass[..., i] = get(f"M_{k}", m.generalized_mass)
+        gamma[..., 0, 3 + i] = get(f"Cz_eta_{k}", m.Cz_eta)
+        gamma[..., 0, 3 + n + i] = get(f"Cz_etadot_{k}", m.Cz_etadot)
+        gamma[..., 1, 3 + i] = get(f"Cm_eta_{k}", m.Cm_eta)
+        gamma[..., 1, 3 + n + i] = get(f"Cm_etadot_{k}", m.Cm_etadot)
+        gamma[..., 2 + i, 0] = get(f"Ceta_{k}_alpha", m.C_alpha)
+        gamma[..., 2 + i, 1] = get(f"Ceta_{k}_q", m.C_q)
+        gamma[..., 2 + i, 2] = get(f"Ceta_{k}_delta", m.C_delta)
         for j in range(n):
-            gamma[2 + i, 3 + j] = get(f"Ceta_{k}_eta_{j + 1}", m.C_eta[j])
-            gamma[2 + i, 3 + n + j] = get(f"Ceta_{k}_etadot_{j + 1}", m.C_etadot[j])
+            gamma[..., 2 + i, 3 + j] = get(f"Ceta_{k}_eta_{j + 1}", m.C_eta[j])
+            gamma[..., 2 + i, 3 + n + j] = get(f"Ceta_{k}_etadot_{j + 1}", m.C_etadot[j])
     return ModalSystem(
         kz=ac.density * ac.airspeed * ac.wing_area / (2 * ac.mass),
         km=qsc / ac.pitch_inertia,

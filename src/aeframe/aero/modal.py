@@ -147,6 +147,11 @@ class ModalModel(Model):
     def assemble(self, values: Mapping[str, complex]) -> StateSpace:
         return self.system(values).statespace()
 
+    def assemble_batch(self, values: Mapping[str, np.ndarray]) -> StateSpace:
+        """One batched assembly (array values, see :func:`~aeframe.aero.equations.modal_system`):
+        the equations are written batch-aware, so this is :meth:`assemble` itself."""
+        return self.system(values).statespace()
+
     def flexibility_index(self) -> np.ndarray:
         """F of every aircraft mode (Eq. 4) at the current parameter values."""
         return modal_system(self.aircraft, self._values(self.parameters.full_vector())

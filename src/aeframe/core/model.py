@@ -36,6 +36,7 @@ class _Linearization:
     affine: bool        # A(theta) = A0 + sum_k dA_k (theta_k - theta0_k) exactly
     p_index: np.ndarray  # states whose rows/columns vary with the free parameters
     theta0: np.ndarray | None = None     # free-parameter values at the linearization point
+    p_rows: np.ndarray | None = None     # states whose rows of A or B vary (row-partition engine)
     # frequency-response engines of this linearization, by frequency grid (see Model._engine)
     engines: dict = field(default_factory=dict, repr=False)
 
@@ -61,6 +62,25 @@ class Model(ABC):
     @abstractmethod
     def assemble(self, values: Mapping[str, complex]) -> StateSpace:
         """State-space system for the given values of *all* parameters (free and fixed)."""
+
+    def assemble_batch(self, values: Mapping[str, np.ndarray]) -> StateSpace:
+        """State-space matrices for a batch: ``values[name]`` is an array ``(batch,)`` (or a scalar
+        shared by the whole batch); returns a :class:`StateSpace` with arrays ``(batch, ...)``.
+
+        The default assembles one parameter set at a time; models whose :meth:`assemble` is
+        written with batch-aware array operations override this with one call (values may be
+        complex: complex-step derivatives of a whole batch come from one call too).
+        """
+        lead = np.broadcast_shapes(*(np.shape(x) for x in values.values()))
+        b = int(np.prod(lead))
+        cols = {n: np.broadcast_to(np.asarray(x), lead).reshape(b) for n, x in values.items()}
+        sss = [self.assemble({n: c[i] for n, c in cols.items()}) for i in range(b)]
+        mats = [np.stack([np.asarray(getattr(s, m)) for s in sss]) for m in "ABCD"]
+        ss = sss[0]
+        return StateSpace(*(x.reshape(lead + x.shape[1:]) for x in mats),
+                          state_names=ss.state_names, input_names=ss.input_names,
+                          output_names=ss.output_names, output_units=ss.output_units,
+                          input_units=ss.input_units)
 
     # -- descriptive ------------------------------------------------------------------------------
     @property
@@ -140,9 +160,34 @@ class Model(ABC):
                          for m0, dm in ((ss.A, lin.dA), (ss.B, lin.dB), (ss.C, lin.dC),
                                         (ss.D, lin.dD)))
         full, _ = self._full_vectors(np.atleast_2d(theta))
-        sss = [self.assemble(self._values(v)) for v in full]
-        return tuple(np.stack([np.asarray(getattr(s, m), dtype=float) for s in sss])
-                     for m in "ABCD")
+        ss = self.assemble_batch(self._batch_values(full))
+        return tuple(np.asarray(getattr(ss, m), dtype=float) for m in "ABCD")
+
+    def _batch_values(self, full: np.ndarray) -> dict[str, np.ndarray]:
+        """``{name: column}`` of full parameter vectors ``(..., n_params)`` for
+        :meth:`assemble_batch`: free parameters as arrays, fixed ones as scalars (the same for
+        every set, so a batch-aware assembly broadcasts them)."""
+        free = set(self.parameters.free_index.tolist())
+        return {n: full[..., i] if i in free else full.reshape(-1, full.shape[-1])[0, i]
+                for i, n in enumerate(self.parameters.names)}
+
+    def _batch_value_and_jacobian(self, full: np.ndarray) -> tuple[np.ndarray, ...]:
+        """``A, B, C, D`` ``(b, ...)`` and their derivatives ``(b, k, ...)`` at full vectors
+        ``(b, n_params)`` from one complex-step :meth:`assemble_batch` call over ``k x b`` sets
+        (falls back to one set at a time for models that drop imaginary parts)."""
+        idx = self.parameters.free_index
+        k = idx.size
+        if k:
+            z = np.repeat(full[None].astype(complex), k, axis=0)        # (k, b, n_params)
+            z[np.arange(k), :, idx] += 1j * _CS_STEP
+            ss = self.assemble_batch(self._batch_values(z))
+            mats = [np.asarray(getattr(ss, m)) for m in "ABCD"]
+            if np.iscomplexobj(mats[0]):
+                vals = [np.real(m[0]) for m in mats]
+                ders = [np.moveaxis(np.imag(m) / _CS_STEP, 0, 1) for m in mats]
+                return (*vals, *ders)
+        per_set = [self._value_and_jacobian_at(v) for v in full]
+        return tuple(np.stack([s[m] for s in per_set]) for m in range(8))
 
     def _offsets(self, lin: _Linearization, theta) -> tuple[np.ndarray, bool]:
         """``theta - theta0`` as ``(batch, n_free)`` and whether ``theta`` was batched; the same
@@ -250,8 +295,11 @@ class Model(ABC):
             varying |= dA.any(axis=(0, 2)) | dA.any(axis=(0, 1))
             varying |= dB.any(axis=(0, 2))
             varying |= dC.any(axis=(0, 1))
+        rows = np.zeros(ns, bool)
+        if dA.size:
+            rows |= dA.any(axis=(0, 2)) | dB.any(axis=(0, 2))
         lin = _Linearization(ss0, *jac0, affine=affine, p_index=np.flatnonzero(varying),
-                             theta0=vec[idx])
+                             theta0=vec[idx], p_rows=np.flatnonzero(rows))
         if len(cache) > 8:
             cache.clear()
         cache[key] = lin
@@ -269,10 +317,14 @@ class Model(ABC):
         if eng is None:
             w = _check_omega(w)
             ss = lin.ss0
-            p = lin.p_index if lin.p_index.size else np.arange(min(2, ss.A.shape[0]))
-            eng = SchurFrequencyResponse(ss.A, ss.B, ss.C, ss.D, p, w)
-            if lin.affine:   # False when derivatives leak outside the p blocks: general route
-                eng.set_linear(lin.dA, lin.dB, lin.dC, lin.dD)
+            if lin.affine or not lin.p_rows.size:
+                p = lin.p_index if lin.p_index.size else np.arange(min(2, ss.A.shape[0]))
+                eng = SchurFrequencyResponse(ss.A, ss.B, ss.C, ss.D, p, w)
+                if lin.affine:   # False when derivatives leak outside the p blocks: general route
+                    eng.set_linear(lin.dA, lin.dB, lin.dC, lin.dD)
+            else:   # non-affine: Schur complement on the rows that vary (A_pe may vary per set)
+                eng = SchurFrequencyResponse(ss.A, ss.B, ss.C, ss.D, lin.p_rows, w,
+                                             row_partition=True)
             if len(lin.engines) > 8:
                 lin.engines.clear()
             lin.engines[key] = eng
@@ -300,8 +352,11 @@ class Model(ABC):
             return H if batched else H[0]
         batched = theta is not None and np.ndim(theta) == 2
         A, B, C, D = self.statespace_batch(self.theta0 if theta is None else theta)
-        App, Bp, Cp = eng.blocks(A, B, C)
-        H = eng.evaluate(App, Bp, Cp, D)
+        if eng.row_partition:
+            H = eng.evaluate_varying(A, B, C, D)
+        else:
+            App, Bp, Cp = eng.blocks(A, B, C)
+            H = eng.evaluate(App, Bp, Cp, D)
         return H if batched else H[0]
 
     def sensitivities(self, omega, theta=None) -> tuple[np.ndarray, np.ndarray]:
@@ -326,8 +381,10 @@ class Model(ABC):
             dA, dB, dC, dD = lin.dA, lin.dB, lin.dC, lin.dD
         else:
             full, _ = self._full_vectors(th)
-            per_set = [self._value_and_jacobian_at(v) for v in full]
-            A, B, C, D, dA, dB, dC, dD = (np.stack([s[m] for s in per_set]) for m in range(8))
+            A, B, C, D, dA, dB, dC, dD = self._batch_value_and_jacobian(full)
+            if eng.row_partition:
+                H, dH = eng.evaluate_varying_with_jacobian(A, B, C, D, dA, dB, dC, dD)
+                return (H, dH) if batched else (H[0], dH[0])
         App, Bp, Cp = eng.blocks(A, B, C)
         dApp, dBp, dCp = eng.blocks(dA, dB, dC)
         H, dH = eng.evaluate_with_jacobian(App, Bp, Cp, D, dApp, dBp, dCp, dD)

@@ -281,8 +281,11 @@ class SchurFrequencyResponse:
     #: parameter sets per block on the rational route (see _rational_response)
     RATIONAL_BLOCK = 16
 
-    def __init__(self, A0, B0, C0, D0, p_index, omega) -> None:
+    def __init__(self, A0, B0, C0, D0, p_index, omega, *, row_partition: bool = False) -> None:
         self.omega = _check_omega(omega)
+        #: ``p`` holds the states whose *rows* of ``A, B`` vary; columns ``A_pe`` and all of
+        #: ``C, D`` may vary too (see :meth:`evaluate_varying`)
+        self.row_partition = bool(row_partition)
         self.s = 1j * self.omega
         A0, B0, C0, D0 = (np.asarray(x) for x in (A0, B0, C0, D0))
         ns = A0.shape[-1]
@@ -302,11 +305,16 @@ class SchurFrequencyResponse:
             self.Q = Ape @ Ge[..., npp:]
             self.T1 = Ce @ Ge[..., :npp]
             self.T2 = Ce @ Ge[..., npp:]
+            # G A_ep and G B_e frequency-last, (e, p, nf) and (e, nu, nf), for the row partition
+            self._GAt = np.ascontiguousarray(np.moveaxis(Ge[..., :npp], 0, -1))
+            self._GBt = np.ascontiguousarray(np.moveaxis(Ge[..., npp:], 0, -1))
         else:
             self.P = np.zeros((nf, npp, npp), complex)
             self.Q = np.zeros((nf, npp, nu), complex)
             self.T1 = np.zeros((nf, ny, npp), complex)
             self.T2 = np.zeros((nf, ny, nu), complex)
+            self._GAt = np.zeros((0, npp, nf), complex)
+            self._GBt = np.zeros((0, nu, nf), complex)
         self._sI = self.s[:, None, None] * np.eye(npp)
         self._S = self._sI - self.P                      # M = S - A_pp
         if npp == 2:                                     # contiguous per-entry copies
@@ -314,6 +322,8 @@ class SchurFrequencyResponse:
             self._Q2 = tuple(tuple(np.ascontiguousarray(self.Q[:, i, u]) for u in range(nu))
                              for i in range(2))
         self._base = (A0[np.ix_(p, p)], B0[p], C0[:, p], D0)
+        self._fixed_rows = (A0[e], B0[e]) if e.size else None
+        self._base_full = (A0, B0, C0, D0)
         self._dims = (nf, npp, ny, nu)
         self._linear: _LinearBlocks | None = None
         self._pool: list[_Workspace] = []
@@ -754,3 +764,257 @@ class SchurFrequencyResponse:
             KT[:, list(rows)] += Cb[..., None]
         return self._jac2(App, Bp, lin.plan, Cb, Db, rows, KT, lin.GA, lin.GC)
 
+
+    # -- non-affine parameters: every block but the fixed rows varies per set -------------------------
+    def _check_rows(self, A, B) -> bool:
+        """Whether the rows ``e`` of ``A, B`` in a batch are the ones this engine was built on."""
+        if self._fixed_rows is None:
+            return True
+        Ae, Be = self._fixed_rows
+        e = self.e
+        return bool(np.array_equal(A[:, e], np.broadcast_to(Ae, (A.shape[0],) + Ae.shape))
+                    and np.array_equal(B[:, e], np.broadcast_to(Be, (B.shape[0],) + Be.shape)))
+
+    def _row_schur(self, A, B, C, D, inverse: bool, ws: _Workspace, pivot: bool = False):
+        r"""The row-partition Schur complement of a batch, matrix axes first.
+
+        With the rows ``e`` of ``A, B`` fixed, :math:`x_e = G(A_{ep}x_p + B_e u)`,
+        :math:`G = (sI - A_{ee})^{-1}` once per grid, so that per set and frequency
+
+        .. math::
+
+            (sI - A_{pp} - A_{pe}GA_{ep})\,x_p = (B_p + A_{pe}GB_e)\,u,\qquad
+            y = (C_p + C_e G A_{ep})\,x_p + (D + C_e G B_e)\,u.
+
+        The products at the engine's base point are frequency-only (``P, Q, T1, T2``); a batch's
+        changes of ``A_pe`` and ``C_e`` are few entries in practice (a mode's stiffness, one
+        coupling), each a rank-one update. Arrays are ``(rows, cols, b, nf)``: every matrix entry
+        is one contiguous ``(b, nf)`` block, so each step below is one long vector operation.
+        Returns ``M^{-1}`` (``(p, p, b, nf)`` or ``None``), ``x_p (p, nu, b, nf)``,
+        ``K (ny, p, b, nf)`` and ``E (ny, nu, b, nf)``.
+        """
+        p, e = self.p, self.e
+        b = A.shape[0]
+        nf, npp, ny, nu = self._dims
+        St, Qt, T1t, T2t = self._row_base()                       # (rows, cols, nf)
+        # scratch from the engine's workspace: fresh arrays of this size page-fault on every call
+        aug = ws("row_aug", (npp, npp + nu + (npp if inverse else 0), b, nf))
+        tmp = ws("row_tmp", (b, nf))
+        App, Bp, Cp = A[:, p[:, None], p], B[:, p], C[:, :, p]
+        Ce = C[:, :, e]
+        Ape0, Ce0 = self._varying_base
+        # outputs the batch shares (C, D equal in every set: the usual case) stay (ny, ., 1, nf)
+        shared = bool(np.all(C == C[:1]) and np.all(D == D[:1]))
+        nb = 1 if shared else b
+        K = ws("row_K", (ny, npp, nb, nf))
+        E = ws("row_E", (ny, nu, nb, nf))
+        # entry by entry into the workspace: a broadcast over the matrix axes allocates fresh
+        # multi-megabyte temporaries, whose page faults cost more than the arithmetic (measured)
+        for dst, base, add, sign in ((aug[:, :npp], St, App, -1.0), (aug[:, npp:npp + nu], Qt, Bp, 1.0),
+                                     (K, T1t, Cp[:nb], 1.0), (E, T2t, D[:nb], 1.0)):
+            for i in range(dst.shape[0]):
+                for j in range(dst.shape[1]):
+                    col = add[:, i, j, None]
+                    if col.shape[0] > 1 and (col == col[0]).all():
+                        col = col[0, 0]             # the same in every set: a cheaper broadcast
+                    if sign < 0:
+                        np.subtract(base[i, j], col, out=dst[i, j])
+                    else:
+                        np.add(base[i, j], col, out=dst[i, j])
+        M, r = aug[:, :npp], aug[:, npp:npp + nu]
+        if e.size:
+            GA, GB = self._GAt, self._GBt                         # (e, p|nu, nf)
+            nzA, nzB = self._G_nonzero
+            # M = ... - dA_pe G A_ep, r = ... + dA_pe G B_e; K = ... + dC_e G A_ep, E = ... + dC_e G B_e
+            for rows, base, first, second, sign in ((A[:, p[:, None], e], Ape0, M, r, -1.0),
+                                                     (Ce[:nb], Ce0, K, E, 1.0)):
+                d = rows - base
+                t = tmp[:d.shape[0]]
+                for i, j in zip(*np.nonzero(d.any(axis=0)), strict=True):
+                    dij = d[:, i, j, None]                        # (b | 1, 1)
+                    for c in nzA[j]:                              # (exact zeros of G A_ep skipped:
+                        if sign < 0:                              #  eta_i = etadot_i / s)
+                            first[i, c] -= np.multiply(dij, GA[j, c], out=t)
+                        else:
+                            first[i, c] += np.multiply(dij, GA[j, c], out=t)
+                    for u in nzB[j]:
+                        second[i, u] += np.multiply(dij, GB[j, u], out=t)
+        if inverse:                         # [M | r | I]: M^{-1} from the same elimination
+            aug[:, npp + nu:] = 0.0
+            idx = np.arange(npp)
+            aug[idx, npp + nu + idx] = 1.0
+        X = _solve_stack(aug, npp, tmp, pivot)
+        if X is None:                        # a large multiplier somewhere: rebuild and pivot
+            return self._row_schur(A, B, C, D, inverse, ws, pivot=True)
+        xp = X[:, :nu]
+        return (X[:, nu:] if inverse else None), xp, K, E
+
+    def _row_base(self):
+        """``sI - P``, ``Q``, ``T1``, ``T2`` frequency-last (built on first use)."""
+        rb = self.__dict__.get("_row_base_arrays")
+        if rb is None:
+            rb = self._row_base_arrays = tuple(np.ascontiguousarray(np.moveaxis(x, 0, -1))
+                                               for x in (self._S, self.Q, self.T1, self.T2))
+            A0, _, C0, _ = self._base_full
+            self._varying_base = (A0[np.ix_(self.p, self.e)], C0[:, self.e])
+            self._G_nonzero = tuple([np.flatnonzero(g.any(axis=-1)) for g in G]
+                                    for G in (self._GAt, self._GBt))
+        return rb
+
+    def _general_engine(self) -> SchurFrequencyResponse:
+        """An engine on the same grid with every state in the varying block (no fixed rows):
+        the fallback when a batch changes rows this engine took as fixed."""
+        eng = self.__dict__.get("_all_rows")
+        if eng is None:
+            A0, B0, C0, D0 = self._base_full
+            eng = self._all_rows = SchurFrequencyResponse(
+                A0, B0, C0, D0, np.arange(A0.shape[0]), self.omega, row_partition=True)
+        return eng
+
+    def evaluate_varying(self, A, B, C, D) -> np.ndarray:
+        """Responses ``(b, nf, ny, nu)`` of a batch of full matrices ``A (b, n, n)``, ``B (b, n, nu)``,
+        ``C (b, ny, n)``, ``D (b, ny, nu)`` that differ from set to set anywhere but in the rows
+        ``e`` of ``A, B`` (engines built with ``row_partition=True``; a batch that changes those
+        rows too is computed with all states in the varying block).
+
+        No per-set Python: frequency-only products prepared with the engine, a few rank-one
+        updates for the entries the batch changes, and a batched elimination over the
+        ``p x p`` systems (see :func:`_solve_stack`).
+        """
+        A, B, C, D = (np.asarray(x) for x in (A, B, C, D))
+        if not self._check_rows(A, B):
+            return self._general_engine().evaluate_varying(A, B, C, D)
+        ws = self._acquire()
+        try:
+            _, xp, K, E = self._row_schur(A, B, C, D, False, ws)
+            H = _contract(K, xp, E)                             # (ny, nu, b, nf), a new array
+            return H.transpose(2, 3, 0, 1)                      # (b, nf, ny, nu) view, no copy
+        finally:
+            self._release(ws)
+
+    def evaluate_varying_with_jacobian(self, A, B, C, D, dA, dB, dC, dD):
+        """Responses and their exact derivatives for a batch whose derivatives vary per set:
+        ``dA (b, k, n, n)``, ``dB (b, k, n, nu)``, ``dC (b, k, ny, n)``, ``dD (b, k, ny, nu)``.
+
+        With ``x`` the full state response, ``dH_k = W (dA_k x + dB_k)_p + dC_k x + dD_k`` and
+        ``W = K M^{-1}`` (only the rows ``p`` of ``dA_k x + dB_k`` are non-zero). Returns
+        ``H (b, nf, ny, nu)`` and ``dH (b, nf, ny, nu, k)``.
+        """
+        A, B, C, D, dA, dB, dC, dD = (np.asarray(x) for x in (A, B, C, D, dA, dB, dC, dD))
+        if not self._check_rows(A, B):
+            return self._general_engine().evaluate_varying_with_jacobian(A, B, C, D, dA, dB, dC, dD)
+        p, e = self.p, self.e
+        b, k = dA.shape[:2]
+        nf, npp, ny, nu = self._dims
+        ns = A.shape[-1]
+        ws = self._acquire()
+        try:
+            Minv, xp, K, E = self._row_schur(A, B, C, D, True, ws)
+            H = _contract(K, xp, E)                             # (ny, nu, b, nf), a new array
+            x = ws("row_x", (ns, nu, b, nf))                    # full state response
+            x[p] = xp
+            if e.size:
+                x[e] = _contract(self._GAt[:, :, None], xp, self._GBt[:, :, None], ws, "xe")
+            W = _contract(K, Minv, None, ws, "W")               # (ny, p, b, nf)
+            # g_k = (dA_k x + dB_k)_p and dH_k = W g_k + dC_k x + dD_k, summed over the non-zero
+            # entries of the derivatives only (a modal parameter touches two entries of A)
+            g = ws("row_g", (k, npp, nu, b, nf))
+            dH = np.empty((k, ny, nu, b, nf), complex)          # returned: not scratch
+            tmp = ws("row_tmp", (b, nf))
+            for dM, dN, out in ((dA[:, :, p], dB[:, :, p], g), (dC, dD, dH)):
+                out[...] = np.moveaxis(dN, 0, -1)[..., None]
+                for q, i, m in zip(*np.nonzero(dM.any(axis=0)), strict=True):
+                    for u in range(nu):
+                        out[q, i, u] += np.multiply(dM[:, q, i, m, None], x[m, u], out=tmp)
+            for q, i in zip(*np.nonzero(dA[:, :, p].any(axis=(0, 3)) | dB[:, :, p].any(axis=(0, 3))),
+                            strict=True):
+                for y in range(ny):
+                    for u in range(nu):
+                        dH[q, y, u] += np.multiply(W[y, i], g[q, i, u], out=tmp)
+            return H.transpose(2, 3, 0, 1), dH.transpose(3, 4, 1, 2, 0)     # views, no copies
+        finally:
+            self._release(ws)
+
+
+def _contract(K: np.ndarray, X: np.ndarray, E: np.ndarray | None, ws: _Workspace | None = None,
+              name: str = "out") -> np.ndarray:
+    """``sum_j K[y, j, ...] X[j, u, ...] (+ E)`` for stacks of small matrices laid out matrix
+    axes first, ``(rows, cols, *stack)``, entry by entry (long contiguous blocks); the result
+    lives in ``ws`` under ``name``, or is a new array without ``ws``."""
+    ny, p = K.shape[:2]
+    nu = X.shape[1]
+    stack = np.broadcast_shapes(K.shape[2:], X.shape[2:])
+    out = np.empty((ny, nu) + stack, complex) if ws is None else ws("contract_" + name,
+                                                                     (ny, nu) + stack)
+    tmp = np.empty(stack, complex) if ws is None else ws("contract_tmp", stack)
+    for y in range(ny):
+        for u in range(nu):
+            o = out[y, u]
+            np.multiply(K[y, 0], X[0, u], out=o)
+            if E is not None:
+                o += E[y, u]
+            for j in range(1, p):
+                o += np.multiply(K[y, j], X[j, u], out=tmp)
+    return out
+
+
+#: largest real or imaginary part of a multiplier l_ik accepted by the elimination without
+#: pivoting; the growth factor is then at most (1 + 2L)^(p - 1), harmless at double precision for
+#: the small systems here (measured on C2 with 30 % parameter spread: max |l| ~ 50, median ~ 1)
+NOPIVOT_MAX_MULTIPLIER = 1e3
+
+
+def _solve_stack(aug: np.ndarray, p: int, tmp: np.ndarray, pivot: bool = False) -> np.ndarray | None:
+    """Solve ``M X = R`` for a stack ``aug = [M | R]`` of shape ``(p, p + m, *stack)`` in place;
+    returns ``X (p, m, *stack)`` (a view into ``aug``).
+
+    Gaussian elimination vectorized over the stack, every matrix entry one contiguous block and
+    each step an elementwise operation on whole entries (numpy's batched ``solve`` calls LAPACK
+    once per small matrix: about 1 us each, 200 us per parameter set on a 200-point grid).
+    ``tmp`` is scratch of one entry's shape.
+    Without ``pivot`` no rows are exchanged, and the elimination gives up (returns ``None``, with
+    ``aug`` overwritten) as soon as a multiplier exceeds :data:`NOPIVOT_MAX_MULTIPLIER` in any
+    system; with ``pivot``, partial pivoting (pivot magnitude ``|re| + |im|``, as LAPACK's
+    ``izamax``) exchanges rows only where a row beats the diagonal.
+    """
+    q = aug.shape[1]
+    invs = []
+    for k in range(p):
+        if pivot and k < p - 1:
+            mag = _magnitude(aug[k:, k])
+            if (mag[1:] > mag[0]).any():
+                best = mag[0]
+                for i in range(k + 1, p):
+                    mask = mag[i - k] > best
+                    if mask.any():
+                        for j in range(k, q):
+                            np.copyto(tmp, aug[k, j])
+                            np.copyto(aug[k, j], aug[i, j], where=mask)
+                            np.copyto(aug[i, j], tmp, where=mask)
+                        np.maximum(best, mag[i - k], out=best)
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            # (numpy's division: _reciprocal's real arithmetic is slower on these blocks)
+            inv = np.divide(1.0, aug[k, k])
+            invs.append(inv)
+            for i in range(k + 1, p):
+                lik = aug[i, k]
+                lik *= inv                                     # the multiplier, in place
+                if not pivot:               # |re|, |im| <= L (NaN fails too): two reductions
+                    v = lik.view(np.float64)
+                    if not (v.max() <= NOPIVOT_MAX_MULTIPLIER and v.min() >= -NOPIVOT_MAX_MULTIPLIER):
+                        return None
+                for j in range(k + 1, q):
+                    aug[i, j] -= np.multiply(lik, aug[k, j], out=tmp)
+    X = aug[:, p:]
+    for k in range(p - 1, -1, -1):                             # back substitution
+        for u in range(q - p):
+            x = X[k, u]
+            for j in range(k + 1, p):
+                x -= np.multiply(aug[k, j], X[j, u], out=tmp)
+            x *= invs[k]
+    return X
+
+
+def _magnitude(z: np.ndarray) -> np.ndarray:
+    """``|re| + |im|`` (LAPACK's pivot magnitude: no square roots)."""
+    return np.add(np.abs(z.real), np.abs(z.imag))

@@ -1,0 +1,131 @@
+"""Non-affine (modal) parameters on the batched route (issue 11): batched assembly against the
+scalar one, responses against python-control, sensitivities against the closed-form derivative of
+C (sI - A)^-1 B + D, and the batched elimination against LAPACK."""
+
+from __future__ import annotations
+
+import control
+import numpy as np
+import pytest
+
+import aeframe
+from aeframe.lti import engine as eng_mod
+
+OMEGA = np.logspace(-1, 2, 60)
+MODAL = [f"omega_{i}" for i in range(1, 5)] + [f"zeta_{i}" for i in range(1, 5)]
+
+
+def control_response(ss, omega=OMEGA):
+    r = control.StateSpace(ss.A, ss.B, ss.C, ss.D).frequency_response(omega)
+    ny, nu = ss.C.shape[0], ss.B.shape[1]
+    return np.moveaxis(np.asarray(r.complex).reshape(ny, nu, omega.size), -1, 0)
+
+
+def scatter(model, n, spread, seed):
+    rng = np.random.default_rng(seed)
+    th = model.theta0 * (1.0 + spread * rng.standard_normal((n, model.theta0.size)))
+    lo, hi = model.parameters.bounds
+    return np.clip(th, lo + 1e-6, hi - 1e-6)
+
+
+MODELS = [
+    ("full", dict(free=MODAL)),
+    ("full", dict(free=["omega_1", "zeta_2", "M_3", "Ceta_1_eta_2", "Cz_alpha", "Cz_eta_4"])),
+    ("truncated", dict(modes=[1, 2], free=["omega_1", "omega_2", "zeta_1", "Ceta_2_alpha"])),
+    ("residualized", dict(dynamic=[1, 2], residualized=[3, 4],
+                          free=["omega_1", "zeta_1", "omega_3", "M_4", "Cm_alpha"])),
+]
+
+
+def _model(name, kw):
+    kw = dict(kw)
+    if name == "residualized":
+        return aeframe.ModalModel("c2", **kw)
+    if name == "truncated":
+        return aeframe.ModalModel("c2", dynamic=kw.pop("modes"), **kw)
+    return aeframe.get_model(name, "c2", **kw)
+
+
+@pytest.mark.parametrize("name,kw", MODELS)
+def test_batched_assembly_is_the_scalar_assembly(name, kw):
+    model = _model(name, kw)
+    th = scatter(model, 7, 0.1, 1)
+    A, B, C, D = model.statespace_batch(th)
+    for b in range(th.shape[0]):
+        ss = model.statespace(th[b])
+        for got, ref in zip((A[b], B[b], C[b], D[b]), (ss.A, ss.B, ss.C, ss.D), strict=True):
+            np.testing.assert_array_equal(got, ref)     # the same arithmetic: bit for bit
+
+
+@pytest.mark.parametrize("name,kw", MODELS)
+def test_non_affine_batch_matches_python_control(name, kw):
+    model = _model(name, kw)
+    assert not model._linearization().affine
+    th = scatter(model, 9, 0.1, 2)
+    H = model.frequency_response(OMEGA, th)
+    for b in range(th.shape[0]):
+        ref = control_response(model.statespace(th[b]))
+        assert np.max(np.abs(H[b] - ref) / np.abs(ref)) < 1e-10
+    H1 = model.frequency_response(OMEGA, th[3])            # one set: the same route
+    np.testing.assert_allclose(H1, H[3], rtol=1e-13)
+
+
+def test_modal_sensitivities_match_the_closed_form_derivative():
+    model = _model(*MODELS[1])
+    th = scatter(model, 5, 0.1, 3)
+    H, dH = model.sensitivities(OMEGA, th)
+    assert dH.shape == H.shape + (th.shape[1],)
+    s = 1j * OMEGA[:, None, None]
+    for b in range(th.shape[0]):
+        ss = model.statespace(th[b])
+        model.parameters.set_values(dict(zip(model.free_names, th[b], strict=True)))
+        dA, dB, dC, dD = model.statespace_jacobian()
+        Minv = np.linalg.inv(s * np.eye(ss.A.shape[0]) - ss.A)      # (nf, n, n)
+        X = Minv @ ss.B
+        for k in range(th.shape[1]):
+            # d/dk [C (sI - A)^-1 B + D] = dC X + C M^-1 (dA X + dB) + dD
+            ref = dC[k] @ X + ss.C @ Minv @ (dA[k] @ X + dB[k]) + dD[k]
+            scale = np.max(np.abs(ref))
+            assert np.max(np.abs(dH[b, ..., k] - ref)) < 1e-10 * scale, model.free_names[k]
+    model.parameters.set_values(dict(zip(model.free_names, model.theta0, strict=True)))
+
+
+def test_pivoting_route_gives_the_same_responses(monkeypatch):
+    model = _model(*MODELS[0])
+    th = scatter(model, 6, 0.3, 4)
+    H = model.frequency_response(OMEGA, th)
+    monkeypatch.setattr(eng_mod, "NOPIVOT_MAX_MULTIPLIER", 0.0)   # every batch falls back
+    Hp = model.frequency_response(OMEGA, th)
+    for b in range(th.shape[0]):
+        ref = control_response(model.statespace(th[b]))
+        assert np.max(np.abs(Hp[b] - ref) / np.abs(ref)) < 1e-10
+    np.testing.assert_allclose(Hp, H, rtol=1e-11)
+
+
+def test_solve_stack_against_lapack():
+    rng = np.random.default_rng(5)
+    p, m, b, nf = 5, 2, 3, 7
+    M = rng.standard_normal((b, nf, p, p)) + 1j * rng.standard_normal((b, nf, p, p))
+    M[..., 0, 0] = 0.0                               # needs a row exchange at the first step
+    R = rng.standard_normal((b, nf, p, m)) + 1j * rng.standard_normal((b, nf, p, m))
+    ref = np.linalg.solve(M, R)
+    aug = np.moveaxis(np.concatenate([M, R], axis=-1), (-2, -1), (0, 1)).copy()
+    tmp = np.empty((b, nf), complex)
+    assert eng_mod._solve_stack(aug.copy(), p, tmp) is None     # a zero pivot: refused
+    X = eng_mod._solve_stack(aug, p, tmp, pivot=True)
+    np.testing.assert_allclose(np.moveaxis(X, (0, 1), (-2, -1)), ref, rtol=1e-12, atol=1e-12)
+
+
+def test_batch_changing_fixed_rows_falls_back_to_all_states():
+    model = _model(*MODELS[0])
+    omega = OMEGA
+    _, eng = model._engine(omega)
+    assert eng.row_partition and eng.e.size
+    th = scatter(model, 4, 0.1, 6)
+    A, B, C, D = model.statespace_batch(th)
+    A = A.copy()
+    A[1, eng.e[0], eng.e[1]] += 0.5                # a "fixed" row changes in one set
+    H = eng.evaluate_varying(A, B, C, D)
+    for b in range(4):
+        ref = control_response(aeframe.StateSpace(A[b], B[b], C[b], D[b]))
+        assert np.max(np.abs(H[b] - ref) / np.abs(ref)) < 1e-10
