@@ -23,6 +23,9 @@ values:
   ``modal_single``, ``modal_sensitivities_batched_per_set``; ``modal_before_batched_per_set`` the
   route this replaced (one ``assemble`` per set, the rows-and-columns Schur engine), re-run here;
   ``control_modal`` python-control on one of those sets.
+* ``fdmle_second_fit_new_data``: an fd-mle fit on a new model instance of C2 and new noisy data
+  (2 % relative noise, 8 seeds in turn), the aircraft parse and the linearization and engines
+  reused from the caches; ``fdmle_fit_cold_caches`` the same with those caches emptied first.
 * ``fdmle_fit_case1``: ``get_estimator("fd-mle").fit(get_model("full", "c2"), data)`` on the
   noise-free simulated case 1 -- model construction and its linearization included;
   ``fdmle_fit_case1_prebuilt_model`` reuses one model.
@@ -177,6 +180,21 @@ def run(repeat: int, n_freq: int, batch: int) -> dict:
         prebuilt = aeframe.get_model("full", "c2")
         t["fdmle_fit_case1_prebuilt_model"] = timed(lambda: est.fit(prebuilt, data), repeat)
         fit = est.fit(aeframe.get_model("full", "c2"), data)
+        # per-fit overhead (issue 11): a new model instance and new (noisy) data every fit, as a
+        # study runs them; "cold" empties the parse and linearization caches before each fit
+        noisy = [aeframe.get_datasource("simulated-frequency", aircraft="c2", noise_relative=0.02,
+                                        seed=i).load() for i in range(8)]
+        cycle = iter(range(10**9))
+        t["fdmle_second_fit_new_data"] = timed(
+            lambda: est.fit(aeframe.get_model("full", "c2"), noisy[next(cycle) % 8]), repeat)
+
+        def cold():
+            from aeframe.aero import aircraft as _ac
+            from aeframe.core import model as _model
+            _ac._PARSED.clear()
+            _model._SHARED_LINEARIZATIONS.clear()
+            return est.fit(aeframe.get_model("full", "c2"), noisy[next(cycle) % 8])
+        t["fdmle_fit_cold_caches"] = timed(cold, repeat)
 
     # accuracy of what was timed, against python-control
     H_single = model.frequency_response(omega, theta)
@@ -218,14 +236,16 @@ def run(repeat: int, n_freq: int, batch: int) -> dict:
         "targets": {"control_over_aeframe_batched_per_set": ">= 100",
                     "control_over_modal_batched_per_set": ">= 200",
                     "modal_max_rel_err_vs_control": "<= 1e-10",
-                    "fdmle_fit_case1_median_s": "< 0.05"},
+                    "fdmle_fit_case1_median_s": "< 0.05",
+                    "fdmle_second_fit_new_data_median_s": "<= 0.005"},
         "meets_targets": {
             "control_over_aeframe_batched_per_set":
                 ratios["control_over_aeframe_batched_per_set"] >= 100.0,
             "control_over_modal_batched_per_set":
                 ratios["control_over_modal_batched_per_set"] >= 200.0,
             "modal_max_rel_err_vs_control": modal_err <= 1e-10,
-            "fdmle_fit_case1": t["fdmle_fit_case1"]["median_s"] < 0.05},
+            "fdmle_fit_case1": t["fdmle_fit_case1"]["median_s"] < 0.05,
+            "fdmle_second_fit_new_data": t["fdmle_second_fit_new_data"]["median_s"] <= 0.005},
         "accuracy": {"aeframe_max_rel_err_vs_control": err,
                      "modal_max_rel_err_vs_control": modal_err,
                      "modal_before_max_rel_diff": before_diff,

@@ -129,3 +129,48 @@ def test_batch_changing_fixed_rows_falls_back_to_all_states():
     for b in range(4):
         ref = control_response(aeframe.StateSpace(A[b], B[b], C[b], D[b]))
         assert np.max(np.abs(H[b] - ref) / np.abs(ref)) < 1e-10
+
+
+# -- per-fit overhead: parse once, linearize once per model --------------------------------------
+def test_linearization_by_one_batched_call_equals_step_by_step_complex_step():
+    model = _model(*MODELS[3])
+    lin = model._linearization()
+    vec = model.parameters.full_vector()
+    for k, i in enumerate(model.parameters.free_index):
+        v = vec.astype(complex)
+        v[i] += 1e-30j
+        ss = model.assemble(model._values(v))          # the scalar assembly, one step
+        for got, m in zip((lin.dA, lin.dB, lin.dC, lin.dD), "ABCD", strict=True):
+            np.testing.assert_array_equal(got[k], np.imag(getattr(ss, m)) / 1e-30)
+
+
+def test_equal_model_instances_share_one_linearization_and_others_do_not():
+    a = aeframe.get_model("full", "c2")
+    b = aeframe.get_model("full", "c2")
+    assert a._linearization() is b._linearization()
+    c = aeframe.get_model("full", "c2", values={"Cz_alpha": -3.0})
+    d = aeframe.get_model("truncated", "c2", keep=[1, 2])
+    e = aeframe.get_model("full", "c2", bounds={"Cz_alpha": (-4.0, -2.0)})
+    f = aeframe.get_model("full", aeframe.load_aircraft("c2").with_frequency_scale(0.8))
+    g = aeframe.get_model("full", "c2", free=["Cz_alpha", "omega_1"])
+    lins = [m._linearization() for m in (a, c, d, e, f, g)]
+    assert len({id(x) for x in lins}) == len(lins)
+    # the shared linearization is the one a fresh computation gives
+    aeframe.core.model._SHARED_LINEARIZATIONS.clear()
+    fresh = aeframe.get_model("full", "c2")._linearization()
+    np.testing.assert_array_equal(fresh.dA, lins[0].dA)
+    np.testing.assert_array_equal(fresh.ss0.A, lins[0].ss0.A)
+
+
+def test_aircraft_parse_cache_follows_content_and_hands_out_copies(tmp_path):
+    text = (aeframe.load_aircraft.__globals__["resources"].files("aeframe")
+            .joinpath("data", "c2.toml").read_text("utf-8"))
+    path = tmp_path / "ac.toml"
+    path.write_text(text, encoding="utf-8")
+    first = aeframe.load_aircraft(path)
+    first.modes[0].omega = 1.0                       # editing one copy ...
+    second = aeframe.load_aircraft(path)
+    assert second.modes[0].omega != 1.0              # ... changes no other
+    assert second.modes[0].omega == aeframe.load_aircraft("c2").modes[0].omega
+    path.write_text(text.replace('name = "', 'name = "edited ', 1), encoding="utf-8")
+    assert aeframe.load_aircraft(path).name.startswith("edited ")

@@ -14,6 +14,8 @@ the mode-mode coupling matrices (coefficient of mode *j* in mode *i*'s generaliz
 
 from __future__ import annotations
 
+import copy
+import hashlib
 import math
 import tomllib
 from dataclasses import dataclass, field, replace
@@ -241,7 +243,25 @@ def load_aircraft(name_or_path: str | Path) -> Aircraft:
 
 
 def parse_aircraft(text: str, source: str = "<string>") -> Aircraft:
-    """Parse and validate aircraft TOML text (see :func:`load_aircraft`)."""
+    """Parse and validate aircraft TOML text (see :func:`load_aircraft`).
+
+    Parsed aircraft are remembered by source and content hash (a study builds hundreds of models
+    of one file); each call returns its own copy, so editing one never changes another.
+    """
+    key = (source, hashlib.sha256(text.encode("utf-8")).digest())
+    ac = _PARSED.get(key)
+    if ac is None:
+        ac = _parse_aircraft(text, source)
+        if len(_PARSED) >= 32:
+            _PARSED.clear()
+        _PARSED[key] = ac
+    return copy.deepcopy(ac)
+
+
+_PARSED: dict = {}
+
+
+def _parse_aircraft(text: str, source: str) -> Aircraft:
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:

@@ -69,6 +69,8 @@ class ModalModel(Model):
         ``{name: (lower, upper)}``.
     """
 
+    share_linearization = True     # assemble() depends on the attributes and parameters only
+
     def __init__(self, aircraft: Aircraft | str, *, dynamic: Iterable[int] | None = None,
                  residualized: Iterable[int] | None = None, free: Iterable[str] | None = None,
                  fixed: Iterable[str] | None = None, values: Mapping[str, float] | None = None,

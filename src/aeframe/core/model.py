@@ -9,7 +9,11 @@ which model they fit.
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
+import pickle
 from abc import ABC, abstractmethod
+from collections import OrderedDict
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
@@ -22,6 +26,10 @@ from .errors import ParameterError
 from .parameters import ParameterSet, edit_count
 
 _CS_STEP = 1e-30
+
+#: linearizations shared between equal model instances (see Model.share_linearization), newest last
+_SHARED_LINEARIZATIONS: OrderedDict = OrderedDict()
+_SHARED_MAX = 32
 
 
 @dataclass
@@ -230,6 +238,14 @@ class Model(ABC):
     def _jacobian_at(self, vec: np.ndarray) -> tuple[np.ndarray, ...]:
         """d(A,B,C,D)/d theta at one full vector, by complex step (exact) or central differences."""
         idx = self.parameters.free_index
+        if idx.size and type(self).assemble_batch is not Model.assemble_batch:
+            # a batch-aware model: all complex steps in one call (the same numbers as one
+            # assembly per step, in a fraction of the time)
+            z = np.repeat(vec[None].astype(complex), idx.size, axis=0)
+            z[np.arange(idx.size), idx] += 1j * _CS_STEP
+            ss = self.assemble_batch(self._batch_values(z))
+            if np.iscomplexobj(ss.A):
+                return tuple(np.imag(np.asarray(getattr(ss, m))) / _CS_STEP for m in "ABCD")
         out = []
         for i in idx:
             v = vec.astype(complex)
@@ -265,6 +281,14 @@ class Model(ABC):
         if key in cache:
             self._lin_memo = (ps, stamp, cache[key])
             return cache[key]
+        shared_key = self._share_key(key)
+        lin = _SHARED_LINEARIZATIONS.get(shared_key) if shared_key is not None else None
+        if lin is not None:       # another instance of the same model: reuse it and its engines
+            with contextlib.suppress(KeyError):     # (another thread may have evicted it)
+                _SHARED_LINEARIZATIONS.move_to_end(shared_key)
+            cache[key] = lin
+            self._lin_memo = (ps, stamp, lin)
+            return lin
         vec = self.parameters.full_vector()
         ss0 = self.assemble(self._values(vec))
         ss0 = StateSpace(*(np.asarray(getattr(ss0, m), dtype=float) for m in "ABCD"),
@@ -304,7 +328,34 @@ class Model(ABC):
             cache.clear()
         cache[key] = lin
         self._lin_memo = (ps, stamp, lin)
+        if shared_key is not None:
+            _SHARED_LINEARIZATIONS[shared_key] = lin
+            while len(_SHARED_LINEARIZATIONS) > _SHARED_MAX:
+                _SHARED_LINEARIZATIONS.popitem(last=False)
         return lin
+
+    #: whether instances that are equal in every attribute (see :meth:`_share_key`) share one
+    #: linearization and its frequency-response engines (a study fits the same model hundreds of
+    #: times, each fit on a new instance); opt-in, for models whose :meth:`assemble` depends on
+    #: nothing but their attributes and parameter values
+    share_linearization: ClassVar[bool] = False
+
+    def _share_key(self, key) -> bytes | None:
+        """Fingerprint of everything :meth:`assemble` may depend on: the class, every attribute
+        but the parameters and the caches (pickled, so an option added later is covered without
+        being listed), and the parameter names, values, bounds and free set; ``None`` when not
+        shared or not picklable."""
+        if not self.share_linearization:
+            return None
+        state = {k: v for k, v in vars(self).items() if k != "parameters" and not k.startswith("_lin")}
+        ps = self.parameters
+        lo, hi = ps.bounds
+        try:
+            blob = pickle.dumps((type(self).__module__, type(self).__qualname__, state, ps.names,
+                                 key, lo.tobytes(), hi.tobytes()), protocol=pickle.HIGHEST_PROTOCOL)
+        except Exception:      # an unpicklable attribute: no sharing, nothing else changes
+            return None
+        return hashlib.sha256(blob).digest()
 
     # -- frequency responses ---------------------------------------------------------------------
     def _engine(self, omega: np.ndarray) -> tuple[_Linearization, SchurFrequencyResponse]:
