@@ -2,6 +2,7 @@
 
     /work/venv/bin/python benchmarks/bench_freqresp.py [--out benchmarks/results/bench_freqresp.json]
                                                        [--repeat 7] [--n-freq 200] [--batch 64]
+                                                       [--timer wall|cpu]
 
 Everything is measured in one process on the full 4-mode model of C2 (six free rigid derivatives,
 the default 200-point grid 0.1-100 rad/s) at parameter sets scattered 5 % around the aircraft's
@@ -58,10 +59,15 @@ from aeframe.core.io import atomic_write_json
 DEFAULT_OUT = Path(__file__).resolve().parent / "results" / "bench_freqresp.json"
 
 
+#: the clock of every measurement: ``time.perf_counter`` (wall) or, with ``--timer cpu``, this
+#: thread's CPU time, which leaves out the time other processes take the cores from it
+TIMER = time.perf_counter
+
+
 def timed(fn, repeat: int, per: int = 1, budget: float = 0.08) -> dict:
     """Median and minimum seconds per call of ``fn`` (divided by ``per``) over ``repeat`` repeats
     of a ``timeit`` loop lasting about ``budget`` seconds."""
-    timer = timeit.Timer(fn)
+    timer = timeit.Timer(fn, timer=TIMER)
     first = timer.timeit(1)                               # also warms caches (engines, workspaces)
     number = max(1, int(budget / max(min(first, timer.timeit(1)), 1e-7)))
     times = np.array(timer.repeat(repeat, number)) / number / per
@@ -261,7 +267,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--repeat", type=int, default=7, help="timeit repeats per measurement (median)")
     ap.add_argument("--n-freq", type=int, default=200)
     ap.add_argument("--batch", type=int, default=64)
+    ap.add_argument("--timer", choices=("wall", "cpu"), default="wall",
+                    help="wall clock, or this thread's CPU time (for a loaded machine)")
     args = ap.parse_args(argv)
+    global TIMER
+    TIMER = time.thread_time if args.timer == "cpu" else time.perf_counter
     if args.repeat < 1 or args.n_freq < 2 or args.batch < 2:
         ap.error("need --repeat >= 1, --n-freq >= 2, --batch >= 2")
     t0 = time.perf_counter()
@@ -269,6 +279,7 @@ def main(argv: list[str] | None = None) -> int:
     result = run(args.repeat, args.n_freq, args.batch)
     info["loadavg_end"] = list(os.getloadavg()) if hasattr(os, "getloadavg") else None
     result["machine"] = info
+    result["timer"] = args.timer
     result["wall_s"] = time.perf_counter() - t0
     atomic_write_json(args.out, result)
     json.dump(result, sys.stdout, indent=2)

@@ -9,7 +9,11 @@ replicates each) runs on: the serial executor (the in-process baseline), a local
 
 * ``jobs_per_minute`` per executor and ``scaling_local_2_over_1`` (ideal 2 on 2 free cores);
 * ``dask_overhead_per_job_s``: (Dask time - local-2 time) / jobs, both with 2 workers, and the
-  ratio of their throughputs;
+  ratio of their throughputs; ``dask-pair-2`` (unless ``--no-dask``): the same on a
+  ``dask scheduler`` and a ``dask worker --nworkers 2 --nthreads 1`` started by this script on
+  127.0.0.1 (what a multi-machine cluster looks like to the study, minus the network), with
+  ``dask_pair_overhead_per_job_s``;
+* ``loadavg_start`` / ``loadavg_end``: the machine's load average around the run;
 * ``startup_s`` per executor, and ``cores_busy``: CPU seconds of this process and its workers over
   wall seconds -- on a shared machine a scaling ratio below 2 with ``cores_busy`` well below 2
   means the cores were taken by other work, not that the pool did not run in parallel.
@@ -64,6 +68,53 @@ def time_executor(spec: study.StudySpec, make, root: Path, name: str) -> dict:
             "cpu_s": cpu, "cores_busy": cpu / (startup + jobs_s)}
 
 
+def _free_port() -> int:
+    import socket
+    with socket.socket() as sk:
+        sk.bind(("127.0.0.1", 0))
+        return sk.getsockname()[1]
+
+
+class DaskPair:
+    """A ``dask scheduler`` and one ``dask worker`` process with 2 single-threaded workers on
+    127.0.0.1, started and stopped by this benchmark (by their own process ids)."""
+
+    def __init__(self, workers: int = 2) -> None:
+        import shutil
+        import subprocess
+        import sys
+        dask_cli = shutil.which("dask", path=str(Path(sys.executable).parent)) or "dask"
+        self.address = f"tcp://127.0.0.1:{_free_port()}"
+        port = self.address.rsplit(":", 1)[1]
+        quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
+        self.procs = [subprocess.Popen([dask_cli, "scheduler", "--host", "127.0.0.1", "--port",
+                                        port, "--no-dashboard"], **quiet)]
+        self.procs.append(subprocess.Popen([dask_cli, "worker", self.address, "--nworkers",
+                                            str(workers), "--nthreads", "1", "--no-dashboard"],
+                                           **quiet))
+        from distributed import Client
+        deadline = time.monotonic() + 120
+        while True:
+            try:
+                with Client(self.address, timeout="10s") as c:
+                    c.wait_for_workers(workers, timeout=max(1.0, deadline - time.monotonic()))
+                break
+            except (OSError, TimeoutError):
+                if time.monotonic() > deadline:
+                    self.close()
+                    raise
+                time.sleep(0.5)
+
+    def close(self) -> None:
+        for p in reversed(self.procs):
+            p.terminate()
+        for p in self.procs:
+            try:
+                p.wait(timeout=30)
+            except Exception:
+                p.kill()
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--replicates", type=int, default=30, help="replicates per condition")
@@ -74,7 +125,8 @@ def main() -> None:
     spec = make_spec(args.replicates, args.netcdf)
     n_jobs = len(study.expand_jobs(spec))
     out: dict = {"benchmark": "bench_study", "n_jobs": n_jobs, "netcdf": args.netcdf,
-                 "cpu_count": os.cpu_count(), "results": {}}
+                 "cpu_count": os.cpu_count(), "loadavg_start": list(os.getloadavg()),
+                 "results": {}}
     with tempfile.TemporaryDirectory() as tmp, warnings.catch_warnings():
         warnings.simplefilter("ignore")
         root = Path(tmp)
@@ -85,6 +137,18 @@ def main() -> None:
         if not args.no_dask:
             r["dask-2"] = time_executor(spec, lambda: DaskExecutor(workers=2, processes=True),
                                         root, "dask2")
+            t0 = time.perf_counter()
+            pair = DaskPair(2)
+            pair_start = time.perf_counter() - t0
+            try:
+                r["dask-pair-2"] = time_executor(spec, lambda: DaskExecutor(address=pair.address),
+                                                 root, "daskpair2")
+                r["dask-pair-2"]["cluster_start_s"] = pair_start
+                r["dask-pair-2"]["note"] = ("cores_busy counts this process only: the scheduler "
+                                            "and workers are not its children")
+            finally:
+                pair.close()
+    out["loadavg_end"] = list(os.getloadavg())
     r = out["results"]
     out["scaling_local_2_over_1"] = r["local-2"]["jobs_per_minute"] / r["local-1"]["jobs_per_minute"]
     out["local_1_over_serial"] = r["local-1"]["jobs_per_minute"] / r["serial"]["jobs_per_minute"]
@@ -92,6 +156,11 @@ def main() -> None:
         out["dask_overhead_per_job_s"] = (r["dask-2"]["jobs_s"] - r["local-2"]["jobs_s"]) / n_jobs
         out["dask_over_local_2_throughput"] = (r["dask-2"]["jobs_per_minute"]
                                                / r["local-2"]["jobs_per_minute"])
+    if "dask-pair-2" in r:
+        out["dask_pair_overhead_per_job_s"] = ((r["dask-pair-2"]["jobs_s"] - r["local-2"]["jobs_s"])
+                                               / n_jobs)
+        out["dask_pair_over_local_2_throughput"] = (r["dask-pair-2"]["jobs_per_minute"]
+                                                    / r["local-2"]["jobs_per_minute"])
     text = json.dumps(out, indent=2)
     print(text)
     if args.out:

@@ -107,6 +107,9 @@ class LocalExecutor(Executor):
                              field="start_method", fix=f"use one of {methods}")
         self.start_method = start_method
         self.window = max(1, int(window))
+        #: extra modules a forkserver imports before forking workers (the study runner names
+        #: the heavy ones its jobs need)
+        self.preload: list[str] = []
         self._pool = None
 
     def _choose_start_method(self) -> str:
@@ -126,7 +129,7 @@ class LocalExecutor(Executor):
             ctx = multiprocessing.get_context(self.start_method)
             if self.start_method == "forkserver":
                 # workers fork from a server that has numpy, scipy and aeframe imported already
-                ctx.set_forkserver_preload(["aeframe.studies.runner"])
+                ctx.set_forkserver_preload(["aeframe.studies.runner", *self.preload])
             self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx)
         return self._pool
 

@@ -98,6 +98,32 @@ def run_job(job: Job) -> dict[str, Any]:
                 "elapsed": time.perf_counter() - t0}
 
 
+#: what a job writing netCDF imports on its first call (arviz pulls in matplotlib and
+#: scipy.stats: seconds per worker process when each imports it after the fork)
+_NETCDF_MODULES = ("aeframe.inference.adapter", "aeframe.inference.results", "arviz",
+                   "xarray.backends.h5netcdf_", "h5netcdf")
+
+
+def _preload(jobs: Sequence[Job], executor: Any) -> None:
+    """Import the heavy modules the jobs need in this process, before a local pool's workers
+    fork from it (and name them to a forkserver through ``executor.preload``).
+
+    Outputs do not change: only where and when the imports happen.
+    """
+    import importlib
+    if not any(j.netcdf for j in jobs):
+        return
+    if hasattr(executor, "preload"):
+        executor.preload = list(_NETCDF_MODULES)
+    if getattr(executor, "kind", "") != "local":
+        return
+    for name in _NETCDF_MODULES:
+        try:
+            importlib.import_module(name)
+        except ImportError:          # the job records why it wrote no netCDF
+            return
+
+
 def _intervals(result: Any, p: float) -> tuple[dict[str, list[float]], str]:
     """Equal-tailed ``p`` intervals: sample quantiles if the result carries posterior samples,
     else the Gaussian ``theta +- z sigma``."""
@@ -210,6 +236,7 @@ def run(spec: StudySpec, out_dir: str | Path, executor: Any = None, *, resume: b
     ex = executor if executor is not None else LocalExecutor()
     if todo:
         try:
+            _preload(todo, ex)   # before the workers exist: forked workers inherit the imports
             ex.start()           # before anything is written: a bad scheduler address fails here
         except BaseException:
             ex.close()
