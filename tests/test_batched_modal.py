@@ -75,6 +75,8 @@ def test_modal_sensitivities_match_the_closed_form_derivative():
     th = scatter(model, 5, 0.1, 3)
     H, dH = model.sensitivities(OMEGA, th)
     assert dH.shape == H.shape + (th.shape[1],)
+    # the values came from a real assembly: the engine's fixed rows match exactly, no fallback
+    assert "_all_rows" not in model._engine(OMEGA)[1].__dict__
     s = 1j * OMEGA[:, None, None]
     for b in range(th.shape[0]):
         ss = model.statespace(th[b])

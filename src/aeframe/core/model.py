@@ -191,7 +191,10 @@ class Model(ABC):
             ss = self.assemble_batch(self._batch_values(z))
             mats = [np.asarray(getattr(ss, m)) for m in "ABCD"]
             if np.iscomplexobj(mats[0]):
-                vals = [np.real(m[0]) for m in mats]
+                # values from a real assembly: complex arithmetic rounds differently in the last
+                # bit, and the engine compares the rows it holds fixed exactly
+                real = self.assemble_batch(self._batch_values(full))
+                vals = [np.asarray(getattr(real, m), dtype=float) for m in "ABCD"]
                 ders = [np.moveaxis(np.imag(m) / _CS_STEP, 0, 1) for m in mats]
                 return (*vals, *ders)
         per_set = [self._value_and_jacobian_at(v) for v in full]
