@@ -69,6 +69,8 @@ class ModalModel(Model):
         ``{name: (lower, upper)}``.
     """
 
+    share_linearization = True     # assemble() depends on the attributes and parameters only
+
     def __init__(self, aircraft: Aircraft | str, *, dynamic: Iterable[int] | None = None,
                  residualized: Iterable[int] | None = None, free: Iterable[str] | None = None,
                  fixed: Iterable[str] | None = None, values: Mapping[str, float] | None = None,
@@ -145,6 +147,11 @@ class ModalModel(Model):
         return sub.residualize(local_res)
 
     def assemble(self, values: Mapping[str, complex]) -> StateSpace:
+        return self.system(values).statespace()
+
+    def assemble_batch(self, values: Mapping[str, np.ndarray]) -> StateSpace:
+        """One batched assembly (array values, see :func:`~aeframe.aero.equations.modal_system`):
+        the equations are written batch-aware, so this is :meth:`assemble` itself."""
         return self.system(values).statespace()
 
     def flexibility_index(self) -> np.ndarray:
