@@ -1,0 +1,712 @@
+r"""Exact sampled-data (zero-order-hold) form of batches of continuous LTI systems, their
+simulation and their exact output sensitivities.
+
+Everything here is generic linear-systems numerics (numpy/scipy only, no aircraft knowledge) and
+is vectorized over a leading *batch* axis of parameter sets: ``A`` is ``(b, n, n)``, ``B``
+``(b, n, m)``, ``C`` ``(b, p, n)``, ``D`` ``(b, p, m)``. No function loops in Python over the
+batch; the only Python loops are over the (few) Padé squarings of :func:`expm_batch` and over the
+``log2(N)`` levels of :func:`linear_recurrence`.
+
+Conventions
+-----------
+Samples are taken at :math:`t_n = n\,\Delta t`, :math:`n = 0..N-1`. An input sample sequence
+:math:`u_n` defines the zero-order-held signal :math:`u_{zoh}(t) = u_n` for
+:math:`t \in [t_n, t_{n+1})`; input channel *j* reaches the plant *delayed* by
+:math:`\tau_j` (:math:`\tau_j < 0` is an advance),
+
+.. math::
+
+    \dot x(t) = A x(t) + \sum_j b_j\, u_{zoh,j}(t - \tau_j),\qquad
+    y(t_n) = C x(t_n) + \sum_j d_j\, u_{zoh,j}(t_n - \tau_j).
+
+A *mid-interval* hold (the input changes halfway between samples, :math:`u_n` acting on
+:math:`[t_n - \Delta t/2,\ t_n + \Delta t/2)`) is the same with :math:`\tau = -\Delta t/2`, so
+every hold and every transport delay goes through one formula.
+
+Exact discretization with a fractional delay
+--------------------------------------------
+Split :math:`\tau = (k + f)\,\Delta t` with integer :math:`k` and :math:`0 \le f < 1`
+(:func:`split_delay`). On :math:`[t_n, t_{n+1})` the delayed held input
+:math:`u_{zoh}(t - \tau)` equals :math:`u_{n-k-1}` for :math:`t < t_n + f\Delta t` and
+:math:`u_{n-k}` afterwards (the ZOH step that happened at :math:`t_{n-k}` arrives at
+:math:`t_n + f\Delta t`). Integrating the state equation over the interval,
+
+.. math::
+
+    x_{n+1} = \Phi x_n + \Gamma_0\, u_{n-k} + \Gamma_1\, u_{n-k-1},\qquad
+    \Phi = e^{A\Delta t},
+
+    \Gamma_0 = \int_0^{(1-f)\Delta t} e^{A s}\,ds\;b = \Gamma\big((1-f)\Delta t\big),\qquad
+    \Gamma_1 = e^{A(1-f)\Delta t}\,\Gamma(f\Delta t) = \Gamma(\Delta t) - \Gamma_0,
+
+with :math:`\Gamma(h) = \int_0^h e^{As}ds\,B` read off one matrix exponential,
+:math:`\exp\left(\begin{bmatrix}A & B\\ 0 & 0\end{bmatrix}h\right) =
+\begin{bmatrix}e^{Ah} & \Gamma(h)\\ 0 & I\end{bmatrix}`. This is exact for held inputs (no
+Padé or Thiran approximation of the delay); ``f = 0`` gives the plain ZOH shifted by ``k``
+samples and ``k = -1, f = 1/2`` the mid-interval hold
+(:math:`\Gamma_0 = \Gamma_h`, :math:`\Gamma_1 = \Phi_h\Gamma_h`). The feed-through sees
+:math:`u_{zoh}(t_n - \tau) = u_{n-k-1}` if :math:`f > 0`, else :math:`u_{n-k}`. Samples
+before the record (``n - k < 0``) repeat the first input sample and samples after it the last
+(the held trim before and after a manoeuvre).
+
+Delay sensitivities. With :math:`h = (1-f)\Delta t`, :math:`d\Gamma_0/d\tau = -e^{Ah}b` and
+:math:`d\Gamma_1/d\tau = +e^{Ah}b` (``d f / d tau = 1/dt``); the integer shift ``k`` is piecewise
+constant, so the state part of :math:`y` is continuous and piecewise smooth in :math:`\tau`
+(kinks at whole samples, where the one-sided derivative from the right is returned). The
+feed-through term of a held input is piecewise *constant* in :math:`\tau` (it jumps when the
+delay crosses a whole sample), so its derivative is zero almost everywhere and is returned as
+zero.
+
+Parameter sensitivities
+-----------------------
+For a parameter :math:`\theta` with :math:`A' = \partial A/\partial\theta`,
+:math:`B' = \partial B/\partial\theta`, the pair :math:`(x, \partial x/\partial\theta)` obeys
+the augmented linear system :math:`\frac{d}{dt}[x; x'] = [[A, 0], [A', A]][x; x'] + [B; B']u`,
+whose exact ZOH discretization
+
+.. math::
+
+    \exp\left(\begin{bmatrix} A & 0 & B \\ A' & A & B' \\ 0 & 0 & 0\end{bmatrix} h\right)
+    = \begin{bmatrix} \Phi & 0 & \Gamma \\ \Phi' & \Phi & \Gamma' \\ 0 & 0 & I\end{bmatrix}
+
+(Van Loan, IEEE TAC 23, 1978) gives the exact derivatives :math:`\Phi', \Gamma'` of the
+sampled system (:func:`zoh_sensitivities`). The discrete sensitivity recursion
+:math:`x'_{n+1} = \Phi x'_n + \Phi' x_n + \Gamma_0' u_{n-k} + \Gamma_1' u_{n-k-1}`,
+:math:`y'_n = C x'_n + C' x_n + D' u_n`, is then the exact derivative of the sampled output:
+no finite differences anywhere. The initial state enters as :math:`\partial y_n/\partial x_0 =
+C\Phi^n` (the same recursion with :math:`x'_0 = I` and no drive).
+
+Simulation
+----------
+The recursion :math:`x_{n+1} = \Phi x_n + d_n` with a *constant* :math:`\Phi` is evaluated by
+recursive doubling (:func:`linear_recurrence`): even samples obey
+:math:`x_{2m+2} = \Phi^2 x_{2m} + (\Phi d_{2m} + d_{2m+1})`, a recursion of half the length
+with :math:`\Phi^2`; the odd samples follow in one vectorized step. ``log2(N)`` levels, about
+:math:`4 N n^2` flops per column in total, every level one batched matrix product over all
+samples, parameter sets and sensitivity columns.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from ..errors import InputError
+
+__all__ = [
+    "expm_batch", "zoh", "zoh_sensitivities", "split_delay", "shift_inputs", "linear_recurrence",
+    "SampledSystem", "Simulation", "sample", "simulate", "simulate_sensitivities",
+]
+
+# ---------------------------------------------------------------------------------------------
+# batched matrix exponential
+# ---------------------------------------------------------------------------------------------
+
+# Higham (2005), "The scaling and squaring method for the matrix exponential revisited":
+# Pade degrees and the 1-norm bounds up to which each is accurate to double precision.
+_THETA = {3: 1.495585217958292e-2, 5: 2.539398330063230e-1, 7: 9.504178996162932e-1,
+          9: 2.097847961257068e0, 13: 5.371920351148152e0}
+_PADE = {
+    3: (120.0, 60.0, 12.0, 1.0),
+    5: (30240.0, 15120.0, 3360.0, 420.0, 30.0, 1.0),
+    7: (17297280.0, 8648640.0, 1995840.0, 277200.0, 25200.0, 1512.0, 56.0, 1.0),
+    9: (17643225600.0, 8821612800.0, 2075673600.0, 302702400.0, 30270240.0, 2162160.0,
+        110880.0, 3960.0, 90.0, 1.0),
+    13: (64764752532480000.0, 32382376266240000.0, 7771770303897600.0, 1187353796428800.0,
+         129060195264000.0, 10559470521600.0, 670442572800.0, 33522128640.0, 1323241920.0,
+         40840800.0, 960960.0, 16380.0, 182.0, 1.0),
+}
+
+
+def expm_batch(M: np.ndarray) -> np.ndarray:
+    r"""Matrix exponential of a stack of square matrices, vectorized over the stack.
+
+    Scaling and squaring with a diagonal Padé approximant (Higham 2005): the degree
+    :math:`m \in \{3, 5, 7, 9, 13\}` is the smallest whose bound :math:`\theta_m` covers the
+    largest 1-norm in the stack; above :math:`\theta_{13}` every matrix is scaled by its own
+    :math:`2^{-s}`, :math:`s = \lceil\log_2(\|M\|_1/\theta_{13})\rceil`, and squared back
+    :math:`s` times (the squarings of a batch with different :math:`s` are masked). The
+    approximant :math:`r_m(X) = (V - U)^{-1}(V + U)`, :math:`U` odd and :math:`V` even in
+    :math:`X`, is solved for the whole stack in one ``numpy.linalg.solve``.
+
+    Parameters
+    ----------
+    M
+        ``(..., n, n)`` real or complex.
+
+    Returns
+    -------
+    numpy.ndarray
+        :math:`e^{M}`, the shape of ``M``. Agrees with ``scipy.linalg.expm`` to rounding (tested);
+        much faster for stacks of small matrices (scipy loops over the stack).
+    """
+    M = np.asarray(M)
+    if M.ndim < 2 or M.shape[-1] != M.shape[-2]:
+        raise InputError(f"expm_batch needs (..., n, n) matrices, got shape {M.shape}",
+                         field="M", fix="pass a stack of square matrices")
+    shape = M.shape
+    n = shape[-1]
+    X = M.reshape((-1, n, n))
+    if X.dtype.kind not in "fc":
+        X = X.astype(float)
+    if X.shape[0] == 0:
+        return np.zeros(shape, dtype=X.dtype)
+    norms = np.max(np.sum(np.abs(X), axis=-2), axis=-1)          # 1-norm per matrix
+    if not np.all(np.isfinite(norms)):
+        out = np.full(X.shape, np.nan, dtype=X.dtype)
+        ok = np.isfinite(norms)
+        if ok.any():
+            out[ok] = expm_batch(X[ok])
+        return out.reshape(shape)
+    big = float(norms.max())
+    eye = np.eye(n, dtype=X.dtype)
+    s = np.zeros(X.shape[0], dtype=int)
+    for m in (3, 5, 7, 9):
+        if big <= _THETA[m]:
+            b = _PADE[m]
+            X2 = X @ X
+            powers = [eye, X2]
+            for _ in range(2, (m + 1) // 2):
+                powers.append(powers[-1] @ X2)
+            U = X @ sum(b[2 * i + 1] * P for i, P in enumerate(powers))
+            V = sum(b[2 * i] * P for i, P in enumerate(powers))
+            break
+    else:
+        with np.errstate(divide="ignore"):
+            s = np.maximum(0, np.ceil(np.log2(np.maximum(norms, 1e-300) / _THETA[13]))).astype(int)
+        X = X * (2.0 ** -s)[:, None, None]
+        b = _PADE[13]
+        X2 = X @ X
+        X4 = X2 @ X2
+        X6 = X4 @ X2
+        U = X @ (X6 @ (b[13] * X6 + b[11] * X4 + b[9] * X2)
+                 + b[7] * X6 + b[5] * X4 + b[3] * X2 + b[1] * eye)
+        V = (X6 @ (b[12] * X6 + b[10] * X4 + b[8] * X2)
+             + b[6] * X6 + b[4] * X4 + b[2] * X2 + b[0] * eye)
+    E = np.linalg.solve(V - U, V + U)
+    for i in range(int(s.max(initial=0))):
+        sq = s > i
+        if sq.all():
+            E = E @ E
+        else:
+            E[sq] = E[sq] @ E[sq]
+    return E.reshape(shape)
+
+
+# ---------------------------------------------------------------------------------------------
+# zero-order-hold discretization and its sensitivities
+# ---------------------------------------------------------------------------------------------
+
+
+def _as_steps(dt, lead: tuple[int, ...]) -> np.ndarray:
+    h = np.asarray(dt, dtype=float)
+    if not (np.all(np.isfinite(h)) and np.all(h > 0)):
+        raise InputError(f"sample interval must be finite and > 0 s, got {dt!r}", field="dt",
+                         fix="give a positive sample interval (e.g. 1 / sample_rate)")
+    return np.broadcast_to(h, lead)
+
+
+def zoh(A: np.ndarray, B: np.ndarray, dt: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    r"""Exact zero-order-hold discretization of a batch of systems.
+
+    .. math::
+
+        \exp\left(\begin{bmatrix} A & B \\ 0 & 0 \end{bmatrix}h\right)
+        = \begin{bmatrix} \Phi & \Gamma \\ 0 & I \end{bmatrix},\qquad
+        \Phi = e^{Ah},\quad \Gamma = \int_0^h e^{As}\,ds\,B.
+
+    Parameters
+    ----------
+    A, B
+        ``(..., n, n)`` and ``(..., n, m)`` with common leading (batch) axes.
+    dt
+        Step :math:`h` in s: a number or an array broadcastable to the leading axes.
+
+    Returns
+    -------
+    Phi, Gamma : numpy.ndarray
+        ``(..., n, n)`` and ``(..., n, m)``.
+    """
+    A = np.asarray(A, dtype=float)
+    B = np.asarray(B, dtype=float)
+    lead = np.broadcast_shapes(A.shape[:-2], B.shape[:-2])
+    n, m = A.shape[-1], B.shape[-1]
+    h = _as_steps(dt, lead)[..., None, None]
+    Mx = np.zeros(lead + (n + m, n + m))
+    Mx[..., :n, :n] = A * h
+    Mx[..., :n, n:] = B * h
+    E = expm_batch(Mx)
+    return E[..., :n, :n], E[..., :n, n:]
+
+
+def zoh_sensitivities(A: np.ndarray, B: np.ndarray, dA: np.ndarray, dB: np.ndarray,
+                      dt: float | np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    r"""Exact ZOH discretization and its exact derivatives with respect to parameters.
+
+    For each parameter :math:`\theta_i` one exponential of the augmented system
+
+    .. math::
+
+        \exp\left(\begin{bmatrix} A & 0 & B \\ A'_i & A & B'_i \\ 0 & 0 & 0\end{bmatrix} h\right)
+        = \begin{bmatrix} \Phi & 0 & \Gamma \\ \Phi'_i & \Phi & \Gamma'_i \\ 0 & 0 & I
+        \end{bmatrix}
+
+    (Van Loan 1978), batched over parameter sets *and* parameters (a stack of
+    ``(2n + m)``-square matrices; cheaper than one ``(n(1+k) + m)``-square matrix once
+    :math:`k > 1`).
+
+    Parameters
+    ----------
+    A, B
+        ``(b, n, n)``, ``(b, n, m)``.
+    dA, dB
+        ``(b, k, n, n)``, ``(b, k, n, m)`` (or without the batch axis, shared by every set):
+        :math:`\partial A/\partial\theta_i`, :math:`\partial B/\partial\theta_i`.
+    dt
+        Step in s, a number or ``(b,)``.
+
+    Returns
+    -------
+    Phi, Gamma, dPhi, dGamma : numpy.ndarray
+        ``(b, n, n)``, ``(b, n, m)``, ``(b, k, n, n)``, ``(b, k, n, m)``.
+    """
+    A = np.asarray(A, dtype=float)
+    B = np.asarray(B, dtype=float)
+    b, n, m = A.shape[0], A.shape[-1], B.shape[-1]
+    dA = np.broadcast_to(np.asarray(dA, dtype=float), (b,) + np.shape(dA)[-3:])
+    dB = np.broadcast_to(np.asarray(dB, dtype=float), (b,) + np.shape(dB)[-3:])
+    k = dA.shape[1]
+    if k == 0:
+        Phi, Gam = zoh(A, B, dt)
+        return Phi, Gam, np.zeros((b, 0, n, n)), np.zeros((b, 0, n, m))
+    h = _as_steps(dt, (b,))[:, None, None, None]
+    Mx = np.zeros((b, k, 2 * n + m, 2 * n + m))
+    Mx[:, :, :n, :n] = (A * h[:, 0])[:, None]
+    Mx[:, :, n:2 * n, n:2 * n] = (A * h[:, 0])[:, None]
+    Mx[:, :, n:2 * n, :n] = dA * h
+    Mx[:, :, :n, 2 * n:] = (B * h[:, 0])[:, None]
+    Mx[:, :, n:2 * n, 2 * n:] = dB * h
+    E = expm_batch(Mx)
+    return E[:, 0, :n, :n], E[:, 0, :n, 2 * n:], E[:, :, n:2 * n, :n], E[:, :, n:2 * n, 2 * n:]
+
+
+def split_delay(tau: np.ndarray | float, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    r"""Split delays into whole samples and a fraction: :math:`\tau = (k + f)\,\Delta t`,
+    :math:`k` integer, :math:`0 \le f < 1`.
+
+    Fractions within ``1e-9`` of a whole sample are rounded to it, so ``tau = 3 * dt`` computed
+    in floating point gives ``k = 3, f = 0`` and not ``k = 2, f = 0.999999...``.
+
+    Parameters
+    ----------
+    tau
+        Delays in s (any shape; negative values are advances).
+    dt
+        Sample interval in s.
+
+    Returns
+    -------
+    k : numpy.ndarray
+        Integer shifts (``int``), the shape of ``tau``.
+    f : numpy.ndarray
+        Fractions in ``[0, 1)``.
+    """
+    dt = float(_as_steps(dt, ()))
+    tau = np.asarray(tau, dtype=float)
+    if not np.all(np.isfinite(tau)):
+        raise InputError(f"delays must be finite, got {tau}", field="delay",
+                         fix="give delays in seconds")
+    r = tau / dt
+    k = np.floor(r)
+    f = r - k
+    up = f > 1.0 - 1e-9
+    k = np.where(up, k + 1.0, k)
+    f = np.where(up | (f < 1e-9), 0.0, f)
+    return k.astype(int), f
+
+
+def shift_inputs(u: np.ndarray, shift: np.ndarray) -> np.ndarray:
+    """``u[n - shift_j, j]`` for every sample ``n`` and channel ``j``, clamped to the record.
+
+    Parameters
+    ----------
+    u
+        Input samples ``(N, m)`` (shared by the batch) or ``(b, N, m)``.
+    shift
+        Integer shifts ``(m,)`` or ``(b, m)`` (positive: delayed).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(b, N, m)``; indices before the record take the first sample, after it the last.
+    """
+    u = np.asarray(u, dtype=float)
+    shift = np.atleast_2d(np.asarray(shift, dtype=int))
+    N = u.shape[-2]
+    b = max(shift.shape[0], u.shape[0] if u.ndim == 3 else 1)
+    ub = np.broadcast_to(u if u.ndim == 3 else u[None], (b,) + u.shape[-2:])
+    if not shift.any():
+        return ub
+    idx = np.clip(np.arange(N)[None, :, None] - shift[:, None, :], 0, N - 1)
+    return np.take_along_axis(ub, np.broadcast_to(idx, ub.shape), axis=1)
+
+
+# ---------------------------------------------------------------------------------------------
+# the linear recursion
+# ---------------------------------------------------------------------------------------------
+
+
+def linear_recurrence(Phi: np.ndarray, drive: np.ndarray, x0: np.ndarray | None = None
+                      ) -> np.ndarray:
+    r"""States of :math:`x_{n+1} = \Phi x_n + d_n` for a constant :math:`\Phi`, by recursive
+    doubling (no Python loop over samples).
+
+    Parameters
+    ----------
+    Phi
+        ``(b, n, n)``.
+    drive
+        ``(b, c, N, n)``: :math:`d_0..d_{N-1}` for ``c`` independent columns sharing
+        :math:`\Phi` (a state and its sensitivities, say); :math:`d_{N-1}` is not used.
+    x0
+        ``(b, c, n)`` initial states (default zero).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(b, c, N, n)``: :math:`x_0..x_{N-1}`.
+
+    Notes
+    -----
+    Pairs of steps give :math:`x_{2m+2} = \Phi^2 x_{2m} + (\Phi d_{2m} + d_{2m+1})`, the same
+    problem at half the length; recursing ``log2(N)`` times and filling in the odd samples on the
+    way back costs about :math:`4Nn^2` flops per column. Rounding behaves as in the sequential
+    loop (one product with a power of :math:`\Phi` per level instead of one per step). Columns
+    are processed in groups of about a megabyte (the working set stays in cache).
+    """
+    Phi = np.asarray(Phi, dtype=float)
+    d = np.asarray(drive, dtype=float)
+    b, c, N, n = d.shape
+    x0 = np.zeros((b, c, n)) if x0 is None else np.broadcast_to(np.asarray(x0, dtype=float),
+                                                                 (b, c, n))
+    out = np.empty((b, c, N, n))
+    out[:, :, 0] = x0
+    if N == 1 or c == 0:
+        return out
+    PT = np.swapaxes(Phi, -1, -2)[:, None]              # row vectors: x @ Phi^T
+    group = max(1, int(_GROUP_BYTES // (8 * b * N * n)))
+    for g in range(0, c, group):
+        sl = slice(g, min(c, g + group))
+        out[:, sl, 1:] = _doubling(PT, d[:, sl, :N - 1], x0[:, sl])
+    return out
+
+
+_GROUP_BYTES = 1.5e6
+
+
+def _doubling(PT: np.ndarray, d: np.ndarray, x0: np.ndarray) -> np.ndarray:
+    """``x_1..x_L`` of ``x_{n+1} = Phi x_n + d_n`` from ``x_0`` (``PT = Phi^T`` of ``(b, 1, n, n)``)."""
+    L = d.shape[2]
+    if L == 1:
+        return (x0 @ PT[:, 0])[:, :, None, :] + d
+    if L % 2:
+        d = np.concatenate([d, np.zeros_like(d[:, :, :1])], axis=2)
+    de, do = d[:, :, 0::2], d[:, :, 1::2]
+    t = de @ PT
+    t += do
+    xe = _doubling(PT @ PT, t, x0)                        # x_2, x_4, ..., x_{2M}
+    M = xe.shape[2]
+    out = np.empty(xe.shape[:2] + (2 * M, xe.shape[3]))
+    out[:, :, 1::2] = xe
+    out[:, :, 0] = x0 @ PT[:, 0] + de[:, :, 0]            # x_1, x_3, ..., x_{2M-1}
+    if M > 1:
+        out[:, :, 2::2] = xe[:, :, :-1] @ PT + de[:, :, 1:]
+    return out[:, :, :L]
+
+
+# ---------------------------------------------------------------------------------------------
+# sampled systems
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class SampledSystem:
+    r"""A batch of continuous systems sampled exactly for held, delayed inputs.
+
+    ``x[n+1] = Phi x[n] + Gamma0 u[n - shift] + Gamma1 u[n - shift - 1]`` (column by column over
+    the inputs), ``y[n] = C x[n] + D u[n - shift - (frac > 0)]``; see the module docstring.
+
+    Attributes
+    ----------
+    Phi, Gamma0, Gamma1, C, D
+        ``(b, n, n)``, ``(b, n, m)``, ``(b, n, m)``, ``(b, p, n)``, ``(b, p, m)``.
+    shift, frac
+        ``(b, m)`` integer and fractional parts of each input's total delay, in samples.
+    dt
+        Sample interval, s.
+    dPhi, dGamma0, dGamma1, dC, dD
+        Parameter derivatives ``(b, k, ...)`` or ``None`` (not requested).
+    dGamma0_dtau
+        ``(b, n, m)``: column *j* is :math:`\partial\Gamma_0[:, j]/\partial\tau_j`
+        (:math:`\partial\Gamma_1/\partial\tau` is its negative), or ``None``.
+    """
+
+    Phi: np.ndarray
+    Gamma0: np.ndarray
+    Gamma1: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    shift: np.ndarray
+    frac: np.ndarray
+    dt: float
+    dPhi: np.ndarray | None = None
+    dGamma0: np.ndarray | None = None
+    dGamma1: np.ndarray | None = None
+    dC: np.ndarray | None = None
+    dD: np.ndarray | None = None
+    dGamma0_dtau: np.ndarray | None = None
+
+    @property
+    def n_parameters(self) -> int:
+        return 0 if self.dPhi is None else self.dPhi.shape[1]
+
+    def select_outputs(self, index) -> SampledSystem:
+        """The same system observing only the outputs ``index`` (rows of ``C``, ``D``)."""
+        idx = np.asarray(index, dtype=int)
+        return replace(self, C=self.C[:, idx], D=self.D[:, idx],
+                       dC=None if self.dC is None else self.dC[:, :, idx],
+                       dD=None if self.dD is None else self.dD[:, :, idx])
+
+
+def _batch(x, b: int, tail: int) -> np.ndarray:
+    x = np.asarray(x, dtype=float)
+    return np.broadcast_to(x, (b,) + x.shape[-tail:]) if x.ndim == tail else x
+
+
+def sample(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, dt: float,
+           delay: np.ndarray | None = None, *, dA: np.ndarray | None = None,
+           dB: np.ndarray | None = None, dC: np.ndarray | None = None,
+           dD: np.ndarray | None = None, delay_sensitivity: bool = False) -> SampledSystem:
+    r"""Sample a batch of continuous systems exactly for ZOH inputs with per-input delays.
+
+    Parameters
+    ----------
+    A, B, C, D
+        ``(b, n, n)``, ``(b, n, m)``, ``(b, p, n)``, ``(b, p, m)`` (or without the batch axis).
+    dt
+        Sample interval, s.
+    delay
+        Total delay of each input in s (the hold's own offset included: ``-dt/2`` for a
+        mid-interval hold), ``(m,)`` or ``(b, m)``; default none.
+    dA, dB, dC, dD
+        Parameter derivatives ``(b, k, ...)`` or ``(k, ...)`` (shared); give all four to get
+        sensitivities (missing ones are zero).
+    delay_sensitivity
+        Also compute :math:`\partial\Gamma_0/\partial\tau` (for delay estimation).
+
+    Returns
+    -------
+    SampledSystem
+
+    Notes
+    -----
+    One batched exponential of ``(n + m)``-square (or, with sensitivities, ``(2n + m)``-square)
+    blocks at the full step, plus, for inputs with a fractional delay, one per input at
+    :math:`(1 - f_j)\Delta t` (see the module docstring for the formulas).
+    """
+    A = np.asarray(A, dtype=float)
+    b = A.shape[0] if A.ndim == 3 else 1
+    A = _batch(A, b, 2)
+    B, C, D = _batch(B, b, 2), _batch(C, b, 2), _batch(D, b, 2)
+    n, m = A.shape[-1], B.shape[-1]
+    dt = float(_as_steps(dt, ()))
+    tau = np.zeros((b, m)) if delay is None else np.broadcast_to(
+        np.asarray(delay, dtype=float), (b, m))
+    shift, frac = split_delay(tau, dt)
+    sens = any(x is not None for x in (dA, dB, dC, dD))
+    if sens:
+        k = next(np.shape(x)[-3] for x in (dA, dB, dC, dD) if x is not None)
+        dA = np.zeros((b, k, n, n)) if dA is None else np.broadcast_to(dA, (b, k, n, n))
+        dB = np.zeros((b, k, n, m)) if dB is None else np.broadcast_to(dB, (b, k, n, m))
+        dC = np.zeros((b, k) + C.shape[-2:]) if dC is None else np.broadcast_to(
+            dC, (b, k) + C.shape[-2:])
+        dD = np.zeros((b, k) + D.shape[-2:]) if dD is None else np.broadcast_to(
+            dD, (b, k) + D.shape[-2:])
+        Phi, Gam, dPhi, dGam = zoh_sensitivities(A, B, dA, dB, dt)
+    else:
+        Phi, Gam = zoh(A, B, dt)
+        dPhi = dGam = None
+    frac_any = bool(np.any(frac > 0))
+    if not frac_any:
+        G0, G1 = Gam, np.zeros_like(Gam)
+        dG0 = dGam
+        dG1 = None if dGam is None else np.zeros_like(dGam)
+        eAh_b = Phi @ B if delay_sensitivity else None           # h = dt: e^{A dt} b_j
+    else:
+        h = (1.0 - frac) * dt                                    # (b, m)
+        # one (n+1)-square block per (set, input): [[A, b_j], [0, 0]] h_j
+        Mx = np.zeros((b, m, n + 1, n + 1))
+        Mx[:, :, :n, :n] = A[:, None] * h[:, :, None, None]
+        Mx[:, :, :n, n] = np.swapaxes(B, 1, 2) * h[:, :, None]
+        E = expm_batch(Mx)
+        G0 = np.swapaxes(E[:, :, :n, n], 1, 2)                   # (b, n, m)
+        G1 = Gam - G0
+        eAh_b = np.swapaxes(np.einsum("bjik,bkj->bji", E[:, :, :n, :n], B), 1, 2) \
+            if delay_sensitivity else None
+        if sens:
+            kk = dA.shape[1]
+            Ms = np.zeros((b, kk, m, 2 * n + 1, 2 * n + 1))
+            hh = h[:, None, :, None, None]
+            Ms[:, :, :, :n, :n] = A[:, None, None] * hh
+            Ms[:, :, :, n:2 * n, n:2 * n] = A[:, None, None] * hh
+            Ms[:, :, :, n:2 * n, :n] = dA[:, :, None] * hh
+            Ms[:, :, :, :n, 2 * n] = np.swapaxes(B, 1, 2)[:, None] * h[:, None, :, None]
+            Ms[:, :, :, n:2 * n, 2 * n] = np.swapaxes(dB, 2, 3) * h[:, None, :, None]
+            Es = expm_batch(Ms)
+            dG0 = np.swapaxes(Es[:, :, :, n:2 * n, 2 * n], 2, 3)   # (b, k, n, m)
+            dG1 = dGam - dG0
+        else:
+            dG0 = dG1 = None
+    return SampledSystem(Phi=Phi, Gamma0=G0, Gamma1=G1, C=C, D=D, shift=shift, frac=frac, dt=dt,
+                         dPhi=dPhi, dGamma0=dG0, dGamma1=dG1,
+                         dC=dC if sens else None, dD=dD if sens else None,
+                         dGamma0_dtau=None if eAh_b is None else -eAh_b)
+
+
+# ---------------------------------------------------------------------------------------------
+# simulation
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass
+class Simulation:
+    """Outputs, states and (optionally) exact output sensitivities of a sampled system.
+
+    Attributes
+    ----------
+    y
+        ``(b, N, p)`` outputs.
+    x
+        ``(b, N, n)`` states.
+    dy_dtheta
+        ``(b, N, p, k)``: :math:`\\partial y/\\partial\\theta` (``None`` unless requested).
+    dy_dx0
+        ``(b, N, p, n)``: :math:`\\partial y_n/\\partial x_0 = C\\Phi^n` (or ``None``).
+    dy_ddelay
+        ``(b, N, p, m)``: :math:`\\partial y/\\partial\\tau_j` (or ``None``).
+    """
+
+    y: np.ndarray
+    x: np.ndarray
+    dy_dtheta: np.ndarray | None = None
+    dy_dx0: np.ndarray | None = None
+    dy_ddelay: np.ndarray | None = None
+
+
+def _drive_inputs(sys: SampledSystem, u: np.ndarray):
+    u = np.asarray(u, dtype=float)
+    if u.ndim == 1:
+        u = u[:, None]
+    m = sys.Gamma0.shape[-1]
+    if u.shape[-1] != m:
+        raise InputError(f"inputs have {u.shape[-1]} channel(s), the system {m}", field="u",
+                         fix="pass (N, m) or (b, N, m) input samples")
+    u0 = shift_inputs(u, sys.shift)
+    u1 = shift_inputs(u, sys.shift + 1)
+    uf = shift_inputs(u, sys.shift + (sys.frac > 0))
+    return u0, u1, uf
+
+
+def simulate(sys: SampledSystem, u: np.ndarray, x0: np.ndarray | None = None) -> Simulation:
+    """Simulate a batch of sampled systems (no sensitivities).
+
+    Parameters
+    ----------
+    sys
+        From :func:`sample`.
+    u
+        Input samples ``(N, m)`` (shared) or ``(b, N, m)``.
+    x0
+        Initial states ``(n,)`` or ``(b, n)``; default zero.
+
+    Returns
+    -------
+    Simulation
+        ``y`` and ``x``.
+    """
+    u0, u1, uf = _drive_inputs(sys, u)
+    b, n = sys.Phi.shape[0], sys.Phi.shape[-1]
+    d = u0 @ np.swapaxes(sys.Gamma0, 1, 2) + u1 @ np.swapaxes(sys.Gamma1, 1, 2)
+    x0b = None if x0 is None else np.broadcast_to(np.asarray(x0, dtype=float), (b, n))[:, None]
+    x = linear_recurrence(sys.Phi, d[:, None], x0b)[:, 0]
+    y = x @ np.swapaxes(sys.C, 1, 2) + uf @ np.swapaxes(sys.D, 1, 2)
+    return Simulation(y=y, x=x)
+
+
+def simulate_sensitivities(sys: SampledSystem, u: np.ndarray, x0: np.ndarray | None = None, *,
+                           x0_sensitivity: bool = True, delay_sensitivity: bool = False
+                           ) -> Simulation:
+    r"""Simulate and differentiate exactly: outputs and :math:`\partial y/\partial\theta`,
+    :math:`\partial y/\partial x_0` and :math:`\partial y/\partial\tau`.
+
+    The state and all sensitivity columns run through one :func:`linear_recurrence` after the
+    state: columns ``k`` parameters (drive :math:`\Phi' x_n + \Gamma_0' u_{n-k} + \Gamma_1'
+    u_{n-k-1}`), ``n`` initial-state columns (start :math:`e_i`, no drive) and ``m`` delay
+    columns (drive :math:`(u_{n-k-1} - u_{n-k})\,e^{Ah}b_j`).
+
+    Parameters
+    ----------
+    sys
+        From :func:`sample` with parameter derivatives (and ``delay_sensitivity=True`` for
+        delay columns).
+    u, x0
+        As :func:`simulate`.
+    x0_sensitivity, delay_sensitivity
+        Which extra columns to compute.
+
+    Returns
+    -------
+    Simulation
+        Every field filled as requested.
+    """
+    if sys.dPhi is None:
+        raise InputError("the sampled system carries no parameter derivatives", field="sys",
+                         fix="call sample(..., dA=, dB=, dC=, dD=)")
+    if delay_sensitivity and sys.dGamma0_dtau is None:
+        raise InputError("the sampled system carries no delay derivatives", field="sys",
+                         fix="call sample(..., delay_sensitivity=True)")
+    u0, u1, uf = _drive_inputs(sys, u)
+    b, n = sys.Phi.shape[0], sys.Phi.shape[-1]
+    m = u0.shape[-1]
+    k = sys.n_parameters
+    G0T, G1T = np.swapaxes(sys.Gamma0, 1, 2), np.swapaxes(sys.Gamma1, 1, 2)
+    d = u0 @ G0T + u1 @ G1T
+    x0b = np.zeros((b, n)) if x0 is None else np.broadcast_to(np.asarray(x0, dtype=float), (b, n))
+    x = linear_recurrence(sys.Phi, d[:, None], x0b[:, None])[:, 0]          # (b, N, n)
+    N = x.shape[1]
+    CT = np.swapaxes(sys.C, 1, 2)
+    # drives of the parameter and delay columns: (b, c, N, n) as batched matrix products
+    cols = [x[:, None] @ np.swapaxes(sys.dPhi, 2, 3) + u0[:, None] @ np.swapaxes(sys.dGamma0, 2, 3)
+            + u1[:, None] @ np.swapaxes(sys.dGamma1, 2, 3)]
+    if delay_sensitivity:
+        g = sys.dGamma0_dtau                                                  # (b, n, m)
+        cols.append(np.swapaxes(u0 - u1, 1, 2)[..., None] * np.swapaxes(g, 1, 2)[:, :, None, :])
+    dd = np.concatenate(cols, axis=1) if len(cols) > 1 else cols[0]
+    dy = linear_recurrence(sys.Phi, dd) @ CT[:, None]                          # (b, c, N, p)
+    dy_th = dy[:, :k] + x[:, None] @ np.swapaxes(sys.dC, 2, 3) + uf[:, None] @ np.swapaxes(sys.dD, 2, 3)
+    y = x @ CT + uf @ np.swapaxes(sys.D, 1, 2)
+    out = Simulation(y=y, x=x, dy_dtheta=np.moveaxis(dy_th, 1, -1))
+    if delay_sensitivity:
+        out.dy_ddelay = np.moveaxis(dy[:, k:k + m], 1, -1)
+    if x0_sensitivity:
+        p = sys.C.shape[1]
+        if p < n:   # Markov rows C Phi^t by the transposed recursion: p columns instead of n
+            h = linear_recurrence(np.swapaxes(sys.Phi, 1, 2), np.zeros((b, p, N, n)), sys.C)
+            out.dy_dx0 = np.swapaxes(h, 1, 2)                                # (b, N, p, n)
+        else:
+            X = linear_recurrence(sys.Phi, np.zeros((b, n, N, n)),
+                                  np.broadcast_to(np.eye(n), (b, n, n)))        # X[:, i, t] = Phi^t e_i
+            out.dy_dx0 = np.moveaxis(X @ CT[:, None], 1, -1)
+    return out
