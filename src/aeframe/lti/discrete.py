@@ -534,12 +534,31 @@ def sample(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, dt: float
             dC, (b, k) + C.shape[-2:])
         dD = np.zeros((b, k) + D.shape[-2:]) if dD is None else np.broadcast_to(
             dD, (b, k) + D.shape[-2:])
+    if np.all(frac == 0.5):
+        # every input half a sample off (the mid-interval hold): one exponential at dt/2, the
+        # full step by squaring: Phi = Phi_h^2, Gamma0 = Gamma_h, Gamma1 = Phi_h Gamma_h
+        if sens:
+            Ph, Gh, dPh, dGh = zoh_sensitivities(A, B, dA, dB, 0.5 * dt)
+        else:
+            Ph, Gh = zoh(A, B, 0.5 * dt)
+        Phi, G0, G1 = Ph @ Ph, Gh, Ph @ Gh
+        if sens:
+            Ph4, Gh4 = Ph[:, None], Gh[:, None]
+            dPhi = dPh @ Ph4 + Ph4 @ dPh
+            dG0, dG1 = dGh, dPh @ Gh4 + Ph4 @ dGh
+        else:
+            dPhi = dG0 = dG1 = None
+        eAh_b = Ph @ B if delay_sensitivity else None
+        return SampledSystem(Phi=Phi, Gamma0=G0, Gamma1=G1, C=C, D=D, shift=shift, frac=frac,
+                             dt=dt, dPhi=dPhi, dGamma0=dG0, dGamma1=dG1,
+                             dC=dC if sens else None, dD=dD if sens else None,
+                             dGamma0_dtau=None if eAh_b is None else -eAh_b)
+    if sens:
         Phi, Gam, dPhi, dGam = zoh_sensitivities(A, B, dA, dB, dt)
     else:
         Phi, Gam = zoh(A, B, dt)
         dPhi = dGam = None
-    frac_any = bool(np.any(frac > 0))
-    if not frac_any:
+    if not np.any(frac > 0):
         G0, G1 = Gam, np.zeros_like(Gam)
         dG0 = dGam
         dG1 = None if dGam is None else np.zeros_like(dGam)
@@ -651,10 +670,13 @@ def simulate_sensitivities(sys: SampledSystem, u: np.ndarray, x0: np.ndarray | N
     r"""Simulate and differentiate exactly: outputs and :math:`\partial y/\partial\theta`,
     :math:`\partial y/\partial x_0` and :math:`\partial y/\partial\tau`.
 
-    The state and all sensitivity columns run through one :func:`linear_recurrence` after the
-    state: columns ``k`` parameters (drive :math:`\Phi' x_n + \Gamma_0' u_{n-k} + \Gamma_1'
-    u_{n-k-1}`), ``n`` initial-state columns (start :math:`e_i`, no drive) and ``m`` delay
-    columns (drive :math:`(u_{n-k-1} - u_{n-k})\,e^{Ah}b_j`).
+    After the state, every sensitivity column runs through one more :func:`linear_recurrence`:
+    ``k`` parameter columns (drive :math:`\Phi' x_n + \Gamma_0' u_{n-k} + \Gamma_1'
+    u_{n-k-1}`), ``m`` delay columns (drive :math:`(u_{n-k-1} - u_{n-k})\,e^{Ah}b_j`) and, when
+    there are at least as many outputs as states, ``n`` initial-state columns (start
+    :math:`e_i`, no drive); with fewer outputs than states :math:`\partial y_n/\partial x_0 =
+    C\Phi^n` comes from the transposed recursion :math:`r_{t+1} = \Phi^T r_t`, :math:`r_0 =
+    C^T` (``p`` columns instead of ``n``).
 
     Parameters
     ----------
@@ -693,20 +715,23 @@ def simulate_sensitivities(sys: SampledSystem, u: np.ndarray, x0: np.ndarray | N
     if delay_sensitivity:
         g = sys.dGamma0_dtau                                                  # (b, n, m)
         cols.append(np.swapaxes(u0 - u1, 1, 2)[..., None] * np.swapaxes(g, 1, 2)[:, :, None, :])
+    p = sys.C.shape[1]
+    direct_x0 = x0_sensitivity and p >= n      # else Markov rows C Phi^t: p columns, not n
+    starts = None
+    if direct_x0:
+        cols.append(np.zeros((b, n, N, n)))
+        starts = np.zeros((b, sum(c.shape[1] for c in cols), n))
+        starts[:, -n:] = np.eye(n)
     dd = np.concatenate(cols, axis=1) if len(cols) > 1 else cols[0]
-    dy = linear_recurrence(sys.Phi, dd) @ CT[:, None]                          # (b, c, N, p)
+    dy = linear_recurrence(sys.Phi, dd, starts) @ CT[:, None]                  # (b, c, N, p)
     dy_th = dy[:, :k] + x[:, None] @ np.swapaxes(sys.dC, 2, 3) + uf[:, None] @ np.swapaxes(sys.dD, 2, 3)
     y = x @ CT + uf @ np.swapaxes(sys.D, 1, 2)
     out = Simulation(y=y, x=x, dy_dtheta=np.moveaxis(dy_th, 1, -1))
     if delay_sensitivity:
         out.dy_ddelay = np.moveaxis(dy[:, k:k + m], 1, -1)
-    if x0_sensitivity:
-        p = sys.C.shape[1]
-        if p < n:   # Markov rows C Phi^t by the transposed recursion: p columns instead of n
-            h = linear_recurrence(np.swapaxes(sys.Phi, 1, 2), np.zeros((b, p, N, n)), sys.C)
-            out.dy_dx0 = np.swapaxes(h, 1, 2)                                # (b, N, p, n)
-        else:
-            X = linear_recurrence(sys.Phi, np.zeros((b, n, N, n)),
-                                  np.broadcast_to(np.eye(n), (b, n, n)))        # X[:, i, t] = Phi^t e_i
-            out.dy_dx0 = np.moveaxis(X @ CT[:, None], 1, -1)
+    if direct_x0:
+        out.dy_dx0 = np.moveaxis(dy[:, -n:], 1, -1)
+    elif x0_sensitivity:
+        h = linear_recurrence(np.swapaxes(sys.Phi, 1, 2), np.zeros((b, p, N, n)), sys.C)
+        out.dy_dx0 = np.swapaxes(h, 1, 2)                                    # (b, N, p, n)
     return out
