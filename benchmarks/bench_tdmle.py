@@ -44,6 +44,7 @@ import platform
 import sys
 import time
 import warnings
+from functools import partial
 from pathlib import Path
 
 import numpy as np
@@ -119,6 +120,50 @@ def plain_fit(model, data, sigma, simulate, phi0):
                                         gtol=1e-10)
 
 
+def bench_window(data, model, repeat: int) -> dict:
+    """td-mle and the two plain fits on one record."""
+    est = TimeDomainMLE(hold="zoh", covariance="white", estimate_x0=["alpha", "q"],
+                        estimate_bias=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", EstimationWarning)
+        t_td, t_td_min, res = best(lambda: est.fit(model, data), repeat)
+        t_def, _, res_def = best(lambda: TimeDomainMLE().fit(model, data), repeat)
+    sigma = np.sqrt(res.info["noise_variance"])
+    nu = res.info["nuisance"][0]
+    std = np.r_[[res.std[n] for n in res.parameter_names],
+                [nu["x0_std"][s] for s in ("alpha", "q")],
+                [nu["bias_std"][o] for o in ("alpha", "q", "a_z")]]
+    est_td = np.r_[res.theta, [nu["x0"][s] for s in ("alpha", "q")],
+                   [nu["bias"][o] for o in ("alpha", "q", "a_z")]]
+    phi0 = np.r_[model.theta0, 0.0, 0.0, 0.0, 0.0, 0.0]
+    entry: dict = {
+        "n_samples": data.n_samples, "n_parameters": int(phi0.size),
+        "tdmle": {"seconds": t_td, "seconds_min": t_td_min, "iterations": res.n_iterations,
+                  "seconds_per_iteration": t_td / max(res.n_iterations, 1),
+                  "estimates": res.estimates, "std_crb": res.info["std_crb"]},
+        "tdmle_default": {"seconds": t_def, "iterations": res_def.n_iterations,
+                          "estimates": res_def.estimates, "std": res_def.std,
+                          "std_crb": res_def.info["std_crb"],
+                          "covariance_kind": res_def.info["covariance_kind"],
+                          "max_lag": res_def.info.get("max_lag")},
+    }
+    for peer, sim in (("peer_scipy", simulate_scipy), ("peer_control", simulate_control)):
+        t_p, t_p_min, sol = best(partial(plain_fit, model, data, sigma, sim, phi0),
+                                 max(1, repeat // 2))
+        iters = int(sol.njev or 0)
+        entry[peer] = {"seconds": t_p, "seconds_min": t_p_min, "iterations": iters,
+                       "function_evaluations": int(sol.nfev),
+                       "seconds_per_iteration": t_p / max(iters, 1),
+                       "max_difference_in_std": float(np.max(np.abs(sol.x - est_td) / std)),
+                       "status": int(sol.status)}
+    entry["ratios"] = {
+        f"{peer}_over_tdmle_fit": entry[peer]["seconds"] / entry["tdmle"]["seconds"]
+        for peer in ("peer_scipy", "peer_control")} | {
+        f"{peer}_over_tdmle_per_iteration": entry[peer]["seconds_per_iteration"]
+        / entry["tdmle"]["seconds_per_iteration"] for peer in ("peer_scipy", "peer_control")}
+    return entry
+
+
 def bench_fit(data_dir: Path, repeat: int) -> dict:
     sys.path.insert(0, str(ROOT / "examples"))
     import recorded_flight as rf
@@ -127,47 +172,7 @@ def bench_fit(data_dir: Path, repeat: int) -> dict:
         data = aeframe.get_datasource("flight-file", path=data_dir / "hfb320_1_10.asc",
                                       channels=rf.HFB320_CHANNELS, aircraft=rf.AIRCRAFT,
                                       start=window[0], stop=window[1]).load()
-        model = rf.model()
-        est = TimeDomainMLE(hold="zoh", covariance="white", estimate_x0=["alpha", "q"],
-                            estimate_bias=True)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", EstimationWarning)
-            t_td, t_td_min, res = best(lambda: est.fit(model, data), repeat)
-            t_def, _, res_def = best(lambda: TimeDomainMLE().fit(model, data), repeat)
-        sigma = np.sqrt(res.info["noise_variance"])
-        nu = res.info["nuisance"][0]
-        std = np.r_[[res.std[n] for n in res.parameter_names],
-                    [nu["x0_std"][s] for s in ("alpha", "q")],
-                    [nu["bias_std"][o] for o in ("alpha", "q", "a_z")]]
-        est_td = np.r_[res.theta, [nu["x0"][s] for s in ("alpha", "q")],
-                       [nu["bias"][o] for o in ("alpha", "q", "a_z")]]
-        phi0 = np.r_[model.theta0, 0.0, 0.0, 0.0, 0.0, 0.0]
-        entry: dict = {
-            "n_samples": data.n_samples, "n_parameters": int(phi0.size),
-            "tdmle": {"seconds": t_td, "seconds_min": t_td_min, "iterations": res.n_iterations,
-                      "seconds_per_iteration": t_td / max(res.n_iterations, 1),
-                      "estimates": res.estimates, "std_crb": res.info["std_crb"]},
-            "tdmle_default": {"seconds": t_def, "iterations": res_def.n_iterations,
-                              "estimates": res_def.estimates, "std": res_def.std,
-                              "std_crb": res_def.info["std_crb"],
-                              "covariance_kind": res_def.info["covariance_kind"],
-                              "max_lag": res_def.info.get("max_lag")},
-        }
-        for peer, sim in (("peer_scipy", simulate_scipy), ("peer_control", simulate_control)):
-            t_p, t_p_min, sol = best(lambda sim=sim: plain_fit(model, data, sigma, sim, phi0),
-                                     max(1, repeat // 2))
-            iters = int(sol.njev or 0)
-            entry[peer] = {"seconds": t_p, "seconds_min": t_p_min, "iterations": iters,
-                           "function_evaluations": int(sol.nfev),
-                           "seconds_per_iteration": t_p / max(iters, 1),
-                           "max_difference_in_std": float(np.max(np.abs(sol.x - est_td) / std)),
-                           "status": int(sol.status)}
-        entry["ratios"] = {
-            f"{peer}_over_tdmle_fit": entry[peer]["seconds"] / entry["tdmle"]["seconds"]
-            for peer in ("peer_scipy", "peer_control")} | {
-            f"{peer}_over_tdmle_per_iteration": entry[peer]["seconds_per_iteration"]
-            / entry["tdmle"]["seconds_per_iteration"] for peer in ("peer_scipy", "peer_control")}
-        out[label] = entry
+        out[label] = bench_window(data, rf.model(), repeat)
     return out
 
 

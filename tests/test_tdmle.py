@@ -130,7 +130,7 @@ def test_noise_free_record_with_initial_state_and_biases_recovers_the_truth(name
     rng = np.random.default_rng(1)
     dt = 0.02
     recs, x0s, biases = [], [], []
-    for r in range(2):
+    for _ in range(2):
         u = smooth_input(rng, 700, dt)[:, None]
         x0 = np.zeros(ss.A.shape[0])
         x0[:2] = rng.normal(0, 0.01, 2)
