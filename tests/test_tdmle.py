@@ -277,6 +277,54 @@ def test_fixed_delay_is_applied_and_no_delay_parameter_means_none():
     assert any("not white" in w for w in res0.warnings)
 
 
+@aeframe.register("model", "test-tdmle-two-input-plant", replace=True)
+class TwoInputPlant(aeframe.Model):
+    """Three states, two inputs (the second delayed), three outputs, one with feed-through."""
+
+    def __init__(self, aircraft=None, a: float = -1.0, c: float = 1.0, delay: float = 0.0) -> None:
+        self.parameters = ParameterSet([
+            Parameter("a", a, free=True, lower=-20.0, upper=-0.01),
+            Parameter("c", c, free=True, lower=-10.0, upper=10.0),
+            Parameter("delay_u2", delay, unit="s", free=True, lower=0.0, upper=0.3)])
+
+    @staticmethod
+    def matrices(a, c):
+        A = np.array([[a, 1.0, 0.0], [-3.0, -1.0, 0.5], [0.0, 0.0, -2.0]])
+        B = np.array([[0.5, 0.0], [0.0, c], [1.0, 0.3]])
+        return A, B, np.eye(3), np.array([[0.0, 0.0], [0.0, 0.0], [0.2, 0.0]])
+
+    def assemble(self, values):
+        A, B, C, D = self.matrices(values["a"], values["c"])
+        return StateSpace(A, B, C, D, state_names=["x1", "x2", "x3"], input_names=["u1", "u2"],
+                          output_names=["y1", "y2", "y3"], output_units=["1"] * 3,
+                          input_units=["1"] * 2)
+
+
+def test_two_inputs_one_delayed_with_feed_through_initial_state_and_biases():
+    """A recording-like record (initial state and biases free by default) of a plant with two
+    inputs, the second delayed by 1.62 samples, made on a 50x finer ZOH grid by scipy."""
+    rng = np.random.default_rng(9)
+    dt, n, r, tau = 0.05, 500, 50, np.array([0.0, 0.081])
+    A, B, C, D = TwoInputPlant.matrices(-1.8, 2.5)
+    u = np.column_stack([smooth_input(rng, n, dt, 1.0), smooth_input(rng, n, dt, 1.0)])
+    tf = np.arange(n * r) * dt / r
+    uf = np.column_stack([u[np.clip(np.floor((tf - tau[j]) / dt + 1e-9).astype(int), 0, n - 1), j]
+                          for j in range(2)])
+    x0 = np.array([0.3, -0.2, 0.1])
+    Ad, Bd, Cd, Dd, _ = scipy.signal.cont2discrete((A, B, C, D), dt / r)
+    _, y, _ = scipy.signal.dlsim((Ad, Bd, Cd, Dd, dt / r), uf, tf, x0)
+    bias = np.array([0.01, -0.02, 0.03])
+    data = aeframe.TimeSeriesData(np.arange(n) * dt, u, y[::r] + bias, ["u1", "u2"],
+                                  ["y1", "y2", "y3"], metadata={"source": "scipy two-input record",
+                                                                "input_hold": "zoh"})
+    model = aeframe.get_model("test-tdmle-two-input-plant", a=-1.2, c=1.8, delay=0.03)
+    res = quiet_fit(TimeDomainMLE(), model, data)
+    np.testing.assert_allclose(res.theta, [-1.8, 2.5, 0.081], rtol=1e-6, atol=1e-8)
+    nu = res.info["nuisance"][0]
+    np.testing.assert_allclose([nu["x0"][s] for s in ("x1", "x2", "x3")], x0, atol=1e-7)
+    np.testing.assert_allclose([nu["bias"][o] for o in ("y1", "y2", "y3")], bias, atol=1e-7)
+
+
 # ---------------------------------------------------------------------------------------------
 # coloured residual sums against their literal definitions
 # ---------------------------------------------------------------------------------------------

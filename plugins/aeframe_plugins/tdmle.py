@@ -17,8 +17,8 @@ noise with a diagonal covariance :math:`R`. The negative log-likelihood
 
     \mathcal L(\theta, R) = \tfrac12 \sum_n v_n^T R^{-1} v_n + \tfrac N2 \log\det(2\pi R)
 
-is minimized by *relaxation*: with :math:`R` fixed, a bounded Gauss-Newton/Levenberg-Marquardt
-(trust-region reflective) solve on the exact output sensitivities
+is minimized by *relaxation*: with :math:`R` fixed, bounded (active-set) Levenberg-Marquardt
+steps on the exact output sensitivities
 :math:`S_n = \partial\hat y_n/\partial(\theta, x_0, b)`; then :math:`R_{jj} = \overline{v_j^2}`
 (floored); repeated until :math:`R` settles. Cramér-Rao bound :math:`M^{-1}`,
 :math:`M = \sum_n S_n^T R^{-1} S_n`, with the nuisance parameters in :math:`M` (their uncertainty
@@ -349,8 +349,9 @@ class TimeDomainMLE(Estimator):
     max_iter
         Maximum Jacobian evaluations (Gauss-Newton iterations) in total.
     tol
-        Relative tolerance of each inner solve (cost, step, gradient) and of the noise covariance
-        between relaxation passes (``100 * tol``).
+        Convergence in the parameters: relative cost change below ``tol`` and the last step below
+        1e-4 standard errors; then :math:`R` is re-estimated, and the fit ends when it moves by
+        less than 1e-6 (relative).
     floor
         Floor on each output's residual variance, relative to the output's mean square.
     correlation_limit
@@ -358,17 +359,22 @@ class TimeDomainMLE(Estimator):
     whiteness_lags
         Lags of the whiteness check (default ``min(20, N // 5)``).
     max_outer
-        Maximum relaxation passes.
+        Maximum re-estimations of :math:`R` (relaxation passes).
 
     Notes
     -----
-    Bounds: the model's parameter bounds are enforced by scipy's trust-region reflective
-    least-squares solver (``least_squares(method="trf")``) on the analytic Jacobian. It keeps every
-    iterate strictly feasible, handles active bounds by its affine scaling (a parameter pushed to
-    its bound stops there with a zero projected gradient, the KKT condition), and its trust
-    region is the Levenberg-Marquardt damping of SIDPAC's and FVSysID's Gauss-Newton. Nuisance
-    parameters are unbounded. A parameter ending on a bound is warned about: its bound is then
-    not a Cramér-Rao bound.
+    Bounds: the model's parameter bounds are enforced by a projected, active-set
+    Levenberg-Marquardt iteration (FVSysID's bounded-variable Gauss-Newton): a parameter on a
+    bound whose gradient points out of the box is held there, the damped Gauss-Newton step of the
+    others is solved on the scaled information matrix :math:`J^TR^{-1}J`, the trial point is
+    clipped into the box and accepted only if the cost decreases (else the damping grows
+    tenfold). At the end every parameter is interior with a zero gradient or on a bound with the
+    gradient pointing out (the KKT conditions). It needs only the information matrix and the
+    gradient, which the bounds need anyway; scipy's ``least_squares(method="trf")`` (the first
+    implementation) factorizes the whole ``(N n_y) x n_p`` Jacobian by SVD at every iteration,
+    which on the HFB-320 record cost more than the simulation. Nuisance parameters are
+    unbounded. A parameter ending on a bound is warned about: its bound is then not a
+    Cramér-Rao bound.
 
     Delays: a model parameter named ``delay_<input>`` (seconds) delays that input exactly
     (fractional-sample split of the ZOH interval, :mod:`aeframe.lti.discrete`); free, it is
