@@ -168,6 +168,20 @@ def test_noise_free_simulated_time_record_is_fitted_exactly(name, rate, hold):
     assert res.converged
 
 
+def test_manoeuvres_at_different_sample_rates_and_holds_are_fitted_jointly():
+    a = aeframe.get_datasource("simulated-time", aircraft="c2", model="rigid", sample_rate=20.0,
+                               hold="zoh", input="doublet", duration=8.0, seed=0).load()
+    b = aeframe.get_datasource("simulated-time", aircraft="c2", model="rigid", sample_rate=50.0,
+                               input="3211", duration=10.0, seed=0).load()
+    truth = aeframe.get_model("rigid", "c2")
+    start = aeframe.get_model("rigid", "c2", values=dict(zip(truth.free_names, 1.1 * truth.theta0,
+                                                             strict=True)))
+    res = quiet_fit(TimeDomainMLE(), start, [a, b])
+    np.testing.assert_allclose(res.theta, truth.theta0, rtol=1e-8)
+    assert [x["hold"] for x in res.info["nuisance"]] == ["zoh", "zoh-mid"]
+    assert res.residuals.shape == (a.n_samples + b.n_samples, 3)
+
+
 def test_white_bound_equals_inverse_information_from_finite_differences():
     """std_crb = sqrt(diag(M^-1)), M = sum S^T R^-1 S with S from central differences of a scipy
     simulation, the initial state of alpha and the biases estimated too."""
