@@ -32,30 +32,38 @@ against the plain scipy/python-control implementations a user would write, in on
   python-control.
 
 Timings are wall-clock on a possibly shared machine (the load average is recorded): compare the
-ratios, measured side by side.
+ratios, measured side by side. BLAS runs single-threaded (``OPENBLAS_NUM_THREADS=1`` etc., set
+before numpy is imported unless already set; recorded in ``machine.blas_threads``): on a loaded
+2-core machine a multi-threaded OpenBLAS spends milliseconds spinning in every small LAPACK call
+(measured: scipy's ``expm`` of a 3 x 3 matrix 23 ms instead of 0.04 ms), which would inflate the
+peers' times, not aeframe's.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
-import platform
-import sys
-import time
-import warnings
-from functools import partial
-from pathlib import Path
 
-import numpy as np
-import scipy.optimize
-import scipy.signal
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
-import aeframe
-from aeframe.errors import EstimationWarning
-from aeframe.io import atomic_write_json
-from aeframe.lti import discrete
-from aeframe_plugins.tdmle import TimeDomainMLE
+import argparse  # noqa: E402
+import json  # noqa: E402
+import platform  # noqa: E402
+import sys  # noqa: E402
+import time  # noqa: E402
+import warnings  # noqa: E402
+from functools import partial  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+import scipy.optimize  # noqa: E402
+import scipy.signal  # noqa: E402
+
+import aeframe  # noqa: E402
+from aeframe.errors import EstimationWarning  # noqa: E402
+from aeframe.io import atomic_write_json  # noqa: E402
+from aeframe.lti import discrete  # noqa: E402
+from aeframe_plugins.tdmle import TimeDomainMLE  # noqa: E402
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
@@ -80,6 +88,7 @@ def machine_info() -> dict:
     return {"python": platform.python_version(), "numpy": np.__version__, "scipy": scipy.__version__,
             "control": control.__version__, "aeframe": aeframe.__version__,
             "cpu_count": os.cpu_count(), "machine": platform.machine(),
+            "blas_threads": os.environ.get("OPENBLAS_NUM_THREADS"),
             "loadavg_start": list(os.getloadavg()) if hasattr(os, "getloadavg") else None}
 
 

@@ -172,8 +172,17 @@ def _sens_case(delay=None):
     return par, theta, u, x0, 0.05, delay
 
 
-@pytest.mark.parametrize("delay", [None, (0.012, 0.0), (-0.025, 0.13)])
-def test_parameter_and_initial_state_sensitivities_match_central_differences(delay):
+@pytest.fixture(params=["augmented", "separate"])
+def route(request, monkeypatch):
+    """Both implementations of simulate_sensitivities: one augmented recursion (small systems)
+    and the state followed by the sensitivity columns (larger ones)."""
+    if request.param == "separate":
+        monkeypatch.setattr(dsc, "_AUGMENT_MAX", 0)
+    return request.param
+
+
+@pytest.mark.parametrize("delay", [None, (0.012, 0.0), (-0.025, 0.13), (-0.025, -0.025)])
+def test_parameter_and_initial_state_sensitivities_match_central_differences(delay, route):
     par, theta, u, x0, dt, tau = _sens_case(delay)
     dA, dB, dC, dD = par.jac()
     s = dsc.sample(*par.abcd(theta), dt, tau, dA=dA, dB=dB, dC=dC, dD=dD)
@@ -198,7 +207,7 @@ def test_parameter_and_initial_state_sensitivities_match_central_differences(del
     np.testing.assert_allclose(sim.y[0], y(theta), rtol=1e-12, atol=1e-13 * scale)
 
 
-def test_delay_sensitivity_matches_central_differences_of_the_state_part():
+def test_delay_sensitivity_matches_central_differences_of_the_state_part(route):
     """dy/dtau inside a sample interval (the shift constant), for outputs without feed-through."""
     par, theta, u, x0, dt, _ = _sens_case()
     A, B, C, _ = par.abcd(theta)
@@ -218,7 +227,7 @@ def test_delay_sensitivity_matches_central_differences_of_the_state_part():
                                    atol=1e-7 * np.abs(fd).max())
 
 
-def test_batched_sampling_equals_one_set_at_a_time():
+def test_batched_sampling_equals_one_set_at_a_time(route):
     par, theta, u, x0, dt, _ = _sens_case()
     thetas = theta + 0.05 * np.arange(4)[:, None]
     mats = [par.abcd(t) for t in thetas]
@@ -233,6 +242,29 @@ def test_batched_sampling_equals_one_set_at_a_time():
         for f in ("y", "dy_dtheta", "dy_dx0", "dy_ddelay"):
             np.testing.assert_allclose(getattr(simb, f)[i], getattr(sim1, f)[0], rtol=1e-12,
                                        atol=1e-13)
+
+
+def test_more_outputs_than_states_and_fewer(route):
+    """dy/dx0 by the direct columns (p >= n) and by the transposed Markov recursion (p < n)."""
+    rng = np.random.default_rng(8)
+    for p in (1, 5):
+        A, B, C, D = random_system(rng, n=3, m=1, p=p)
+        dA = 0.1 * rng.standard_normal((2, 3, 3))
+        s = dsc.sample(A, B, C, D, 0.1, [-0.05], dA=dA, dB=np.zeros((2, 3, 1)))
+        u = rng.standard_normal((50, 1))
+        sim = dsc.simulate_sensitivities(s, u)
+        ref = np.stack([C @ np.linalg.matrix_power(s.Phi[0], t) for t in range(50)])
+        np.testing.assert_allclose(sim.dy_dx0[0], ref, rtol=1e-10, atol=1e-12)
+
+
+def test_held_inputs_are_reusable_and_checked():
+    a, b, c, d = random_system(np.random.default_rng(9), n=2, m=2, p=1)
+    s = dsc.sample(a, b, c, d, 0.1, [0.03, -0.05])
+    u = np.random.default_rng(10).standard_normal((40, 2))
+    h = dsc.held_inputs(u, s.shift, s.frac)
+    np.testing.assert_array_equal(dsc.simulate(s, h).y, dsc.simulate(s, u).y)
+    with pytest.raises(InputError, match="other delays"):
+        dsc.simulate(dsc.sample(a, b, c, d, 0.1), h)
 
 
 def test_sensitivity_discretization_is_the_derivative_of_zoh():

@@ -350,8 +350,9 @@ class TimeDomainMLE(Estimator):
         Maximum Jacobian evaluations (Gauss-Newton iterations) in total.
     tol
         Convergence in the parameters: relative cost change below ``tol`` and the last step below
-        1e-4 standard errors; then :math:`R` is re-estimated, and the fit ends when it moves by
-        less than 1e-6 (relative).
+        1e-4 standard errors. :math:`R` is re-estimated after every accepted step that lowers the
+        cost by less than 10 % and at convergence; the fit ends when it then moves by less than
+        1e-5 (relative; the parameters move by ~1e-6 standard errors for such a change).
     floor
         Floor on each output's residual variance, relative to the output's mean square.
     correlation_limit
@@ -387,6 +388,8 @@ class TimeDomainMLE(Estimator):
     """
 
     accepts = ("TimeSeriesData", "list of TimeSeriesData")
+    _relax_below = 0.1      # re-estimate R once an accepted step gains less than this (relative)
+    _r_tol = 1e-5           # ... and stop when it moves by less than this (relative)
 
     def __init__(self, estimate_x0: Any = "auto", estimate_bias: Any = "auto",
                  covariance: str = "auto", max_lag: Any = "auto", noise: str = "estimate",
@@ -575,6 +578,8 @@ class TimeDomainMLE(Estimator):
                 tau[j] = theta[i]
             return tau - (0.5 * dt if hold == "zoh-mid" else 0.0)
 
+        held_cache: list[dict] = [{} for _ in recs]
+
         def simulate(phi: np.ndarray, sens: bool):
             """Model outputs per record (and the Jacobian blocks)."""
             theta = phi[:k]
@@ -598,11 +603,18 @@ class TimeDomainMLE(Estimator):
                     x0 = r.x0_value.copy()
                     x0[r.x0_free] = phi[o:o + nx]
                     s = sysd.select_outputs(r.out_idx)
+                    key = (s.shift.tobytes(), (s.frac > 0).tobytes())
+                    held = held_cache[i].get(key)
+                    if held is None:        # the shifted inputs change only with the delays
+                        if len(held_cache[i]) > 16:
+                            held_cache[i].clear()
+                        held = held_cache[i][key] = discrete.held_inputs(r.u, s.shift, s.frac)
                     if sens:
                         sim = discrete.simulate_sensitivities(
-                            s, r.u, x0, x0_sensitivity=bool(nx), delay_sensitivity=bool(delay_free))
+                            s, held, x0, x0_sensitivity=bool(nx),
+                            delay_sensitivity=bool(delay_free))
                     else:
-                        sim = discrete.simulate(s, r.u, x0)
+                        sim = discrete.simulate(s, held, x0)
                     yhat = sim.y[0].copy()
                     yhat[:, r.bias_free] += phi[o + nx:o + r.n_nuisance]
                     if not sens:
@@ -634,9 +646,10 @@ class TimeDomainMLE(Estimator):
                 e = r.y - yhat
                 w = 1.0 / R[c]
                 cost += float(np.sum(e * e * w))
-                JW = J * w[None, :, None]
-                g += np.einsum("nap,na->p", JW, e)
-                H += np.einsum("nap,naq->pq", JW, J)
+                J2 = J.reshape(-1, P)
+                JW = (J * w[None, :, None]).reshape(-1, P)
+                g += (e * w).ravel() @ J2
+                H += JW.T @ J2
             return cost, g, _sym(H)
 
         def weighted_cost(sims, R) -> float:
@@ -721,13 +734,13 @@ class TimeDomainMLE(Estimator):
                 noise_history.append(R.tolist())
                 passes += 1
                 cost, grad, H = normal_equations(sims, R)
-                if change < 1e-6:
+                if change < self._r_tol:
                     converged, message = True, "cost, step and noise covariance converged"
                     break
                 if passes > self.max_outer:
                     message = f"noise covariance still moving after {self.max_outer} passes"
                     break
-            elif self.noise == "estimate" and rel_cost < 1e-3:
+            elif self.noise == "estimate" and rel_cost < self._relax_below:
                 R = noise_from(sims)
                 noise_history.append(R.tolist())
                 passes += 1

@@ -96,7 +96,8 @@ from ..errors import InputError
 
 __all__ = [
     "expm_batch", "zoh", "zoh_sensitivities", "split_delay", "shift_inputs", "linear_recurrence",
-    "SampledSystem", "Simulation", "sample", "simulate", "simulate_sensitivities",
+    "SampledSystem", "Simulation", "HeldInputs", "held_inputs", "sample", "simulate",
+    "simulate_sensitivities",
 ]
 
 # ---------------------------------------------------------------------------------------------
@@ -624,7 +625,53 @@ class Simulation:
     dy_ddelay: np.ndarray | None = None
 
 
-def _drive_inputs(sys: SampledSystem, u: np.ndarray):
+@dataclass(frozen=True)
+class HeldInputs:
+    """The input samples each term of a sampled system reads, precomputed for one record.
+
+    ``u0[n] = u[n - k]``, ``u1[n] = u[n - k - 1]`` and ``uf[n]`` (the feed-through's sample,
+    ``u[n - k - (f > 0)]``), each ``(b, N, m)``, for the shifts ``k`` and fractions ``f`` they
+    were made for (:func:`held_inputs`). Pass one to :func:`simulate` or
+    :func:`simulate_sensitivities` instead of ``u`` when the same record is simulated many times
+    with the same delays (an estimator's iterations): the gathers are done once.
+    """
+
+    u0: np.ndarray
+    u1: np.ndarray
+    uf: np.ndarray
+    shift: np.ndarray
+    fractional: np.ndarray
+
+    def matches(self, sys: SampledSystem) -> bool:
+        return (self.shift.shape == sys.shift.shape and np.array_equal(self.shift, sys.shift)
+                and np.array_equal(self.fractional, sys.frac > 0))
+
+
+def held_inputs(u: np.ndarray, shift: np.ndarray, frac: np.ndarray) -> HeldInputs:
+    """Precompute the shifted input sequences of a record (see :class:`HeldInputs`).
+
+    Parameters
+    ----------
+    u
+        ``(N, m)`` or ``(b, N, m)``.
+    shift, frac
+        ``(b, m)`` (or ``(m,)``) whole-sample shifts and fractions, e.g. ``sys.shift, sys.frac``.
+    """
+    u = np.asarray(u, dtype=float)
+    if u.ndim == 1:
+        u = u[:, None]
+    shift = np.atleast_2d(np.asarray(shift, dtype=int))
+    fr = np.atleast_2d(np.asarray(frac, dtype=float)) > 0
+    return HeldInputs(shift_inputs(u, shift), shift_inputs(u, shift + 1),
+                      shift_inputs(u, shift + fr), shift.copy(), fr)
+
+
+def _drive_inputs(sys: SampledSystem, u):
+    if isinstance(u, HeldInputs):
+        if not u.matches(sys):
+            raise InputError("the precomputed inputs were made for other delays", field="u",
+                             fix="call held_inputs(u, sys.shift, sys.frac) for this system")
+        return u.u0, u.u1, u.uf
     u = np.asarray(u, dtype=float)
     if u.ndim == 1:
         u = u[:, None]
@@ -632,10 +679,8 @@ def _drive_inputs(sys: SampledSystem, u: np.ndarray):
     if u.shape[-1] != m:
         raise InputError(f"inputs have {u.shape[-1]} channel(s), the system {m}", field="u",
                          fix="pass (N, m) or (b, N, m) input samples")
-    u0 = shift_inputs(u, sys.shift)
-    u1 = shift_inputs(u, sys.shift + 1)
-    uf = shift_inputs(u, sys.shift + (sys.frac > 0))
-    return u0, u1, uf
+    h = held_inputs(u, sys.shift, sys.frac)
+    return h.u0, h.u1, h.uf
 
 
 def simulate(sys: SampledSystem, u: np.ndarray, x0: np.ndarray | None = None) -> Simulation:
@@ -706,6 +751,8 @@ def simulate_sensitivities(sys: SampledSystem, u: np.ndarray, x0: np.ndarray | N
     G0T, G1T = np.swapaxes(sys.Gamma0, 1, 2), np.swapaxes(sys.Gamma1, 1, 2)
     d = u0 @ G0T + u1 @ G1T
     x0b = np.zeros((b, n)) if x0 is None else np.broadcast_to(np.asarray(x0, dtype=float), (b, n))
+    if n * (1 + k) <= _AUGMENT_MAX:
+        return _sensitivities_augmented(sys, u0, u1, uf, d, x0b, x0_sensitivity, delay_sensitivity)
     x = linear_recurrence(sys.Phi, d[:, None], x0b[:, None])[:, 0]          # (b, N, n)
     N = x.shape[1]
     CT = np.swapaxes(sys.C, 1, 2)
@@ -734,4 +781,62 @@ def simulate_sensitivities(sys: SampledSystem, u: np.ndarray, x0: np.ndarray | N
     elif x0_sensitivity:
         h = linear_recurrence(np.swapaxes(sys.Phi, 1, 2), np.zeros((b, p, N, n)), sys.C)
         out.dy_dx0 = np.swapaxes(h, 1, 2)                                    # (b, N, p, n)
+    return out
+
+
+#: state dimension n (1 + k) up to which the state and its sensitivities run as one augmented
+#: system (one recursion instead of two: fewer numpy calls for small models; larger systems use
+#: the cheaper separate recursions)
+_AUGMENT_MAX = 24
+
+
+def _sensitivities_augmented(sys: SampledSystem, u0, u1, uf, d, x0b, x0_sensitivity: bool,
+                             delay_sensitivity: bool) -> Simulation:
+    r""":func:`simulate_sensitivities` through the block lower-triangular augmented recursion
+    :math:`[x; x'_1..x'_k]_{n+1} = [[\Phi, 0], [\Phi'_i, \Phi]] [x; x']_n + [d; d'_i]`, with the
+    initial-state and delay columns as further columns of the same recursion (their
+    sensitivity rows are not used)."""
+    b, n = sys.Phi.shape[0], sys.Phi.shape[-1]
+    m = u0.shape[-1]
+    k = sys.n_parameters
+    N = u0.shape[1]
+    na = n * (1 + k)
+    Pa = np.zeros((b, na, na))
+    for i in range(1 + k):
+        Pa[:, i * n:(i + 1) * n, i * n:(i + 1) * n] = sys.Phi
+    if k:
+        Pa[:, n:, :n] = sys.dPhi.reshape(b, k * n, n)
+    da = np.zeros((b, N, na))
+    da[:, :, :n] = d
+    if k:
+        dd = (u0[:, None] @ np.swapaxes(sys.dGamma0, 2, 3)
+              + u1[:, None] @ np.swapaxes(sys.dGamma1, 2, 3))                  # (b, k, N, n)
+        da[:, :, n:] = np.moveaxis(dd, 1, 2).reshape(b, N, k * n)
+    cols = [da[:, None]]
+    starts = [np.concatenate([x0b, np.zeros((b, k * n))], axis=1)[:, None]]
+    if x0_sensitivity:
+        cols.append(np.zeros((b, n, N, na)))
+        st = np.zeros((b, n, na))
+        st[:, :, :n] = np.eye(n)
+        starts.append(st)
+    if delay_sensitivity:
+        g = np.swapaxes(sys.dGamma0_dtau, 1, 2)                               # (b, m, n)
+        dc = np.zeros((b, m, N, na))
+        dc[..., :n] = np.swapaxes(u0 - u1, 1, 2)[..., None] * g[:, :, None, :]
+        cols.append(dc)
+        starts.append(np.zeros((b, m, na)))
+    z = linear_recurrence(Pa, np.concatenate(cols, axis=1), np.concatenate(starts, axis=1))
+    CT = np.swapaxes(sys.C, 1, 2)
+    x = z[:, 0, :, :n]
+    y = x @ CT + uf @ np.swapaxes(sys.D, 1, 2)
+    dx = np.moveaxis(z[:, 0, :, n:].reshape(b, N, k, n), 2, 1)                # (b, k, N, n)
+    dy_th = (dx @ CT[:, None] + x[:, None] @ np.swapaxes(sys.dC, 2, 3)
+             + uf[:, None] @ np.swapaxes(sys.dD, 2, 3))
+    out = Simulation(y=y, x=x, dy_dtheta=np.moveaxis(dy_th, 1, -1))
+    pos = 1
+    if x0_sensitivity:
+        out.dy_dx0 = np.moveaxis(z[:, pos:pos + n, :, :n] @ CT[:, None], 1, -1)
+        pos += n
+    if delay_sensitivity:
+        out.dy_ddelay = np.moveaxis(z[:, pos:pos + m, :, :n] @ CT[:, None], 1, -1)
     return out
