@@ -88,6 +88,7 @@ samples, parameter sets and sensitivity columns.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -200,7 +201,18 @@ def expm_batch(M: np.ndarray) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------
 
 
-def _as_steps(dt, lead: tuple[int, ...]) -> np.ndarray:
+def _bcast(x, shape: tuple[int, ...]) -> np.ndarray:
+    """``np.broadcast_to`` that returns ``x`` itself when it already has ``shape`` (hot paths)."""
+    x = np.asarray(x, dtype=float)
+    return x if x.shape == shape else np.broadcast_to(x, shape)
+
+
+def _as_steps(dt, lead: tuple[int, ...]) -> np.ndarray | float:
+    if isinstance(dt, float | int) and not isinstance(dt, bool):
+        if not (math.isfinite(dt) and dt > 0):
+            raise InputError(f"sample interval must be finite and > 0 s, got {dt!r}", field="dt",
+                             fix="give a positive sample interval (e.g. 1 / sample_rate)")
+        return float(dt)          # a scalar broadcasts by itself
     h = np.asarray(dt, dtype=float)
     if not (np.all(np.isfinite(h)) and np.all(h > 0)):
         raise InputError(f"sample interval must be finite and > 0 s, got {dt!r}", field="dt",
@@ -233,7 +245,7 @@ def zoh(A: np.ndarray, B: np.ndarray, dt: float | np.ndarray) -> tuple[np.ndarra
     B = np.asarray(B, dtype=float)
     lead = np.broadcast_shapes(A.shape[:-2], B.shape[:-2])
     n, m = A.shape[-1], B.shape[-1]
-    h = _as_steps(dt, lead)[..., None, None]
+    h = np.asarray(_as_steps(dt, lead))[..., None, None]
     Mx = np.zeros(lead + (n + m, n + m))
     Mx[..., :n, :n] = A * h
     Mx[..., :n, n:] = B * h
@@ -276,19 +288,21 @@ def zoh_sensitivities(A: np.ndarray, B: np.ndarray, dA: np.ndarray, dB: np.ndarr
     A = np.asarray(A, dtype=float)
     B = np.asarray(B, dtype=float)
     b, n, m = A.shape[0], A.shape[-1], B.shape[-1]
-    dA = np.broadcast_to(np.asarray(dA, dtype=float), (b,) + np.shape(dA)[-3:])
-    dB = np.broadcast_to(np.asarray(dB, dtype=float), (b,) + np.shape(dB)[-3:])
+    dA = _bcast(dA, (b,) + np.shape(dA)[-3:])
+    dB = _bcast(dB, (b,) + np.shape(dB)[-3:])
     k = dA.shape[1]
     if k == 0:
         Phi, Gam = zoh(A, B, dt)
         return Phi, Gam, np.zeros((b, 0, n, n)), np.zeros((b, 0, n, m))
-    h = _as_steps(dt, (b,))[:, None, None, None]
+    h = np.asarray(_as_steps(dt, (b,)))
+    h4 = h[:, None, None, None] if h.ndim else h           # (b, 1, 1, 1) or a scalar
+    h3 = h4[:, 0] if h.ndim else h
     Mx = np.zeros((b, k, 2 * n + m, 2 * n + m))
-    Mx[:, :, :n, :n] = (A * h[:, 0])[:, None]
-    Mx[:, :, n:2 * n, n:2 * n] = (A * h[:, 0])[:, None]
-    Mx[:, :, n:2 * n, :n] = dA * h
-    Mx[:, :, :n, 2 * n:] = (B * h[:, 0])[:, None]
-    Mx[:, :, n:2 * n, 2 * n:] = dB * h
+    Mx[:, :, :n, :n] = (A * h3)[:, None]
+    Mx[:, :, n:2 * n, n:2 * n] = (A * h3)[:, None]
+    Mx[:, :, n:2 * n, :n] = dA * h4
+    Mx[:, :, :n, 2 * n:] = (B * h3)[:, None]
+    Mx[:, :, n:2 * n, 2 * n:] = dB * h4
     E = expm_batch(Mx)
     return E[:, 0, :n, :n], E[:, 0, :n, 2 * n:], E[:, :, n:2 * n, :n], E[:, :, n:2 * n, 2 * n:]
 
@@ -390,8 +404,7 @@ def linear_recurrence(Phi: np.ndarray, drive: np.ndarray, x0: np.ndarray | None 
     Phi = np.asarray(Phi, dtype=float)
     d = np.asarray(drive, dtype=float)
     b, c, N, n = d.shape
-    x0 = np.zeros((b, c, n)) if x0 is None else np.broadcast_to(np.asarray(x0, dtype=float),
-                                                                 (b, c, n))
+    x0 = np.zeros((b, c, n)) if x0 is None else _bcast(x0, (b, c, n))
     out = np.empty((b, c, N, n))
     out[:, :, 0] = x0
     if N == 1 or c == 0:
@@ -476,6 +489,8 @@ class SampledSystem:
     def select_outputs(self, index) -> SampledSystem:
         """The same system observing only the outputs ``index`` (rows of ``C``, ``D``)."""
         idx = np.asarray(index, dtype=int)
+        if idx.shape == (self.C.shape[1],) and np.array_equal(idx, np.arange(idx.size)):
+            return self
         return replace(self, C=self.C[:, idx], D=self.D[:, idx],
                        dC=None if self.dC is None else self.dC[:, :, idx],
                        dD=None if self.dD is None else self.dD[:, :, idx])
@@ -483,7 +498,7 @@ class SampledSystem:
 
 def _batch(x, b: int, tail: int) -> np.ndarray:
     x = np.asarray(x, dtype=float)
-    return np.broadcast_to(x, (b,) + x.shape[-tail:]) if x.ndim == tail else x
+    return np.broadcast_to(x, (b,) + x.shape) if x.ndim == tail else x
 
 
 def sample(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, dt: float,
@@ -523,18 +538,15 @@ def sample(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, dt: float
     B, C, D = _batch(B, b, 2), _batch(C, b, 2), _batch(D, b, 2)
     n, m = A.shape[-1], B.shape[-1]
     dt = float(_as_steps(dt, ()))
-    tau = np.zeros((b, m)) if delay is None else np.broadcast_to(
-        np.asarray(delay, dtype=float), (b, m))
+    tau = np.zeros((b, m)) if delay is None else _bcast(delay, (b, m))
     shift, frac = split_delay(tau, dt)
     sens = any(x is not None for x in (dA, dB, dC, dD))
     if sens:
         k = next(np.shape(x)[-3] for x in (dA, dB, dC, dD) if x is not None)
-        dA = np.zeros((b, k, n, n)) if dA is None else np.broadcast_to(dA, (b, k, n, n))
-        dB = np.zeros((b, k, n, m)) if dB is None else np.broadcast_to(dB, (b, k, n, m))
-        dC = np.zeros((b, k) + C.shape[-2:]) if dC is None else np.broadcast_to(
-            dC, (b, k) + C.shape[-2:])
-        dD = np.zeros((b, k) + D.shape[-2:]) if dD is None else np.broadcast_to(
-            dD, (b, k) + D.shape[-2:])
+        dA = np.zeros((b, k, n, n)) if dA is None else _bcast(dA, (b, k, n, n))
+        dB = np.zeros((b, k, n, m)) if dB is None else _bcast(dB, (b, k, n, m))
+        dC = np.zeros((b, k) + C.shape[-2:]) if dC is None else _bcast(dC, (b, k) + C.shape[-2:])
+        dD = np.zeros((b, k) + D.shape[-2:]) if dD is None else _bcast(dD, (b, k) + D.shape[-2:])
     if np.all(frac == 0.5):
         # every input half a sample off (the mid-interval hold): one exponential at dt/2, the
         # full step by squaring: Phi = Phi_h^2, Gamma0 = Gamma_h, Gamma1 = Phi_h Gamma_h
@@ -703,7 +715,7 @@ def simulate(sys: SampledSystem, u: np.ndarray, x0: np.ndarray | None = None) ->
     u0, u1, uf = _drive_inputs(sys, u)
     b, n = sys.Phi.shape[0], sys.Phi.shape[-1]
     d = u0 @ np.swapaxes(sys.Gamma0, 1, 2) + u1 @ np.swapaxes(sys.Gamma1, 1, 2)
-    x0b = None if x0 is None else np.broadcast_to(np.asarray(x0, dtype=float), (b, n))[:, None]
+    x0b = None if x0 is None else _bcast(x0, (b, n))[:, None]
     x = linear_recurrence(sys.Phi, d[:, None], x0b)[:, 0]
     y = x @ np.swapaxes(sys.C, 1, 2) + uf @ np.swapaxes(sys.D, 1, 2)
     return Simulation(y=y, x=x)
@@ -750,7 +762,7 @@ def simulate_sensitivities(sys: SampledSystem, u: np.ndarray, x0: np.ndarray | N
     k = sys.n_parameters
     G0T, G1T = np.swapaxes(sys.Gamma0, 1, 2), np.swapaxes(sys.Gamma1, 1, 2)
     d = u0 @ G0T + u1 @ G1T
-    x0b = np.zeros((b, n)) if x0 is None else np.broadcast_to(np.asarray(x0, dtype=float), (b, n))
+    x0b = np.zeros((b, n)) if x0 is None else _bcast(x0, (b, n))
     if n * (1 + k) <= _AUGMENT_MAX:
         return _sensitivities_augmented(sys, u0, u1, uf, d, x0b, x0_sensitivity, delay_sensitivity)
     x = linear_recurrence(sys.Phi, d[:, None], x0b[:, None])[:, 0]          # (b, N, n)
