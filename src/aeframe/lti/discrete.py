@@ -733,7 +733,10 @@ def simulate_sensitivities(sys: SampledSystem, u: np.ndarray, x0: np.ndarray | N
     there are at least as many outputs as states, ``n`` initial-state columns (start
     :math:`e_i`, no drive); with fewer outputs than states :math:`\partial y_n/\partial x_0 =
     C\Phi^n` comes from the transposed recursion :math:`r_{t+1} = \Phi^T r_t`, :math:`r_0 =
-    C^T` (``p`` columns instead of ``n``).
+    C^T` (``p`` columns instead of ``n``). Small systems (:math:`n(1+k) \le 24`) run the state
+    and its parameter sensitivities as one block lower-triangular system
+    :math:`[[\Phi, 0], [\Phi'_i, \Phi]]` instead (one recursion: fewer numpy calls, the same
+    numbers to rounding; both routes are tested).
 
     Parameters
     ----------
