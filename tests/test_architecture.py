@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from aeframe._layers import LAYERS, TOP
+from aeframe._layers import BASE, LAYERS, TOP
 
 SRC = Path(__file__).resolve().parents[1] / "src" / "aeframe"
 
@@ -68,6 +68,8 @@ def _exists(name: str) -> bool:
 def _layer(mod: str) -> int:
     """Index in LAYERS; the top (facade, testing, compat) is above every layer."""
     parts = mod.split(".")
+    if mod in BASE:
+        return -1
     if len(parts) == 1 or parts[1] in TOP:
         return len(LAYERS)
     if parts[1] not in LAYERS:
@@ -117,10 +119,16 @@ def test_no_import_circles():
 def test_lti_knows_no_aircraft():
     for mod, deps in GRAPH.items():
         if mod.startswith("aeframe.lti"):
-            assert not deps - {t for t in deps if t.startswith("aeframe.lti")}, (mod, deps)
+            assert not deps - {t for t in deps if t.startswith("aeframe.lti") or t in BASE}, \
+                (mod, deps)
             text = MODULES[mod].read_text("utf-8")
             for word in ("alpha", "a_z", "delta", "aircraft"):
                 assert f'"{word}"' not in text, f"{mod} names the aircraft channel {word!r}"
+
+
+def test_base_modules_import_nothing_from_aeframe():
+    for mod in BASE:
+        assert not GRAPH[mod], f"{mod} is declared beneath every layer but imports {GRAPH[mod]}"
 
 
 def test_module_sizes():

@@ -3,8 +3,12 @@
 A module may import from its own layer and from layers *earlier* in :data:`LAYERS`, never from a
 later one; there are no import circles between modules. ``aeframe/__init__.py`` (the facade),
 :mod:`aeframe.testing` (the conformance suite) and :mod:`aeframe._compat` (old module paths)
-sit on top of every layer.
+sit on top of every layer; :data:`BASE` modules sit beneath every layer.
 """
 
 LAYERS: tuple[str, ...] = ("lti", "core", "signals", "aero", "inference", "studies", "cli")
 TOP: tuple[str, ...] = ("__init__", "testing", "_compat", "_layers")
+
+#: modules beneath every layer (they import nothing from aeframe): the error vocabulary, so that
+#: even ``lti`` raises the named errors users see
+BASE: tuple[str, ...] = ("aeframe.core.errors",)
