@@ -222,9 +222,11 @@ def test_fit_validate_cli_writes_everything(files, tmp_path, capsys):
     assert _fit(files, out, "--window", "0", "20") == 0
     text = capsys.readouterr().out
     assert "written:" in text and "fit metrics" in text
-    for f in ("result.json", "result.nc", "summary.txt", "time_fit.png", "residuals.png",
-              "bode_fit.png"):
+    for f in ("result.json", "result.nc", "summary.txt", "time_fit.png", "residuals.png"):
         assert (out / f).stat().st_size > 0, f
+    # the frequency-domain cross-check on the same record also draws the Bode fit
+    assert _fit(files, tmp_path / "fd", "--window", "0", "20", "--estimator", "fd-mle") == 0
+    assert (tmp_path / "fd" / "bode_fit.png").stat().st_size > 0
     idata = aeframe.inference.load_netcdf(out / "result.nc")
     assert "posterior" in idata.groups()
     assert cli_main(["validate", str(out / "result.json"), str(files["csv"]), "--window", "20",
@@ -330,7 +332,7 @@ def test_fit_and_validate_missing_things(files, tmp_path, capsys):
 HFB_ARGS = ["--aircraft", str(REPO / "examples/aircraft/hfb320.toml"),
             "--channels", str(REPO / "examples/channels/hfb320.toml"),
             "-o", 'fixed=["Cz_q","Cz_delta"]', "-o", "values={Cz_q=0.0, Cz_delta=0.0}",
-            "--band", "0.5", "8"]
+            "--band", "0.5", "8", "--estimator", "fd-mle"]
 
 
 @pytest.mark.slow

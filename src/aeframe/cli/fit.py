@@ -66,8 +66,8 @@ def add_arguments_fit(p: argparse.ArgumentParser) -> None:
                    help="model option, VALUE a TOML literal: -o keep=[1,2], "
                         "-o 'fixed=[\"Cz_q\"]', -o 'values={Cz_q=0.0}' (repeatable)")
     p.add_argument("--estimator", default=None,
-                   help=f"estimator plugin (default {RECORD_ESTIMATOR} on recordings, on their "
-                        f"Fourier transform; {FREQUENCY_ESTIMATOR} on frequency responses)")
+                   help=f"estimator plugin (default {RECORD_ESTIMATOR} on recordings; "
+                        f"{FREQUENCY_ESTIMATOR} on frequency responses)")
     p.add_argument("-s", dest="settings", action="append", type=toml_assignment,
                    metavar="KEY=VALUE",
                    help="estimator setting, VALUE a TOML literal: -s max_iter=200 (repeatable)")

@@ -46,10 +46,10 @@ from ..inference.validation import (
     simulate_record,
 )
 
-#: Estimator used on a recording when none is named. ``fd-mle`` fits the record's Fourier
-#: transform (output error in the frequency domain); switch this one constant to ``"td-mle"``
-#: (time-domain output error) once that estimator is registered.
-RECORD_ESTIMATOR = "fd-mle"
+#: Estimator used on a recording when none is named: time-domain output error (the flight-test
+#: workhorse; initial state and output biases estimated, colour-corrected bounds). ``fd-mle`` on
+#: the record's Fourier transform is the cross-check (``--estimator fd-mle``).
+RECORD_ESTIMATOR = "td-mle"
 #: Estimator used on measured frequency responses when none is named.
 FREQUENCY_ESTIMATOR = "fd-mle"
 #: the data sources a data file can be read with
