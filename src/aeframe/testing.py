@@ -129,6 +129,9 @@ def check_model_frequency_response(model: Model, omega: np.ndarray = DEFAULT_OME
     assert np.iscomplexobj(H), f"{who}: frequency_response must be complex"
     n = ss.A.shape[0]
     ref = np.stack([ss.C @ np.linalg.solve(1j * w * np.eye(n) - ss.A, ss.B) + ss.D for w in omega])
+    # input delays (parameters delay_<input>) are e^{-j omega tau} on the input columns
+    tau = np.asarray(model.input_delays()) if hasattr(model, "input_delays") else np.zeros(nu)
+    ref = ref * np.exp(-1j * omega[:, None, None] * tau[None, None, :])
     _close(H, ref, rtol, "frequency_response vs statespace()", who)
     _close(model.frequency_response(omega, model.theta0), H, 1e-12,
            "frequency_response(theta0) vs frequency_response()", who)
@@ -153,6 +156,8 @@ def check_model_batch(model: Model, omega: np.ndarray = DEFAULT_OMEGA, rtol: flo
         n = ss.A.shape[0]
         ref = np.stack([ss.C @ np.linalg.solve(1j * w * np.eye(n) - ss.A, ss.B) + ss.D
                         for w in omega[::8]])
+        if hasattr(model, "input_delays"):
+            ref = ref * np.exp(-1j * omega[::8, None, None] * model.input_delays(t)[None, None, :])
         _close(H[b, ::8], ref, 1e-9, f"batched response member {b} vs its statespace", who)
 
 

@@ -34,13 +34,31 @@ _QUANTITIES: dict[tuple[str, str], tuple[str, bool, str]] = {
     ("flight", "airspeed"): ("speed", True, "true airspeed u"),
     ("flight", "density"): ("density", True, "air density rho"),
     ("flight", "gravity"): ("acceleration", True, "gravitational acceleration g"),
+    ("flight", "flight_path_angle"): ("angle", False, "trim flight-path angle gamma_0"),
+    ("flight", "angle_of_attack"): ("angle", False,
+                                    "trim angle of attack alpha_0 (body x-axis to velocity)"),
+    ("flight", "thrust"): ("force", False, "trim thrust T_0"),
+    ("flight", "thrust_incidence"): ("angle", False,
+                                     "thrust-line incidence sigma_T to the body x-axis"),
     ("mass", "mass"): ("mass", True, "aircraft mass m"),
     ("mass", "pitch_inertia"): ("inertia", True, "pitch moment of inertia Iy"),
     ("geometry", "wing_area"): ("area", True, "wing reference area S"),
     ("geometry", "chord"): ("length", True, "mean aerodynamic chord c"),
 }
-_OPTIONAL = {("flight", "gravity")}
-_TOP_KEYS = {"name", "description", "reference", "flight", "mass", "geometry", "derivatives", "modes"}
+_OPTIONAL = {("flight", "gravity"): G0, ("flight", "flight_path_angle"): 0.0,
+             ("flight", "angle_of_attack"): 0.0, ("flight", "thrust"): 0.0,
+             ("flight", "thrust_incidence"): 0.0}
+#: the trim may be stated by dynamic pressure instead of density (density = 2 qbar / u^2)
+_DYNAMIC_PRESSURE = ("flight", "dynamic_pressure")
+_TOP_KEYS = {"name", "description", "reference", "flight", "mass", "geometry", "derivatives",
+             "modes", "sensors", "model"}
+#: derivatives of the longitudinal option and the force/moment offsets: optional, default 0
+#: (non-dimensional; ``*_V`` per unit of ``V/V_0``)
+EXTRA_DERIVATIVES = ("Cx_alpha", "Cx_delta", "Cx_V", "Cz_V", "Cm_V", "Cx_0", "Cz_0", "Cm_0")
+SENSOR_KINDS = {"accelerometer": "a_z", "vane": "alpha", "gyro": "q"}
+_SENSOR_KEYS = {"name", "kind", "x", "phi", "slope"}
+#: keys of the aircraft file's [model] table: default options of every model of this aircraft
+MODEL_KEYS = ("rigid_body", "measured_inputs", "biases", "delays")
 _MODE_SCALARS = ("Cz_eta", "Cz_etadot", "Cm_eta", "Cm_etadot", "C_alpha", "C_q", "C_delta")
 _MODE_KEYS = {"name", "omega", "zeta", "generalized_mass", *_MODE_SCALARS, "C_eta", "C_etadot"}
 
@@ -65,6 +83,28 @@ class Mode:
 
 
 @dataclass
+class Sensor:
+    """A sensor at body station ``x`` (m, positive forward of the c.g.).
+
+    ``kind`` is ``"accelerometer"`` (normal acceleration, g, positive down), ``"vane"`` (angle
+    of attack, rad) or ``"gyro"`` (pitch rate, rad/s). ``phi[i]`` is mode *i*'s displacement at
+    the station (m per unit ``eta_i``, positive down, body z) and ``slope[i]`` its slope
+    ``d phi_i / dx`` (rad per unit ``eta_i``; positive when the downward displacement grows
+    forward, i.e. a local nose-*down* rotation). See :mod:`aeframe.aero.equations`.
+    """
+
+    name: str
+    kind: str
+    x: float
+    phi: np.ndarray
+    slope: np.ndarray
+
+    @property
+    def output_name(self) -> str:
+        return f"{SENSOR_KINDS[self.kind]}@{self.name}"
+
+
+@dataclass
 class Aircraft:
     """An aircraft at one flight condition. See the module docstring for the notation."""
 
@@ -78,6 +118,12 @@ class Aircraft:
     derivatives: dict[str, float]
     modes: list[Mode] = field(default_factory=list)
     gravity: float = G0
+    flight_path_angle: float = 0.0
+    angle_of_attack: float = 0.0
+    thrust: float = 0.0
+    thrust_incidence: float = 0.0
+    sensors: list[Sensor] = field(default_factory=list)
+    model_options: dict[str, Any] = field(default_factory=dict)
     description: str = ""
     reference: str = ""
     source: str = "<python>"
@@ -142,7 +188,8 @@ class Aircraft:
         return replace(self, modes=modes, name=name or f"{self.name}×{np.round(f, 3).tolist()}")
 
     def rigid_only(self) -> Aircraft:
-        return replace(self, modes=[], name=f"{self.name} (rigid)")
+        sensors = [replace(sn, phi=np.zeros(0), slope=np.zeros(0)) for sn in self.sensors]
+        return replace(self, modes=[], sensors=sensors, name=f"{self.name} (rigid)")
 
     # -- text -----------------------------------------------------------------------------------
     def describe(self) -> str:
@@ -191,11 +238,15 @@ class Aircraft:
         sections: dict[str, list[str]] = {"flight": [], "mass": [], "geometry": []}
         for (sec, key), (dim, _, _) in _QUANTITIES.items():
             unit = next(iter(UNITS[dim]))
+            if (sec, key) in _OPTIONAL and key != "gravity" and getattr(self, key) == 0.0:
+                continue
             sections[sec].append(f"{key} = {{ value = {num(getattr(self, key))}, unit = \"{unit}\" }}")
         for sec, lines in sections.items():
             out += ["", f"[{sec}]", *lines]
         out += ["", "[derivatives]  # non-dimensional, per rad; q made non-dimensional with c/2u"]
         out += [f"{d} = {num(self.derivatives[d])}" for d in RIGID_DERIVATIVES]
+        out += [f"{d} = {num(self.derivatives[d])}" for d in EXTRA_DERIVATIVES
+                if self.derivatives.get(d, 0.0) != 0.0]
         for m in self.modes:
             out += ["", "[[modes]]", f"name = {_tq(m.name)}",
                     f"omega = {{ value = {num(m.omega)}, unit = \"rad/s\" }}",
@@ -203,6 +254,17 @@ class Aircraft:
                     f"generalized_mass = {{ value = {num(m.generalized_mass)}, unit = \"kg*m^2\" }}"]
             out += [f"{k} = {num(getattr(m, k))}" for k in _MODE_SCALARS]
             out += [f"C_eta = {arr(m.C_eta)}", f"C_etadot = {arr(m.C_etadot)}"]
+        for sn in self.sensors:
+            out += ["", "[[sensors]]", f"name = {_tq(sn.name)}", f"kind = {_tq(sn.kind)}",
+                    f"x = {{ value = {num(sn.x)}, unit = \"m\" }}"]
+            if self.n_modes:
+                out += [f"phi = {arr(sn.phi)}", f"slope = {arr(sn.slope)}"]
+        if self.model_options:
+            out += ["", "[model]"]
+            for k, v in self.model_options.items():
+                out.append(f"{k} = " + (_tq(v) if isinstance(v, str) else
+                                        "[" + ", ".join(_tq(str(x)) for x in v) + "]"
+                                        if isinstance(v, list | tuple) else repr(v).lower()))
         return "\n".join(out) + "\n"
 
 
@@ -261,7 +323,8 @@ def parse_aircraft(text: str, source: str = "<string>") -> Aircraft:
         if not isinstance(doc[sec], dict):
             raise err("must be a table", sec, f"write it as [{sec}]")
     for sec in ("flight", "mass", "geometry"):
-        allowed = {k for (s, k) in _QUANTITIES if s == sec}
+        allowed = {k for (s, k) in _QUANTITIES if s == sec} | ({_DYNAMIC_PRESSURE[1]}
+                                                               if sec == "flight" else set())
         extra = set(doc[sec]) - allowed
         if extra:
             raise err(f"unknown key(s) {sorted(extra)}", f"{sec}.{sorted(extra)[0]}",
@@ -272,22 +335,34 @@ def parse_aircraft(text: str, source: str = "<string>") -> Aircraft:
         fld = f"{sec}.{key}"
         if key not in doc[sec]:
             if (sec, key) in _OPTIONAL:
-                values[key] = G0
+                values[key] = _OPTIONAL[(sec, key)]
                 continue
+            if key == "density" and _DYNAMIC_PRESSURE[1] in doc[sec]:
+                continue           # computed below from the dynamic pressure
             raise err(f"missing ({desc})", fld,
                       f"add {key} = {{ value = ..., unit = \"{next(iter(UNITS[dim]))}\" }}")
+        if key == "density" and _DYNAMIC_PRESSURE[1] in doc[sec]:
+            raise err("give the density or the dynamic pressure, not both", "flight.density",
+                      "remove one of density and dynamic_pressure")
         values[key] = _quantity(doc[sec][key], dim, positive, fld, err)
+    if "density" not in values:
+        qbar = _quantity(doc["flight"][_DYNAMIC_PRESSURE[1]], "pressure", True,
+                         "flight.dynamic_pressure", err)
+        values["density"] = 2.0 * qbar / values["airspeed"] ** 2
 
     der = doc["derivatives"]
-    extra = set(der) - set(RIGID_DERIVATIVES)
+    extra = set(der) - set(RIGID_DERIVATIVES) - set(EXTRA_DERIVATIVES)
     if extra:
         raise err(f"unknown derivative(s) {sorted(extra)}", f"derivatives.{sorted(extra)[0]}",
-                  f"the derivatives are {list(RIGID_DERIVATIVES)}")
+                  f"the derivatives are {list(RIGID_DERIVATIVES)} and, optional (default 0), "
+                  f"{list(EXTRA_DERIVATIVES)}")
     derivatives = {}
     for d in RIGID_DERIVATIVES:
         if d not in der:
             raise err("missing", f"derivatives.{d}", f"add {d} = <value per rad>")
         derivatives[d] = _number(der[d], f"derivatives.{d}", err)
+    for d in EXTRA_DERIVATIVES:
+        derivatives[d] = _number(der[d], f"derivatives.{d}", err) if d in der else 0.0
 
     modes_doc = doc.get("modes", [])
     if not isinstance(modes_doc, list) or not all(isinstance(m, dict) for m in modes_doc):
@@ -332,7 +407,16 @@ def parse_aircraft(text: str, source: str = "<string>") -> Aircraft:
     for k in ("name", "description", "reference"):
         if k in doc and not isinstance(doc[k], str):
             raise err("must be a string", k, "quote it")
+    sensors = _parse_sensors(doc.get("sensors", []), n, err)
+    model_doc = doc.get("model", {})
+    if not isinstance(model_doc, dict):
+        raise err("must be a table", "model", "write it as [model]")
+    bad = set(model_doc) - set(MODEL_KEYS)
+    if bad:
+        raise err(f"unknown key(s) {sorted(bad)}", f"model.{sorted(bad)[0]}",
+                  f"allowed keys in [model] are {list(MODEL_KEYS)}")
     ac = Aircraft(name=doc.get("name", Path(source).stem), derivatives=derivatives, modes=modes,
+                  sensors=sensors, model_options=dict(model_doc),
                   description=doc.get("description", ""), reference=doc.get("reference", ""),
                   source=source, **values)
     if modes:
@@ -344,6 +428,46 @@ def parse_aircraft(text: str, source: str = "<string>") -> Aircraft:
                       f"does not exceed C_eta[{i}] = {diag[i - 1]:.4g}", f"modes[{i}].omega",
                       "check omega, generalized_mass and the diagonal coupling coefficient")
     return ac
+
+
+def _parse_sensors(doc: Any, n: int, err) -> list[Sensor]:
+    if not isinstance(doc, list) or not all(isinstance(m, dict) for m in doc):
+        raise err("must be an array of tables", "sensors", "write each sensor as a [[sensors]] table")
+    out: list[Sensor] = []
+    for i, sd in enumerate(doc, start=1):
+        pre = f"sensors[{i}]"
+        extra = set(sd) - _SENSOR_KEYS
+        if extra:
+            raise err(f"unknown key(s) {sorted(extra)}", f"{pre}.{sorted(extra)[0]}",
+                      f"allowed sensor keys are {sorted(_SENSOR_KEYS)}")
+        for k in ("name", "kind", "x"):
+            if k not in sd:
+                raise err("missing", f"{pre}.{k}", f"add {k} to sensor {i}")
+        name, kind = sd["name"], sd["kind"]
+        if not isinstance(name, str) or not name or "@" in name:
+            raise err(f"sensor name {name!r} must be a non-empty string without '@'",
+                      f"{pre}.name", "e.g. name = \"wingtip\"")
+        if kind not in SENSOR_KINDS:
+            raise err(f"unknown sensor kind {kind!r}", f"{pre}.kind",
+                      f"use one of {sorted(SENSOR_KINDS)}")
+        x = _quantity(sd["x"], "length", False, f"{pre}.x", err)
+        rows = {}
+        for k in ("phi", "slope"):
+            v = sd.get(k, [0.0] * n)
+            if (not isinstance(v, list) or len(v) != n
+                    or not all(isinstance(e, int | float) and not isinstance(e, bool) for e in v)):
+                raise err(f"must be a list of {n} numbers (one per mode)", f"{pre}.{k}",
+                          f"give mode {'displacements (m)' if k == 'phi' else 'slopes (rad)'} "
+                          "at the station, in mode order")
+            rows[k] = np.array(v, dtype=float)
+            if not np.all(np.isfinite(rows[k])):
+                raise err("contains a non-finite number", f"{pre}.{k}", "use finite numbers")
+        out.append(Sensor(name, kind, x, rows["phi"], rows["slope"]))
+    names = [s.output_name for s in out]
+    dup = sorted({m for m in names if names.count(m) > 1})
+    if dup:
+        raise err(f"duplicate sensor output {dup[0]}", "sensors", "give each sensor its own name")
+    return out
 
 
 def _number(v: Any, fld: str, err) -> float:

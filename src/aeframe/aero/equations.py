@@ -33,8 +33,9 @@ This is exactly ``control.modred(..., 'matchdc')`` on the states :math:`(\eta_R,
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -51,6 +52,56 @@ INPUT_NAMES = ("delta",)
 
 
 INPUT_UNITS = ("rad",)
+
+
+RIGID_BODY_OPTIONS = ("short-period", "longitudinal")
+#: states the longitudinal option adds (after the elastic ones) and may turn into measured inputs
+LONGITUDINAL_STATES = ("V", "theta")
+LONGITUDINAL_DERIVATIVES = ("Cx_alpha", "Cx_delta", "Cx_V", "Cz_V", "Cm_V")
+OFFSETS = ("Cz_0", "Cm_0", "Cx_0")
+CONSTANT_INPUT = "const"
+_UNITS = {"alpha": "rad", "q": "rad/s", "a_z": "g", "V": "m/s", "theta": "rad", "a_x": "g"}
+
+
+@dataclass
+class Structure:
+    r"""What a model adds to Eqs. (1)-(2) beyond the mode partition.
+
+    ``rigid_body="longitudinal"`` appends the states :math:`\Delta V` and :math:`\Delta\theta`
+    (small perturbations in stability axes about the trim :math:`V_0, \gamma_0`, see
+    :func:`assemble_structure`); ``measured`` of them become known inputs; ``offsets`` (subset
+    of :data:`OFFSETS`) and ``biases`` (output name -> value) act through a constant input
+    channel :data:`CONSTANT_INPUT` (value 1); sensors add outputs at body stations.
+    Coefficient values may be complex (complex-step differentiation).
+    """
+
+    rigid_body: str = "short-period"
+    measured: tuple[str, ...] = ()
+    airspeed: float = 1.0
+    gravity: float = 9.80665
+    gamma0: float = 0.0          # trim flight-path angle = trim pitch attitude in stability axes
+    alpha0: float = 0.0          # body-to-stability axes angle: accelerometers are in body axes
+    kx: float = 0.0              # qbar S / m
+    cz_trim: float = 0.0         # from the weight balance
+    cx_trim: float = 0.0
+    coef: dict = field(default_factory=dict)        # LONGITUDINAL_DERIVATIVES and OFFSETS
+    offsets: tuple[str, ...] = ()
+    biases: dict = field(default_factory=dict)      # output name -> bias (output units)
+    sensor_names: list[str] = field(default_factory=list)
+    kinds: list[str] = field(default_factory=list)
+    x: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    phi: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    slope: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    #: quasi-static (residualized) contributions to each sensor, on the columns of Gamma
+    static: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+
+    @property
+    def longitudinal(self) -> bool:
+        return self.rigid_body == "longitudinal"
+
+    @property
+    def has_constant_input(self) -> bool:
+        return bool(self.offsets or self.biases)
 
 
 @dataclass
@@ -71,6 +122,8 @@ class ModalSystem:
     zeta: np.ndarray
     k_eta: np.ndarray   # rho u^2 S c / 2 M_i
     mode_labels: list[str] = field(default_factory=list)
+    #: rigid-body option, sensors, offsets and biases (None: the short period of Eqs. 1-2, 5)
+    structure: Structure | None = None
 
     @property
     def n_modes(self) -> int:
@@ -92,9 +145,14 @@ class ModalSystem:
         n = self.n_modes
         rows = np.r_[0, 1, 2 + m]
         cols = np.r_[0, 1, 2, 3 + m, 3 + n + m]
+        st = self.structure
+        if st is not None:
+            st = replace(st, phi=st.phi[:, m], slope=st.slope[:, m],
+                         static=st.static[:, np.r_[0, 1, 2, 3 + m, 3 + n + m]])
         return ModalSystem(self.kz, self.km, self.tau, self.u_over_g,
                            self.gamma[np.ix_(rows, cols)], self.omega[m], self.zeta[m],
-                           self.k_eta[m], [self.mode_labels[i] for i in m] if self.mode_labels else [])
+                           self.k_eta[m], [self.mode_labels[i] for i in m] if self.mode_labels else [],
+                           st)
 
     def residualize(self, modes: Sequence[int]) -> ModalSystem:
         """Treat ``modes`` (0-based) as quasi-static and fold them into the remaining rows (Eq. 4)."""
@@ -102,19 +160,34 @@ class ModalSystem:
         keep = [i for i in range(self.n_modes) if i not in res]
         if not res:
             return self
-        gamma_red = equivalent_coefficients(self.gamma, self.stiffness, res)
         k = np.asarray(keep, dtype=int)
+        st = self.structure
+        if st is None:
+            gamma_red = equivalent_coefficients(self.gamma, self.stiffness, res)
+        else:
+            gamma_red, eta_ss = equivalent_coefficients(self.gamma, self.stiffness, res,
+                                                        return_eta=True)
+            n, r = self.n_modes, np.asarray(res, dtype=int)
+            cols = np.r_[0, 1, 2, 3 + k, 3 + n + k]
+            # a vane sees the quasi-static slope -phi'_R eta_R; rates and accelerations of
+            # quasi-static modes are dropped with them (their eta-dot is zero by definition)
+            vane = np.array([kind == "vane" for kind in st.kinds], dtype=float)[:, None]
+            static = st.static[:, cols] - vane * (st.slope[:, r] @ eta_ss)
+            st = replace(st, phi=st.phi[:, k], slope=st.slope[:, k], static=static)
         return ModalSystem(self.kz, self.km, self.tau, self.u_over_g, gamma_red, self.omega[k],
                            self.zeta[k], self.k_eta[k],
-                           [self.mode_labels[i] for i in keep] if self.mode_labels else [])
+                           [self.mode_labels[i] for i in keep] if self.mode_labels else [], st)
 
     def statespace(self) -> StateSpace:
-        """Assemble ``A, B, C, D`` with states ``[alpha, q, eta_1..eta_n, etadot_1..etadot_n]``."""
-        return assemble(self)
+        """Assemble ``A, B, C, D`` with states ``[alpha, q, eta_1..eta_n, etadot_1..etadot_n]``
+        (and ``V, theta`` after them with the longitudinal option, see :class:`Structure`)."""
+        if self.structure is None:
+            return assemble(self)
+        return assemble_structure(self)
 
 
 def equivalent_coefficients(gamma: np.ndarray, stiffness: np.ndarray,
-                            residualized: Sequence[int]) -> np.ndarray:
+                            residualized: Sequence[int], return_eta: bool = False):
     """Fold quasi-static modes into the remaining equations: Eqs. (3)-(4) for any set of modes.
 
     Parameters
@@ -133,6 +206,8 @@ def equivalent_coefficients(gamma: np.ndarray, stiffness: np.ndarray,
         The reduced coefficient matrix: rows ``[z, m, kept modes]``, columns
         ``[alpha, q_hat, delta, eta_kept, etadot_hat_kept]``. Rows ``z`` and ``m`` of columns
         ``alpha, q_hat, delta`` are the equivalent derivatives :math:`C'_{z_x}, C'_{m_x}`.
+        With ``return_eta`` also the quasi-static deflections ``eta_R = E v_other`` as the matrix
+        ``E`` (rows: residualized modes; columns as the reduced matrix's).
     """
     n = stiffness.shape[0]
     res = np.asarray(sorted(set(int(i) for i in residualized)), dtype=int)
@@ -145,8 +220,9 @@ def equivalent_coefficients(gamma: np.ndarray, stiffness: np.ndarray,
     # (K_R - Gamma_{R,eta_R}) eta_R = Gamma_{R, other} v_other   (Eq. 3 for a set of modes)
     a_rr = np.diag(stiffness[res]) - gamma[np.ix_(rows_r, cols_eta_r)]
     eta_ss = np.linalg.solve(a_rr, gamma[np.ix_(rows_r, cols_other)])
-    return (gamma[np.ix_(rows_keep, cols_other)]
-            + gamma[np.ix_(rows_keep, cols_eta_r)] @ eta_ss)
+    reduced = (gamma[np.ix_(rows_keep, cols_other)]
+               + gamma[np.ix_(rows_keep, cols_eta_r)] @ eta_ss)
+    return (reduced, eta_ss) if return_eta else reduced
 
 
 def assemble(sys: ModalSystem) -> StateSpace:
@@ -190,11 +266,221 @@ def assemble(sys: ModalSystem) -> StateSpace:
 
 
 
-def modal_system(aircraft: Aircraft, values: Mapping[str, complex] | None = None) -> ModalSystem:
+def assemble_structure(sys: ModalSystem) -> StateSpace:
+    r"""State space of a :class:`ModalSystem` with a :class:`Structure`. Complex-step safe.
+
+    Longitudinal option (stability axes, :math:`\alpha_0 = 0` in them; SPEC.md "Recorded
+    flight" linearized, with :math:`k_x = \bar q S/m`, :math:`k_z = \bar q S/(m V_0)`,
+    :math:`k_m = \bar q S\bar c/I_y`, :math:`\hat v = \Delta V/V_0`):
+
+    .. math::
+
+        \dot{\Delta V} &= k_x[C_{x_\alpha}\alpha + C_{x_\delta}\delta + C_{x_0}
+            + (2C_{x,trim} + C_{x_V})\hat v] - g\cos\gamma_0\,\Delta\theta \\
+        \dot\alpha &= q + k_z[\Gamma_z v + C_{z_0} + (2C_{z,trim} + C_{z_V})\hat v]
+            - (g/V_0)\sin\gamma_0\,\Delta\theta \\
+        \dot q &= k_m[\Gamma_m v + C_{m_0} + C_{m_V}\hat v], \qquad \dot{\Delta\theta} = q
+
+    The weight and thrust balance at trim cancel the gravity and trim-force terms of the
+    :math:`\alpha` columns, and fix :math:`C_{z,trim} = (T_0\sin\sigma - mg\cos\gamma_0)/\bar q S`,
+    :math:`C_{x,trim} = (mg\sin\gamma_0 - T_0\cos\sigma)/\bar q S` (:math:`\sigma` the thrust
+    line to the stability x-axis; thrust constant). The :math:`2C_{trim}` terms are the dynamic
+    pressure's variation with speed: the :math:`\Delta V` entry of :math:`\dot\alpha` is
+    :math:`-2g\cos\gamma_0/V_0^2` without thrust, plus :math:`k_z C_{z_V}/V_0`.
+    The elastic rows are those of Eq. (2), unchanged (no speed dependence of the generalized
+    forces: the static deflection at trim is the reference shape).
+
+    Outputs: ``alpha``, ``q``, ``a_z`` (g, positive down)
+    :math:`= (V_0/g)(\dot\alpha - q) + \sin\gamma_0\,\Delta\theta`, then ``V``, ``theta``,
+    ``a_x`` :math:`= (\dot{\Delta V} + g\cos\gamma_0\Delta\theta)/g` (the accelerometers'
+    specific forces, rotated from stability to body axes by the trim angle of attack
+    :math:`\alpha_0`), then one output per sensor at station :math:`x` (m, forward of the c.g.),
+    mode shapes :math:`\phi_i(x)` positive down, slopes :math:`\phi'_i = d\phi_i/dx`:
+
+    * accelerometer ``a_z@name``: :math:`a_z - x\dot q/g + \sum_i \phi_i\ddot\eta_i/g`;
+    * vane ``alpha@name``: :math:`\alpha - xq/V_0 - \sum_i \phi'_i\eta_i +
+      \sum_i \phi_i\dot\eta_i/V_0` (local nose-down slope, and the relative wind of the
+      station's own plunge velocity; quasi-static modes contribute their slope only);
+    * gyro ``q@name``: :math:`q - \sum_i \phi'_i\dot\eta_i`.
+
+    Offsets ``Cz_0, Cm_0, Cx_0`` and output biases ``bias_<output>`` are the columns of the
+    constant input ``const``; measured variables (``V``, ``theta``) are removed from the states
+    and their columns of ``A`` and ``C`` become columns of ``B`` and ``D``.
+    """
+    st = sys.structure
+    base = assemble(sys)
+    n = sys.n_modes
+    ns = 2 + 2 * n
+    lon = st.longitudinal
+    c = st.coef
+    dtype = np.result_type(base.A, *[np.asarray(v) for v in c.values()],
+                           *[np.asarray(v) for v in st.biases.values()], st.static, float)
+    nx = ns + (2 if lon else 0)
+    nu = 2 if st.has_constant_input else 1
+    A = np.zeros((nx, nx), dtype=dtype)
+    B = np.zeros((nx, nu), dtype=dtype)
+    A[:ns, :ns] = base.A
+    B[:ns, :1] = base.B
+    if st.has_constant_input:
+        if "Cz_0" in st.offsets:
+            B[0, 1] = sys.kz * c["Cz_0"]
+        if "Cm_0" in st.offsets:
+            B[1, 1] = sys.km * c["Cm_0"]
+    V0, g = st.airspeed, st.gravity
+    names = list(base.state_names)
+    if lon:
+        iv, ith = ns, ns + 1
+        names += list(LONGITUDINAL_STATES)
+        A[0, iv] = sys.kz / V0 * (2.0 * st.cz_trim + c["Cz_V"])
+        A[0, ith] = -g / V0 * np.sin(st.gamma0)
+        A[1, iv] = sys.km * c["Cm_V"] / V0
+        A[iv, 0] = st.kx * c["Cx_alpha"]
+        A[iv, iv] = st.kx / V0 * (2.0 * st.cx_trim + c["Cx_V"])
+        A[iv, ith] = -g * np.cos(st.gamma0)
+        A[ith, 1] = 1.0
+        B[iv, 0] = st.kx * c["Cx_delta"]
+        if "Cx_0" in st.offsets:
+            B[iv, 1] = st.kx * c["Cx_0"]
+    rows_c, rows_d, out = [], [], []
+
+    def unit(i):
+        e = np.zeros(nx, dtype=dtype)
+        e[i] = 1.0
+        return e
+
+    u_g = sys.u_over_g
+    az_c = u_g * A[0] - u_g * unit(1)
+    az_d = u_g * B[0]
+    if lon:
+        az_c = az_c + np.sin(st.gamma0) * unit(ith)
+        ax_c = (A[iv] + g * np.cos(st.gamma0) * unit(ith)) / g
+        ax_d = B[iv] / g
+        if st.alpha0 != 0.0:       # stability -> body axes (x_b = x_s cos a0 - z_s sin a0, ...)
+            ca, sa = np.cos(st.alpha0), np.sin(st.alpha0)
+            az_c, ax_c = sa * ax_c + ca * az_c, ca * ax_c - sa * az_c
+            az_d, ax_d = sa * ax_d + ca * az_d, ca * ax_d - sa * az_d
+    zero_d = np.zeros(nu, dtype=dtype)
+    for nm, cr, dr in (("alpha", unit(0), zero_d), ("q", unit(1), zero_d), ("a_z", az_c, az_d)):
+        out.append(nm)
+        rows_c.append(cr)
+        rows_d.append(dr)
+    if lon:
+        for nm, cr, dr in (("V", unit(iv), zero_d), ("theta", unit(ith), zero_d),
+                           ("a_x", ax_c, ax_d)):
+            out.append(nm)
+            rows_c.append(cr)
+            rows_d.append(dr)
+    units = [_UNITS[o] for o in out]
+    i_eta, i_rate = 2 + np.arange(n), 2 + n + np.arange(n)
+    # quasi-static sensor terms act on v = [alpha, q_hat, delta, eta, etadot_hat]
+    v_state = np.r_[0, 1, i_eta, i_rate]
+    v_scale = np.r_[1.0, sys.tau, np.ones(n), np.full(n, sys.tau)]
+    for k, (nm, kind) in enumerate(zip(st.sensor_names, st.kinds, strict=True)):
+        x, phi, slope = st.x[k], st.phi[k], st.slope[k]
+        if kind == "accelerometer":
+            cr = az_c - x / g * A[1]
+            dr = az_d - x / g * B[1]
+            if n:
+                cr = cr + phi @ A[i_rate] / g
+                dr = dr + phi @ B[i_rate] / g
+            out.append(f"a_z@{nm}")
+            units.append("g")
+        elif kind == "vane":
+            cr = unit(0) - x / V0 * unit(1)
+            dr = zero_d.copy()
+            if n:
+                cr[i_eta] -= slope
+                cr[i_rate] += phi / V0
+            out.append(f"alpha@{nm}")
+            units.append("rad")
+        else:
+            cr = unit(1)
+            dr = zero_d.copy()
+            if n:
+                cr[i_rate] -= slope
+            out.append(f"q@{nm}")
+            units.append("rad/s")
+        srow = st.static[k]
+        if np.any(srow != 0):
+            cr = cr.copy()
+            cr[v_state] += srow[np.r_[0, 1, 3:3 + 2 * n]] * v_scale
+            dr = dr.copy()
+            dr[0] += srow[2]
+        rows_c.append(cr)
+        rows_d.append(dr)
+    C = np.array(rows_c, dtype=dtype).reshape(len(out), nx)
+    D = np.array(rows_d, dtype=dtype).reshape(len(out), nu)
+    for o, b in st.biases.items():
+        D[out.index(o), 1] += b
+    inputs, in_units = ["delta"], ["rad"]
+    # measured variables: their columns move from the state part to the input part
+    extra_b, extra_d = [], []
+    drop = []
+    for m in st.measured:
+        j = names.index(m)
+        extra_b.append(A[:, j])
+        extra_d.append(C[:, j])
+        drop.append(j)
+        inputs.append(m)
+        in_units.append(_UNITS[m])
+    if st.has_constant_input:
+        inputs.append(CONSTANT_INPUT)
+        in_units.append("1")
+    if drop:
+        keep = [i for i in range(nx) if i not in drop]
+        B = np.concatenate([B[:, :1], np.stack(extra_b, axis=1), B[:, 1:]], axis=1)[keep]
+        D = np.concatenate([D[:, :1], np.stack(extra_d, axis=1), D[:, 1:]], axis=1)
+        A = A[np.ix_(keep, keep)]
+        C = C[:, keep]
+        names = [names[i] for i in keep]
+        rows = [i for i, o in enumerate(out) if o not in st.measured]
+        C, D = C[rows], D[rows]
+        out = [out[i] for i in rows]
+        units = [units[i] for i in rows]
+    return StateSpace(A, B, C, D, state_names=names, input_names=inputs, output_names=out,
+                      output_units=units, input_units=in_units)
+
+
+def structure_for(aircraft: Aircraft, values: Mapping[str, complex], *, rigid_body: str,
+                  measured: Sequence[str] = (), offsets: Sequence[str] = (),
+                  biases: Sequence[str] = ()) -> Structure | None:
+    """The :class:`Structure` of a model of ``aircraft``; ``None`` for the plain short period
+    (no sensors, offsets or biases), which keeps today's matrices exactly.
+
+    ``values`` holds parameter values by name (``Cx_alpha``, ``Cz_0``, ``bias_a_z`` ...);
+    missing ones come from the aircraft (derivatives default 0, biases 0).
+    """
+    ac = aircraft
+    if rigid_body == "short-period" and not (measured or offsets or biases or ac.sensors):
+        return None
+    qbar_s = ac.dynamic_pressure * ac.wing_area
+    m, g = ac.mass, ac.gravity
+    sigma = ac.thrust_incidence + ac.angle_of_attack     # thrust line to the stability x-axis
+    coef = {k: values.get(k, ac.derivatives.get(k, 0.0))
+            for k in (*LONGITUDINAL_DERIVATIVES, *OFFSETS)}
+    n = ac.n_modes
+    return Structure(
+        rigid_body=rigid_body, measured=tuple(measured), airspeed=ac.airspeed, gravity=g,
+        gamma0=ac.flight_path_angle, alpha0=ac.angle_of_attack, kx=qbar_s / m,
+        cz_trim=(ac.thrust * math.sin(sigma) - m * g * math.cos(ac.flight_path_angle)) / qbar_s,
+        cx_trim=(m * g * math.sin(ac.flight_path_angle) - ac.thrust * math.cos(sigma)) / qbar_s,
+        coef=coef, offsets=tuple(offsets),
+        biases={o: values.get(f"bias_{o}", 0.0) for o in biases},
+        sensor_names=[sn.name for sn in ac.sensors], kinds=[sn.kind for sn in ac.sensors],
+        x=np.array([sn.x for sn in ac.sensors], dtype=float),
+        phi=np.array([sn.phi for sn in ac.sensors], dtype=float).reshape(len(ac.sensors), n),
+        slope=np.array([sn.slope for sn in ac.sensors], dtype=float).reshape(len(ac.sensors), n),
+        static=np.zeros((len(ac.sensors), 3 + 2 * n)))
+
+
+def modal_system(aircraft: Aircraft, values: Mapping[str, complex] | None = None,
+                 structure: Structure | None = None) -> ModalSystem:
     """Coefficient-matrix form of the aircraft's Eqs. (1)-(2).
 
     ``values`` overrides aircraft quantities by parameter name (see
     :meth:`Aircraft.quantities`); values may be complex (complex-step differentiation).
+    ``structure`` (see :func:`structure_for`) adds the rigid-body option, sensors, offsets and
+    biases.
     """
     ac = aircraft
     v = values or {}
@@ -235,7 +521,7 @@ def modal_system(aircraft: Aircraft, values: Mapping[str, complex] | None = None
         tau=ac.chord / (2 * ac.airspeed),
         u_over_g=ac.airspeed / ac.gravity,
         gamma=gamma, omega=omega, zeta=zeta, k_eta=qsc / mass,
-        mode_labels=[str(i + 1) for i in range(n)],
+        mode_labels=[str(i + 1) for i in range(n)], structure=structure,
     )
 
 

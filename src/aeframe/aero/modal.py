@@ -20,7 +20,18 @@ from ..core.parameters import RIGID_DERIVATIVES, Parameter, ParameterSet
 from ..core.priors import Prior
 from ..lti.statespace import StateSpace
 from .aircraft import Aircraft, load_aircraft
-from .equations import ModalSystem, _rigid_derivatives, equivalent_derivatives, modal_system
+from .equations import (
+    CONSTANT_INPUT,
+    LONGITUDINAL_DERIVATIVES,
+    LONGITUDINAL_STATES,
+    OFFSETS,
+    RIGID_BODY_OPTIONS,
+    ModalSystem,
+    _rigid_derivatives,
+    equivalent_derivatives,
+    modal_system,
+    structure_for,
+)
 
 
 def _parse_modes(spec: Iterable[int] | None, n: int, option: str) -> list[int]:
@@ -41,6 +52,28 @@ def _parse_modes(spec: Iterable[int] | None, n: int, option: str) -> list[int]:
         if k - 1 in out:
             raise ParameterError(f"mode {k} listed twice", field=option, fix="list each mode once")
         out.append(k - 1)
+    return out
+
+
+_OUTPUT_UNIT = {"alpha": "rad", "q": "rad/s", "a_z": "g", "V": "m/s", "theta": "rad", "a_x": "g"}
+
+
+def _option(given: Any, defaults: Mapping[str, Any], key: str, default: Any) -> Any:
+    """A model option: the keyword if given, else the aircraft file's [model] value, else default."""
+    return given if given is not None else defaults.get(key, default)
+
+
+def _names(spec: Any, option: str) -> list[str]:
+    if isinstance(spec, str):
+        spec = [spec]
+    try:
+        out = list(spec)
+    except TypeError:
+        raise ParameterError(f"{option} must be a list of names, got {spec!r}", field=option,
+                             fix=f'e.g. {option}=["V", "theta"]') from None
+    if not all(isinstance(x, str) for x in out):
+        raise ParameterError(f"{option} must be a list of names, got {spec!r}", field=option,
+                             fix=f'e.g. {option}=["V", "theta"]')
     return out
 
 
@@ -67,15 +100,52 @@ class ModalModel(Model):
         ``{name: Prior}`` for Bayesian estimators.
     bounds
         ``{name: (lower, upper)}``.
+    rigid_body
+        ``"short-period"`` (constant speed, Eqs. 1-2; the default) or ``"longitudinal"``
+        (adds the states ``V`` and ``theta``, gravity at the trim attitude, the X force and the
+        speed derivatives ``Cx_alpha, Cx_delta, Cx_V, Cz_V, Cm_V``, free by default; see
+        :func:`aeframe.aero.equations.assemble_structure`).
+    measured_inputs
+        Longitudinal variables (``"V"``, ``"theta"``) that enter as known, recorded inputs
+        instead of states (SIDPAC's practice on short records); needs ``"longitudinal"``.
+    biases
+        ``True`` (every force/moment offset ``Cz_0, Cm_0`` (``Cx_0``) and one measurement bias
+        ``bias_<output>`` per output) or a list of offset and output names. They act through the
+        constant input ``const`` and are free by default. The frequency domain cannot see them
+        (zero frequency is excluded): ``fd-mle`` holds them at their values and says so.
+    delays
+        ``True`` (every recorded input) or a list of input names: a time delay
+        ``delay_<input>`` (s, free, bounds ``[-1, 1]``) on that input, ``e^{-j omega tau}`` in
+        the frequency response (:meth:`~aeframe.core.model.Model.input_delays`).
+
+    Options the aircraft file's ``[model]`` table gives are the defaults of these four.
     """
 
     def __init__(self, aircraft: Aircraft | str, *, dynamic: Iterable[int] | None = None,
                  residualized: Iterable[int] | None = None, free: Iterable[str] | None = None,
                  fixed: Iterable[str] | None = None, values: Mapping[str, float] | None = None,
                  priors: Mapping[str, Prior] | None = None,
-                 bounds: Mapping[str, tuple[float, float]] | None = None) -> None:
+                 bounds: Mapping[str, tuple[float, float]] | None = None,
+                 rigid_body: str | None = None, measured_inputs: Iterable[str] | None = None,
+                 biases: bool | Iterable[str] | None = None,
+                 delays: bool | Iterable[str] | None = None) -> None:
         self.aircraft = load_aircraft(aircraft)
         n = self.aircraft.n_modes
+        defaults = self.aircraft.model_options
+        self.rigid_body = _option(rigid_body, defaults, "rigid_body", "short-period")
+        if self.rigid_body not in RIGID_BODY_OPTIONS:
+            raise ParameterError(f"unknown rigid_body {self.rigid_body!r}", field="rigid_body",
+                                 fix=f"use one of {list(RIGID_BODY_OPTIONS)}")
+        measured = _names(_option(measured_inputs, defaults, "measured_inputs", []),
+                          "measured_inputs")
+        bad = [m for m in measured if m not in LONGITUDINAL_STATES]
+        if bad:
+            raise ParameterError(f"cannot measure {bad}", field="measured_inputs",
+                                 fix=f"measured inputs are among {list(LONGITUDINAL_STATES)}")
+        if measured and self.rigid_body != "longitudinal":
+            raise ParameterError("measured inputs enter the longitudinal equations",
+                                 field="measured_inputs", fix='add rigid_body="longitudinal"')
+        self.measured_inputs = [m for m in LONGITUDINAL_STATES if m in measured]
         self.dynamic_modes = sorted(_parse_modes(dynamic, n, "dynamic"))
         self.residualized_modes = sorted(_parse_modes(residualized, n, "residualized"))
         both = set(self.dynamic_modes) & set(self.residualized_modes)
@@ -83,7 +153,10 @@ class ModalModel(Model):
             raise ParameterError(f"mode(s) {sorted(k + 1 for k in both)} both dynamic and "
                                  "residualized", field="residualized", fix="put each mode in one list")
         self.parameters = self._build_parameters()
+        self._add_structure_parameters(_option(biases, defaults, "biases", None),
+                                       _option(delays, defaults, "delays", None))
         self.parameters.set_free(RIGID_DERIVATIVES, True)
+        self.parameters.set_free(self._default_free_extra, True)
         if free is not None:
             free = [free] if isinstance(free, str) else list(free)
             self.parameters.set_free(self.parameters.names, False)
@@ -136,9 +209,77 @@ class ModalModel(Model):
             ps.add(Parameter(name, value, unit=unit, lower=lo, upper=hi, description=desc))
         return ps
 
+    def _add_structure_parameters(self, biases, delays) -> None:
+        """Parameters of the rigid-body option, offsets, biases and delays (see the class doc)."""
+        ac, ps = self.aircraft, self.parameters
+        lon = self.rigid_body == "longitudinal"
+        extra: list[str] = []
+        if lon:
+            for d in LONGITUDINAL_DERIVATIVES:
+                v = ac.derivatives.get(d, 0.0)
+                span = 10.0 * max(abs(v), 1.0)
+                ps.add(Parameter(d, v, unit="1" if d.endswith("_V") else "1/rad",
+                                 lower=v - span, upper=v + span,
+                                 description=f"longitudinal derivative {d}"
+                                 + (" (per unit V/V0)" if d.endswith("_V") else "")))
+                extra.append(d)
+        # outputs without biases: what the structure gives (biases do not change the outputs)
+        self.offsets, self.bias_outputs = [], []
+        outs = list(modal_system(ac, None, structure_for(
+            ac, {}, rigid_body=self.rigid_body, measured=self.measured_inputs)).statespace()
+            .output_names) if (lon or ac.sensors) else ["alpha", "q", "a_z"]
+        offsets = [o for o in OFFSETS if lon or o != "Cx_0"]
+        if biases is True:
+            chosen = offsets + outs
+        elif biases in (None, False):
+            chosen = []
+        else:
+            chosen = _names(biases, "biases")
+        for b in chosen:
+            if b in offsets:
+                self.offsets.append(b)
+                v = ac.derivatives.get(b, 0.0)
+                ps.add(Parameter(b, v, unit="1", lower=v - 1.0, upper=v + 1.0,
+                                 description=f"force/moment offset {b}"))
+            elif b in outs:
+                self.bias_outputs.append(b)
+                ps.add(Parameter(f"bias_{b}", 0.0, unit=_OUTPUT_UNIT.get(b.split("@")[0], "1"),
+                                 description=f"measurement bias of {b}"))
+            else:
+                raise ParameterError(f"no offset or output named {b!r}", field="biases",
+                                     fix=f"choose from {offsets + outs} or give biases=True")
+            extra.append(b if b in offsets else f"bias_{b}")
+        recorded = ["delta", *self.measured_inputs]
+        if delays is True:
+            delayed = recorded
+        elif delays in (None, False):
+            delayed = []
+        else:
+            delayed = _names(delays, "delays")
+        for d in delayed:
+            if d not in recorded:
+                raise ParameterError(f"no input named {d!r}", field="delays",
+                                     fix=f"delays apply to the inputs {recorded}")
+            ps.add(Parameter(f"delay_{d}", 0.0, unit="s", lower=-1.0, upper=1.0,
+                             description=f"time delay of input {d} (positive: the response lags)"))
+            extra.append(f"delay_{d}")
+        self._default_free_extra = extra
+
+    @property
+    def constant_inputs(self) -> list[str]:
+        return [CONSTANT_INPUT] if (self.offsets or self.bias_outputs) else []
+
+    @property
+    def bias_parameters(self) -> list[str]:
+        """Names of the offsets and measurement biases (invisible to the frequency domain)."""
+        return list(self.offsets) + [f"bias_{o}" for o in self.bias_outputs]
+
     def system(self, values: Mapping[str, complex] | None = None) -> ModalSystem:
         """The reduced :class:`~aeframe.statespace.ModalSystem` this model assembles."""
-        sys = modal_system(self.aircraft, values)
+        st = structure_for(self.aircraft, values or {}, rigid_body=self.rigid_body,
+                           measured=self.measured_inputs, offsets=self.offsets,
+                           biases=self.bias_outputs)
+        sys = modal_system(self.aircraft, values, st)
         retained = sorted(self.dynamic_modes + self.residualized_modes)
         sub = sys.subset(retained)
         local_res = [retained.index(i) for i in self.residualized_modes]
@@ -161,6 +302,12 @@ class ModalModel(Model):
         folded in), recorded beside results."""
         return {"aircraft": self.aircraft.name,
                 "eq4_prediction": equivalent_derivatives(self.aircraft)}
+
+    def describe(self) -> str:
+        extra = [f"rigid body: {self.rigid_body}"]
+        if self.measured_inputs:
+            extra.append(f"measured inputs: {self.measured_inputs}")
+        return super().describe() + "\n" + "; ".join(extra)
 
     def __repr__(self) -> str:
         return (f"{type(self).__name__}(aircraft={self.aircraft.name!r}, dynamic="

@@ -81,6 +81,59 @@ class Model(ABC):
     def input_names(self) -> list[str]:
         return list(self._linearization().ss0.input_names)
 
+    @property
+    def constant_inputs(self) -> list[str]:
+        """Input channels that are identically 1 (offsets and biases act through them); data
+        sources and estimators supply them, they are not recorded. Default: none."""
+        return []
+
+    def delay_parameters(self) -> dict[str, str]:
+        """``{input name: parameter name}`` for every parameter named ``delay_<input>``."""
+        names = set(self.parameters.names)
+        return {u: f"delay_{u}" for u in self.input_names if f"delay_{u}" in names}
+
+    def input_delays(self, theta=None) -> np.ndarray:
+        r"""Time delay (s) of every input at ``theta``: ``(n_in,)`` or ``(batch, n_in)``.
+
+        A delay :math:`\tau_u` (parameter ``delay_<u>``) multiplies input column *u* of the
+        frequency response by :math:`e^{-j\omega\tau_u}`; the state space itself carries no
+        delay, so time-domain simulators and estimators apply it to the input signal
+        (:func:`aeframe.signals.delay_signal`).
+        """
+        full, batched = self._full_vectors(theta)
+        names = self.parameters.names
+        tau = np.zeros((full.shape[0], len(self.input_names)))
+        for j, u in enumerate(self.input_names):
+            p = f"delay_{u}"
+            if p in self.parameters:
+                tau[:, j] = full[:, names.index(p)]
+        return tau if batched else tau[0]
+
+    def _delay_factor(self, w: np.ndarray, theta) -> np.ndarray | None:
+        """``e^{-j omega tau}`` as ``(batch, n_freq, 1, n_in)``, or None without delays."""
+        if not self.delay_parameters():
+            return None
+        tau = np.atleast_2d(self.input_delays(theta))
+        return np.exp(-1j * np.asarray(w, dtype=float)[None, :, None, None] * tau[:, None, None, :])
+
+    def _apply_delays(self, w, theta, H, dH=None):
+        F = self._delay_factor(w, theta)
+        if F is None:
+            return H, dH
+        batched = H.ndim == 4
+        Fb = F if batched else F[0]
+        H = H * Fb
+        if dH is not None:
+            dH = dH * Fb[..., None]
+            free = self.free_names
+            wj = -1j * np.asarray(w, dtype=float)[:, None]
+            for j, u in enumerate(self.input_names):
+                p = f"delay_{u}"
+                if p in free:
+                    k = free.index(p)
+                    dH[..., j, k] = dH[..., j, k] + wj * H[..., j]
+        return H, dH
+
     def describe(self) -> str:
         return f"{type(self).__name__} '{self.name}'\n{self.parameters.table()}"
 
@@ -297,11 +350,12 @@ class Model(ABC):
         if eng.linear:
             delta, batched = self._offsets(lin, theta)
             H = eng.evaluate_linear(delta)
-            return H if batched else H[0]
-        batched = theta is not None and np.ndim(theta) == 2
-        A, B, C, D = self.statespace_batch(self.theta0 if theta is None else theta)
-        App, Bp, Cp = eng.blocks(A, B, C)
-        H = eng.evaluate(App, Bp, Cp, D)
+        else:
+            batched = theta is not None and np.ndim(theta) == 2
+            A, B, C, D = self.statespace_batch(self.theta0 if theta is None else theta)
+            App, Bp, Cp = eng.blocks(A, B, C)
+            H = eng.evaluate(App, Bp, Cp, D)
+        H, _ = self._apply_delays(omega, theta, H)
         return H if batched else H[0]
 
     def sensitivities(self, omega, theta=None) -> tuple[np.ndarray, np.ndarray]:
@@ -318,6 +372,7 @@ class Model(ABC):
         if eng.linear:
             delta, batched = self._offsets(lin, theta)
             H, dH = eng.evaluate_linear_with_jacobian(delta)
+            H, dH = self._apply_delays(omega, theta, H, dH)
             return (H, dH) if batched else (H[0], dH[0])
         batched = theta is not None and np.ndim(theta) == 2
         th = np.atleast_2d(self.theta0 if theta is None else theta)
@@ -331,6 +386,7 @@ class Model(ABC):
         App, Bp, Cp = eng.blocks(A, B, C)
         dApp, dBp, dCp = eng.blocks(dA, dB, dC)
         H, dH = eng.evaluate_with_jacobian(App, Bp, Cp, D, dApp, dBp, dCp, dD)
+        H, dH = self._apply_delays(omega, theta, H, dH)
         return (H, dH) if batched else (H[0], dH[0])
 
     # -- state-space derivatives (time-domain estimators) -----------------------------------------
