@@ -32,11 +32,80 @@ def as_frequency_data(data: Any, model: Model) -> FrequencyResponseData:
         raise DataError(f"the data's outputs {data.output_names} share none with the model's "
                         f"{model.output_names}", source=str(data.metadata.get("source", "data")),
                         field="output_names", fix="name the channels alpha, q and/or a_z")
-    if list(data.input_names) != list(model.input_names):
-        raise DataError(f"data inputs {data.input_names} differ from model inputs "
-                        f"{model.input_names}", source=str(data.metadata.get("source", "data")),
-                        field="input_names", fix="name the input channel(s) as the model does")
+    src = str(data.metadata.get("source", "data"))
+    ratio_inputs = list(data.metadata.get("ratio_inputs", []) or [])
+    given = list(data.input_names) + ratio_inputs
+    constant = list(getattr(model, "constant_inputs", []) or [])
+    missing = [u for u in model.input_names if u not in given and u not in constant]
+    unknown = [u for u in given if u not in model.input_names]
+    if missing or unknown:
+        raise DataError(f"data inputs {given} differ from model inputs {model.input_names}",
+                        source=src, field="input_names",
+                        fix="name the input channel(s) as the model does"
+                            + (f"; record the measured input(s) {missing}" if missing else ""))
     return data.select_outputs(outs)
+
+
+class InputProjection(Model):
+    """A model seen through frequency-response data with fewer input columns than it has inputs.
+
+    The data's transfer function is with respect to their first input; further recorded inputs
+    (measured variables) enter through the data's ``metadata["input_ratios"]`` ``U_k/U_1``, so
+    the response compared with the data is ``H_1 + sum_k H_k U_k/U_1``. Constant inputs (offsets
+    and biases) have no content at the Fourier bins (zero frequency is excluded): their
+    parameters cannot be identified there and are held at their values (a copy of the
+    parameter set; the wrapped model is not modified).
+    """
+
+    def __init__(self, base: Model, data: FrequencyResponseData, hold: list[str]) -> None:
+        self.base = base
+        self.name = base.name
+        self.parameters = base.parameters.copy()
+        if hold:
+            self.parameters.set_free(hold, False)
+        names = list(base.input_names)
+        self._ref = names.index(data.input_names[0])
+        ratios = data.metadata.get("ratio_inputs", []) or []
+        self._extra = [names.index(u) for u in ratios]
+        self._ratios = (np.asarray(data.metadata["input_ratios"]) if ratios else None)
+
+    def assemble(self, values):
+        return self.base.assemble(values)
+
+    def context(self):
+        return self.base.context()
+
+    @property
+    def input_names(self) -> list[str]:
+        return [self.base.input_names[self._ref]]
+
+    def _project(self, H: np.ndarray, extra_axes: int) -> np.ndarray:
+        ax = H.ndim - 1 - extra_axes            # the input axis
+        take = (slice(None),) * ax
+        out = H[take + (slice(self._ref, self._ref + 1),)]
+        if self._ratios is not None:
+            for c, j in enumerate(self._extra):
+                r = self._ratios[:, c].reshape((-1, 1, 1) + (1,) * extra_axes)
+                out = out + H[take + (slice(j, j + 1),)] * r
+        return out
+
+    def frequency_response(self, omega, theta=None):
+        return self._project(super().frequency_response(omega, theta), 0)
+
+    def sensitivities(self, omega, theta=None):
+        H, dH = super().sensitivities(omega, theta)
+        return self._project(H, 0), self._project(dH, 1)
+
+
+def frequency_view(model: Model, data: FrequencyResponseData) -> tuple[Model, list[str]]:
+    """``model`` itself when its inputs are the data's, else an :class:`InputProjection`; and
+    the names of the free parameters the frequency domain cannot identify (held fixed)."""
+    ratio_inputs = list(data.metadata.get("ratio_inputs", []) or [])
+    if list(model.input_names) == list(data.input_names) + ratio_inputs and not ratio_inputs:
+        return model, []
+    bias = list(getattr(model, "bias_parameters", []) or [])
+    hold = [p for p in bias if p in model.free_names]
+    return InputProjection(model, data, hold), hold
 
 
 class FrequencyDomainMLE(Estimator):
@@ -105,6 +174,12 @@ class FrequencyDomainMLE(Estimator):
     def fit(self, model: Model, data: Any) -> EstimationResult:
         """Estimate ``model``'s free parameters from frequency responses ``data``."""
         data = as_frequency_data(data, model)
+        model, held = frequency_view(model, data)
+        if held:
+            warnings.warn(f"fd-mle holds {held} at their values: offsets and measurement biases "
+                          "act at zero frequency, which the frequency domain excludes (estimate "
+                          "them in the time domain, or fix them)", EstimationWarning,
+                          stacklevel=2)
         mode = self._validate(data)
         out_idx = [model.output_names.index(n) for n in data.output_names]
         z, w = data.response, data.omega

@@ -71,10 +71,18 @@ def as_time_data(data: Any, model: Model) -> tuple[TimeSeriesData, list[int]]:
         raise DataError(f"the data's outputs {data.output_names} share none with the model's "
                         f"{model.output_names}", source=src, field="output_names",
                         fix="name the channels alpha, q and/or a_z")
-    if list(data.input_names) != list(model.input_names):
+    extra = [n for n in data.input_names if n not in model.input_names]
+    if extra:
         raise DataError(f"data inputs {data.input_names} differ from model inputs "
                         f"{model.input_names}", source=src, field="input_names",
                         fix="name the input channel(s) as the model does")
+    data = data.with_model_inputs(model.input_names, model.constant_inputs)
+    delays = model.input_delays()
+    if np.any(np.asarray(delays) != 0) or any(p in model.free_names
+                                               for p in model.delay_parameters().values()):
+        raise InputError("the Kalman filters do not model input delays", field="delays",
+                         fix="fix the delay_<input> parameters at 0 or use a time-domain "
+                             "output-error estimator")
     if outs != list(data.output_names):
         data = data.select_outputs(outs)
     return data, [model.output_names.index(n) for n in outs]

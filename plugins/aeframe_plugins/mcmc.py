@@ -22,7 +22,7 @@ from aeframe import inference
 from aeframe.inference import diagnostics
 from aeframe.inference.likelihood import NOISE_MODES, FrequencyLikelihood, Likelihood, likelihood_class
 
-from .fdmle import FrequencyDomainMLE, as_frequency_data
+from .fdmle import FrequencyDomainMLE, as_frequency_data, frequency_view
 
 _START = ("fd-mle", "prior")
 
@@ -261,7 +261,13 @@ class EmceeSampler(Estimator):
             return data
         cls = likelihood_class(data)
         if cls is None or cls is FrequencyLikelihood:
-            return FrequencyLikelihood(model, as_frequency_data(data, model), self.noise)
+            fd = as_frequency_data(data, model)
+            view, held = frequency_view(model, fd)
+            if held:
+                raise InputError(f"the frequency-domain likelihood cannot see {held} (offsets "
+                                 "and biases act at zero frequency)", field="free",
+                                 fix=f"fix them: model.fix({held})")
+            return FrequencyLikelihood(view, fd, self.noise)
         return cls(model, data, self.noise)
 
     def _noise_priors(self, like: Likelihood) -> list[Prior]:

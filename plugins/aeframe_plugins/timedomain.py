@@ -126,12 +126,35 @@ class SimulatedTime(DataSource):
                 raise InputError("duration too short", field="duration", fix="give >= 2 samples")
             u = np.r_[u, np.zeros(max(0, n - u.size))][:n]
         rng = np.random.default_rng(self.seed)
-        names = list(ss.output_names)
-        alpha_index = ss.state_names.index("alpha") if "alpha" in ss.state_names else 0
-        sim = signals.simulate_flight(ss.A, ss.B, ss.C, ss.D, u, dt, hold=self.hold,
+        # Measured inputs (V, theta) are what the aircraft flew: simulate the model with them as
+        # states and record them as input channels. Constant inputs (offsets, biases) are 1.
+        measured = list(getattr(model, "measured_inputs", []) or [])
+        sim_model = model
+        if measured:
+            _, sim_model = simulation_model(self.aircraft, self.model,
+                                            {**(self.model_options or {}), "measured_inputs": []},
+                                            self.values)
+        sss = sim_model.statespace()
+        constant = list(sim_model.constant_inputs)
+        U = np.column_stack([u if n == "delta" else np.ones_like(u) for n in sss.input_names])
+        delays = np.asarray(sim_model.input_delays(), dtype=float)
+        x0: Any = self.initial_state
+        if constant and x0 is None:     # start in the equilibrium the constant inputs set
+            jc = [sss.input_names.index(c) for c in constant]
+            x0 = -np.linalg.lstsq(sss.A, sss.B[:, jc].sum(axis=1), rcond=None)[0]
+        names = list(sss.output_names)
+        alpha_index = sss.state_names.index("alpha") if "alpha" in sss.state_names else 0
+        sim = signals.simulate_flight(sss.A, sss.B, sss.C, sss.D, U, dt, hold=self.hold,
                                       airspeed=ac.airspeed, turbulence=self.turbulence, rng=rng,
-                                      x0=self.initial_state, alpha_index=alpha_index)
+                                      x0=x0, alpha_index=alpha_index, delays=delays)
         y, std = sim["y"], None
+        recorded_inputs = [n for n in ss.input_names if n not in model.constant_inputs]
+        u_rec = np.column_stack([u if n == "delta" else y[:, names.index(n)]
+                                 for n in recorded_inputs])
+        in_units = [ss.input_units[ss.input_names.index(n)] for n in recorded_inputs]
+        if measured:        # the estimation model's outputs exclude the measured variables
+            keep = [names.index(o) for o in ss.output_names]
+            y, names = y[:, keep], list(ss.output_names)
         if self.noise_std is not None or self.noise_snr is not None:
             y, std = signals.sensor_noise(y, rng, names, self.noise_std, self.noise_snr)
             std = np.maximum(std, 0.0)
@@ -158,13 +181,13 @@ class SimulatedTime(DataSource):
             "model": self.model, "seed": self.seed, "input_hold": self.hold, "band": band,
             "true_values": dict(zip(model.parameters.names, model.parameters.full_vector().tolist(),
                                     strict=True)),
-            "free_names": model.free_names, "state_names": list(ss.state_names),
+            "free_names": model.free_names, "state_names": list(sss.state_names),
             "true_states": sim["x"], "w_g": sim["w_g"], "input_parts": parts,
             "airspeed": ac.airspeed, "turbulence": dict(self.turbulence or {}),
             "sample_rate": fs,
         }
-        return TimeSeriesData(t, u[:, None], y[:, idx], list(ss.input_names), outs,
-                              list(ss.input_units), [ss.output_units[i] for i in idx],
+        return TimeSeriesData(t, u_rec, y[:, idx], recorded_inputs, outs,
+                              in_units, [ss.output_units[i] for i in idx],
                               noise_std=noise, metadata=meta)
 
 

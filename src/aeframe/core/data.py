@@ -277,6 +277,40 @@ class TimeSeriesData:
                               self.output_names, self.input_units, self.output_units,
                               self.noise_std, meta)
 
+    def with_model_inputs(self, names: Sequence[str], constant: Sequence[str] = ()
+                          ) -> TimeSeriesData:
+        """The record with its inputs in a model's order; ``constant`` inputs (a model's offsets
+        and biases act through them) are supplied as columns of ones.
+
+        Raises
+        ------
+        DataError
+            A model input that is neither recorded nor constant (a measured-variable input such
+            as ``V`` or ``theta`` needs its recorded channel).
+        """
+        names = list(names)
+        if names == self.input_names:
+            return self
+        src = str(self.metadata.get("source", "time-series data"))
+        missing = [n for n in names if n not in self.input_names and n not in constant]
+        if missing:
+            raise DataError(f"the model's input(s) {missing} are not in the record (inputs "
+                            f"{self.input_names})", source=src, field="input_names",
+                            fix="map the recorded channel(s) (flight-file channels V, theta, "
+                                "...) or drop them from the model's measured_inputs")
+        cols, units = [], []
+        for n in names:
+            if n in self.input_names:
+                j = self.input_names.index(n)
+                cols.append(self.inputs[:, j])
+                units.append((self.input_units or [""] * len(self.input_names))[j])
+            else:
+                cols.append(np.ones(self.t.size))
+                units.append("1")
+        return TimeSeriesData(self.t, np.column_stack(cols), self.outputs, names,
+                              self.output_names, units, self.output_units, self.noise_std,
+                              dict(self.metadata))
+
     def select_outputs(self, names: list[str]) -> TimeSeriesData:
         """The same record restricted (and reordered) to the named outputs."""
         missing = [n for n in names if n not in self.output_names]

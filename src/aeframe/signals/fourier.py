@@ -324,15 +324,17 @@ def time_to_frequency(data: Any, omega=None, *, band: tuple[float, float] | None
     and relative (sensor sigma 1) otherwise, flagged by ``metadata["noise_std_relative"]``;
     ``metadata["noise_profile"]`` tells estimators that the per-point profile matters even when
     they estimate the noise level.
+
+    A record with several inputs (the first the commanded one, the others measured variables
+    such as ``V`` and ``theta`` that a model takes as known inputs) gives the transfer function
+    with respect to the first, and ``metadata["input_ratios"]`` :math:`U_k/U_1` (``(n_freq,
+    n_inputs - 1)``, names in ``metadata["ratio_inputs"]``): output error on the transforms is
+    then :math:`Z/U_1 - (H_1 + \sum_k H_k U_k/U_1)`, with the same weights.
     """
     from ..core.data import FrequencyResponseData
     from .inputs import excited_band
 
     src = str(data.metadata.get("source", "time-series data"))
-    if data.inputs.shape[1] != 1:
-        raise DataError(f"Fourier output error here handles one input; the record has "
-                        f"{data.inputs.shape[1]} ({data.input_names})", source=src,
-                        field="input_names", fix="select one input channel")
     hold = hold or str(data.metadata.get("input_hold", "none"))
     if hold not in ("zoh-mid", "zoh", "none"):
         raise InputError(f"unknown hold {hold!r}", field="hold",
@@ -363,6 +365,12 @@ def time_to_frequency(data: Any, omega=None, *, band: tuple[float, float] | None
         raise DataError("the input has (almost) no energy at the requested frequencies",
                         source=src, field="omega", fix="choose frequencies the maneuver excites")
     w, U, Z = w[keep], U[keep], Z[keep]
+    extra = {}
+    if data.inputs.shape[1] > 1:
+        # further (measured) inputs: continuous signals, by the cubic rule; their transforms
+        # relative to the first input's, so that Z/U = H_1 + sum_k H_k U_k/U (see Notes)
+        Uk = fourier_transform(data.inputs[:, 1:], dt, w, "cubic", method)
+        extra = {"input_ratios": Uk / U[:, None], "ratio_inputs": list(data.input_names[1:])}
     relative = data.noise_std is None
     sigma = (np.ones(data.outputs.shape[1]) if relative
              else np.broadcast_to(np.asarray(data.noise_std, dtype=float),
@@ -376,9 +384,10 @@ def time_to_frequency(data: Any, omega=None, *, band: tuple[float, float] | None
                  "input_hold": hold, "quadrature": {"outputs": q_out, "input": q_in},
                  "record_length": T, "n_samples": n, "noise_profile": True,
                  "noise_std_relative": relative, "n_dropped": int((~keep).sum()),
-                 "input_transform": U})
-    return FrequencyResponseData(w, H[:, :, None], data.output_names, data.input_names,
-                                 data.output_units, data.input_units, noise_std=std[:, :, None],
+                 "input_transform": U, **extra})
+    return FrequencyResponseData(w, H[:, :, None], data.output_names, data.input_names[:1],
+                                 data.output_units, (data.input_units or [""])[:1],
+                                 noise_std=std[:, :, None],
                                  metadata=meta)
 
 

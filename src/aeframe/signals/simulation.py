@@ -118,6 +118,78 @@ def hold_matrices(A: np.ndarray, B: np.ndarray, dt: float, hold: str = "zoh-mid"
     return Ph @ Ph, Ph @ Gh, Gh
 
 
+def delayed_hold_terms(A: np.ndarray, B: np.ndarray, dt: float, hold: str,
+                       delays: np.ndarray) -> tuple[np.ndarray, list[tuple[int, np.ndarray]],
+                                                    np.ndarray]:
+    r"""Exact sampled-data terms of a held input delayed by ``delays`` (s, one per input column).
+
+    A held input delayed by :math:`\tau` is still piecewise constant, with its jumps moved by
+    :math:`\tau`; ``"zoh-mid"`` is ``"zoh"`` delayed by :math:`-\Delta t/2`. With the effective
+    delay :math:`\tau_e = d\Delta t + s`, :math:`0 \le s < \Delta t`, input *j* takes the value
+    :math:`u_{n-d-1}` on :math:`[t_n, t_n + s)` and :math:`u_{n-d}` on :math:`[t_n + s, t_{n+1})`:
+
+    .. math::
+
+        x_{n+1} = \Phi x_n + \Phi(\Delta t - s)\Gamma(s) b_j u_{j,n-d-1}
+                  + \Gamma(\Delta t - s) b_j u_{j,n-d}, \qquad
+        \Gamma(h) = \int_0^h e^{A\sigma}d\sigma,
+
+    exact for any (fractional-sample) delay. Returns ``Phi``, the terms ``[(shift k, G_k)]``
+    with :math:`x_{n+1} = \Phi x_n + \sum_k G_k u_{n-k}` (``G_k`` ``(n, m)``, zero columns for
+    inputs a term does not touch) and the integer shift ``m_j`` of each input in the output
+    equation :math:`y_n = C x_n + \sum_j D_j u_{j, n - m_j}`.
+    """
+    A, B = np.asarray(A, dtype=float), np.asarray(B, dtype=float)
+    n, m = B.shape
+    tau = np.asarray(delays, dtype=float).reshape(m)
+    if hold not in HOLDS:
+        raise InputError(f"unknown hold {hold!r}", field="hold", fix=f"use one of {HOLDS}")
+    eff = tau - (0.5 * dt if hold == "zoh-mid" else 0.0)
+    Phi, _ = zoh_discretize(A, B, dt)
+    terms: dict[int, np.ndarray] = {}
+    out_shift = np.zeros(m, dtype=int)
+    for j in range(m):
+        d = int(np.floor(eff[j] / dt + 1e-12))
+        s = max(eff[j] - d * dt, 0.0)
+        if s >= dt * (1 - 1e-12):
+            d, s = d + 1, 0.0
+        b = B[:, j:j + 1]
+        Ph_rest, G_rest = zoh_discretize(A, b, dt - s)
+        terms.setdefault(d, np.zeros((n, m)))[:, j] += G_rest[:, 0]
+        if s > 0:
+            _, G_s = zoh_discretize(A, b, s)
+            terms.setdefault(d + 1, np.zeros((n, m)))[:, j] += (Ph_rest @ G_s)[:, 0]
+        out_shift[j] = d + 1 if s > 0 else d
+    return Phi, sorted(terms.items()), out_shift
+
+
+def _shifted(u: np.ndarray, k: int) -> np.ndarray:
+    """``u[n - k]`` for every n, holding the first sample before and the last after the record."""
+    N = u.shape[0]
+    idx = np.clip(np.arange(N) - k, 0, N - 1)
+    return u[idx]
+
+
+def simulate_delayed(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, u: np.ndarray,
+                     dt: float, delays: np.ndarray, hold: str = "zoh-mid",
+                     x0: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """States and outputs of a continuous LTI model whose held inputs are delayed by ``delays``
+    (s, per input column; exact, see :func:`delayed_hold_terms`). Samples before the record
+    hold the first value (trim), samples after it the last."""
+    u = np.asarray(u, dtype=float)
+    u = u[:, None] if u.ndim == 1 else u
+    Phi, terms, out_shift = delayed_hold_terms(A, B, dt, hold, delays)
+    drive = sum(_shifted(u, k) @ G.T for k, G in terms)
+    N, n = u.shape[0], Phi.shape[0]
+    x = np.empty((N, n))
+    xk = np.zeros(n) if x0 is None else np.asarray(x0, dtype=float).copy()
+    for k in range(N):             # the recursion is inherently sequential
+        x[k] = xk
+        xk = Phi @ xk + drive[k]
+    ud = np.column_stack([_shifted(u[:, j], int(out_shift[j])) for j in range(u.shape[1])])
+    return x, x @ np.asarray(C, dtype=float).T + ud @ np.asarray(D, dtype=float).T
+
+
 def periodic_initial_state(Phi: np.ndarray, Gamma: np.ndarray, u_period: np.ndarray,
                            Gamma_next: np.ndarray | None = None) -> np.ndarray:
     r"""Initial state of the periodic steady state for an input repeated with period ``len(u)``:
@@ -201,7 +273,8 @@ def simulate_flight(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, 
                     dt: float, *, hold: str = "zoh-mid", airspeed: float | None = None,
                     turbulence: Mapping[str, float] | None = None,
                     rng: np.random.Generator | None = None, x0: np.ndarray | str | None = None,
-                    alpha_index: int = 0) -> dict[str, np.ndarray]:
+                    alpha_index: int = 0, delays: np.ndarray | None = None
+                    ) -> dict[str, np.ndarray]:
     """Outputs (and states) of a continuous LTI model under a held input, optionally with Dryden
     vertical turbulence as a process disturbance.
 
@@ -223,6 +296,8 @@ def simulate_flight(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, 
         of the input repeated (every transient gone; for periodic inputs such as a multisine).
     alpha_index
         Index of the angle-of-attack state (and the column of ``A``/``C`` the gust enters by).
+    delays
+        Time delay of each input column, s (exact; see :func:`simulate_delayed`).
 
     Returns
     -------
@@ -235,6 +310,13 @@ def simulate_flight(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, 
     u = np.asarray(u, dtype=float)
     u2 = u[:, None] if u.ndim == 1 else u
     N, n = u2.shape[0], A.shape[0]
+    if delays is not None and np.any(np.asarray(delays) != 0):
+        if turbulence or isinstance(x0, str):
+            raise InputError("input delays are simulated without turbulence and from a given "
+                             "initial state", field="turbulence",
+                             fix="drop turbulence / initial_state='periodic', or the delays")
+        x, y = simulate_delayed(A, B, C, D, u2, dt, np.asarray(delays, dtype=float), hold, x0)
+        return {"x": x, "y": y, "w_g": np.zeros(N)}
     if isinstance(x0, str):
         if x0 != "periodic":
             raise InputError(f"unknown initial state {x0!r}", field="initial_state",
@@ -328,6 +410,8 @@ __all__ = [
     "zoh_discretize",
     "van_loan",
     "simulate",
+    "simulate_delayed",
+    "delayed_hold_terms",
     "HOLDS",
     "hold_matrices",
     "periodic_initial_state",
