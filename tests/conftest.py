@@ -54,13 +54,14 @@ def _fmt(v) -> str:
 
 def aircraft_toml(spec: dict) -> str:
     """Serialize a spec like :data:`TINY_SPEC` to aircraft TOML (quantities as (value, unit))."""
-    tables = ("flight", "mass", "geometry", "derivatives", "modes")
+    tables = ("flight", "mass", "geometry", "derivatives", "modes", "sensors", "model")
     lines = [f"{k} = {_fmt(v)}" for k, v in spec.items() if k not in tables]
-    for sec in ("flight", "mass", "geometry", "derivatives"):
+    for sec in ("flight", "mass", "geometry", "derivatives", "model"):
         if sec in spec:
             lines += ["", f"[{sec}]"] + [f"{k} = {_fmt(v)}" for k, v in spec[sec].items()]
-    for mode in spec.get("modes", []):
-        lines += ["", "[[modes]]"] + [f"{k} = {_fmt(v)}" for k, v in mode.items()]
+    for arr in ("modes", "sensors"):
+        for item in spec.get(arr, []):
+            lines += ["", f"[[{arr}]]"] + [f"{k} = {_fmt(v)}" for k, v in item.items()]
     return "\n".join(lines) + "\n"
 
 
