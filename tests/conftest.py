@@ -9,7 +9,9 @@ independent of the shipped data. Tests that need the numbers themselves use ``ti
 from __future__ import annotations
 
 import copy
+import os
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -38,6 +40,22 @@ TINY_SPEC: dict = {
          "C_eta": [0.15, -0.4], "C_etadot": [0.08, -0.5]},
     ],
 }
+
+
+def flight_data_dir() -> Path:
+    """The shared flight recordings: ``$AEFRAME_FLIGHT_DATA``, else the first
+    ``shared/data/flight`` above the project (a clone in /work/main or a worktree deeper down)."""
+    env = os.environ.get("AEFRAME_FLIGHT_DATA")
+    if env:
+        return Path(env)
+    for parent in Path(__file__).resolve().parents:
+        cand = parent / "shared" / "data" / "flight"
+        if cand.is_dir():
+            return cand
+    return Path(__file__).resolve().parents[2] / "shared" / "data" / "flight"
+
+
+FLIGHT = flight_data_dir()
 
 
 def _fmt(v) -> str:

@@ -13,8 +13,7 @@ import scipy.io
 import aeframe
 from aeframe.core.errors import DataError
 from aeframe.core.units import G0
-
-FLIGHT = Path(__file__).resolve().parents[2] / "shared" / "data" / "flight"
+from conftest import FLIGHT
 
 N, FS = 400, 50.0
 
@@ -309,3 +308,22 @@ def test_channel_map_units_are_the_models_units():
     from aeframe_plugins.timedomain import CHANNELS
     for name, unit in zip(OUTPUT_NAMES + INPUT_NAMES, OUTPUT_UNITS + INPUT_UNITS, strict=True):
         assert CHANNELS[name][1] == unit
+
+
+def test_float32_time_is_accepted_as_uniform(tmp_path, rec_cols):
+    """Times stored in single precision with a large offset (time of day) jitter by several per
+    cent of a sample: read as the uniform grid, with a note."""
+    t = (40000.0 + rec_cols["time_rec"]).astype(np.float32).astype(float)
+    jitter = np.max(np.abs(np.diff(t) - 1 / FS)) * FS
+    assert 0.02 < jitter < 0.5            # what float32 does to 40000 s + k / 50 Hz
+    rec_cols["time_rec"] = t
+    data = _bad(tmp_path, rec_cols).load()
+    np.testing.assert_allclose(np.diff(data.t), (t[-1] - t[0]) / (t.size - 1), rtol=1e-8)
+    assert any("accepted as uniform" in n for n in data.metadata["notes"])
+
+
+def test_time_gap_names_the_fix(tmp_path, rec_cols):
+    rec_cols["time_rec"][150:] += 0.6 / FS
+    with pytest.raises(DataError, match="irregular sampling") as e:
+        _bad(tmp_path, rec_cols).load()
+    assert "sample_rate=" in e.value.fix and 'time = {column = "t"}' in e.value.fix

@@ -17,7 +17,6 @@ import scipy.signal
 import aeframe
 from aeframe.core.errors import AircraftError, ParameterError
 from aeframe.testing import check_model
-
 from conftest import TINY_SPEC, aircraft_toml, one_mode_spec
 
 LON = {"Cx_alpha": 0.35, "Cx_delta": -0.05, "Cx_V": -0.08, "Cz_V": -0.12, "Cm_V": 0.03}

@@ -202,21 +202,37 @@ CHANNELS: dict[str, tuple[str, str]] = {
     "alpha": ("angle", "rad"),
     "q": ("angular_rate", "rad/s"),
     "a_z": ("acceleration", "g"),
+    "V": ("speed", "m/s"),
+    "theta": ("angle", "rad"),
+    "a_x": ("acceleration", "g"),
 }
 INPUT_CHANNELS = INPUT_NAMES
-OUTPUT_CHANNELS = OUTPUT_NAMES
+#: recorded outputs; V and theta also serve as measured-variable inputs of models that ask
+OUTPUT_CHANNELS = (*OUTPUT_NAMES, "V", "theta", "a_x")
+#: sensor channels ``<kind>@<sensor name>`` (see ``[[sensors]]`` in docs/aircraft_file.md)
+SENSOR_BASES = ("a_z", "alpha", "q")
+
+
+def _channel_spec(ch: str) -> tuple[str, str] | None:
+    if ch in CHANNELS:
+        return CHANNELS[ch]
+    base, _, station = ch.partition("@")
+    if station and base in SENSOR_BASES:
+        return CHANNELS[base]
+    return None
 _TIME_UNITS = {"s": 1.0, "ms": 1e-3, "min": 60.0}
 _RATE_UNITS = {k: v for k, v in UNITS["angular_rate"].items() if k != "Hz"}
 
 CHANNEL_MAP_DOC = (
     "a channel map is {channel: column} or {channel: {column = ..., unit = ..., scale = ...}} "
-    "with channels time, delta, alpha, q, a_z; column is a 1-based column number or a name "
+    "with channels time, delta, alpha, q, a_z, V, theta, a_x (and sensor channels such as "
+    "a_z@nose); column is a 1-based column number or a name "
     "(CSV header, NPZ/MAT variable); unit as recorded (deg, rad, deg/s, rad/s, m/s^2, ft/s^2, g, "
     "s, ms); scale multiplies after the unit conversion (e.g. -1 to flip a sign)")
 
 
 def _unit_factor(channel: str, unit: str, src: str, gravity: float) -> float:
-    dim, _ = CHANNELS[channel]
+    dim, _ = _channel_spec(channel)
     key = str(unit).strip().replace(" ", "").replace("²", "^2")
     if dim == "time":
         table = _TIME_UNITS
@@ -263,9 +279,10 @@ def parse_channel_map(spec: Mapping[str, Any] | str | Path | None, src: str
     for ch, v in spec.items():
         if ch == "_optional":
             continue
-        if ch not in CHANNELS:
+        if _channel_spec(ch) is None:
             raise DataError(f"unknown channel '{ch}'", source=where, field=f"channels.{ch}",
-                            fix=f"channels are {sorted(CHANNELS)}")
+                            fix=f"channels are {sorted(CHANNELS)} and sensor channels "
+                                f"<{'|'.join(SENSOR_BASES)}>@<sensor name>")
         entry = dict(v) if isinstance(v, Mapping) else {"column": v}
         extra = set(entry) - {"column", "unit", "scale"}
         if extra or "column" not in entry:
@@ -276,7 +293,7 @@ def parse_channel_map(spec: Mapping[str, Any] | str | Path | None, src: str
                                                                        and col < 1):
             raise DataError(f"column {col!r} of channel '{ch}' is neither a 1-based number nor a "
                             "name", source=where, field=f"channels.{ch}.column", fix=CHANNEL_MAP_DOC)
-        entry.setdefault("unit", CHANNELS[ch][1])
+        entry.setdefault("unit", _channel_spec(ch)[1])
         entry["scale"] = float(entry.get("scale", 1.0))
         entry["optional"] = optional
         out[ch] = entry
@@ -412,6 +429,47 @@ def _read_mat(path: Path, variable: str | None) -> _Table:
     return _Table(src, matrix, named)
 
 
+def uniform_time(t: np.ndarray, src: str) -> tuple[np.ndarray, str]:
+    """A recorded time base as a uniform grid: ``(t, note)``.
+
+    Time columns stored in single precision (or rounded) jitter by a few per cent of a sample.
+    When every sample lies within half a sample of the uniform grid through the first and last
+    time, and the deviations do not persist (no step of more than a tenth of a sample between
+    the medians of ten samples before and after any point: a gap shifts every later sample,
+    rounding does not), the grid replaces the recorded times and the note says by how much
+    they deviated; anything else (a gap, a restart, a wrong column) is an error naming the fix.
+    """
+    t = np.asarray(t, dtype=float)
+    if t.size < 2 or not np.all(np.isfinite(t)):
+        return t, ""
+    d = np.diff(t)
+    if np.any(d <= 0):
+        return t, ""            # TimeSeriesData reports it with its own message
+    dt = (t[-1] - t[0]) / (t.size - 1)
+    grid = t[0] + dt * np.arange(t.size)
+    e = t - grid
+    dev = float(np.max(np.abs(e)))
+    if dev <= 1e-9 * dt:
+        return t, ""
+    # jitter (rounding of the stored times) does not persist; a gap shifts every later sample:
+    # the largest change between the medians of w samples before and after any point
+    w = min(10, t.size // 2)
+    step = 0.0
+    if w >= 2:
+        win = np.median(np.lib.stride_tricks.sliding_window_view(e, w), axis=1)
+        step = float(np.max(np.abs(win[w:] - win[:-w]), initial=0.0))
+    if dev < 0.5 * dt and step < 0.1 * dt:
+        return grid, (f"time base accepted as uniform: dt = {dt:.6g} s, the recorded times "
+                      f"deviate from the grid by up to {dev / dt:.2%} of a sample")
+    k = int(np.argmax(np.abs(t - grid)))
+    raise DataError(f"irregular sampling: the recorded time deviates from a uniform grid by "
+                    f"{dev / dt:.2f} samples (near t = {t[k]:g} s; dt from {d.min():g} to "
+                    f"{d.max():g} s)", source=src, field="t",
+                    fix="give sample_rate= to use a uniform grid instead of the time column, "
+                        "map the right time column (time = {column = \"t\"}), or cut the record "
+                        "at the gap (start=, stop=)")
+
+
 def read_flight_file(path: str | Path, channels: Mapping[str, Any] | str | Path | None = None, *,
                      sample_rate: float | None = None, variable: str | None = None,
                      delimiter: str | None = None, gravity: float = G0,
@@ -468,7 +526,7 @@ def read_flight_file(path: str | Path, channels: Mapping[str, Any] | str | Path 
     if "delta" not in sig:
         raise DataError("missing channel 'delta' (the input)", source=src, field="channels.delta",
                         fix="map the control-surface deflection")
-    outs = [c for c in OUTPUT_CHANNELS if c in sig]
+    outs = [c for c in OUTPUT_CHANNELS if c in sig] + sorted(c for c in sig if "@" in c)
     if not outs:
         raise DataError("no output channel (alpha, q, a_z) mapped", source=src, field="channels",
                         fix="map at least one of alpha, q, a_z")
@@ -479,7 +537,9 @@ def read_flight_file(path: str | Path, channels: Mapping[str, Any] | str | Path 
         raise DataError(f"channel lengths differ: {lengths}", source=src, field=f"channels.{bad[0]}",
                         fix="give every channel the same number of samples")
     n = next(iter(lengths.values()))
-    if "time" in sig:
+    if "time" in sig and sample_rate:       # the rate wins: a uniform grid from the first time
+        t = sig["time"][0] + np.arange(n) / float(sample_rate)
+    elif "time" in sig:
         t = sig["time"]
     elif sample_rate:
         t = np.arange(n) / float(sample_rate)
@@ -505,8 +565,13 @@ def read_flight_file(path: str | Path, channels: Mapping[str, Any] | str | Path 
     meta = {"source": src, "input_hold": "none", "format": suffix.lstrip("."),
             "channel_map": {c: {k: v for k, v in e.items() if k != "optional"}
                             for c, e in cmap.items()}}
+    notes = []
+    t, note = uniform_time(t, src)
+    if note:
+        notes.append(note)
+    meta["notes"] = notes
     return TimeSeriesData(t, sig["delta"][:, None], np.column_stack([sig[c] for c in outs]),
-                          ["delta"], outs, ["rad"], [CHANNELS[c][1] for c in outs],
+                          ["delta"], outs, ["rad"], [_channel_spec(c)[1] for c in outs],
                           noise_std=std, metadata=meta)
 
 
