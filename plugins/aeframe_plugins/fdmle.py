@@ -26,6 +26,11 @@ def as_frequency_data(data: Any, model: Model) -> FrequencyResponseData:
         if conv is None:
             raise DataError(f"got {type(data).__name__}; this estimator needs frequency-response "
                             "data", field="data", fix="load data with a frequency data source")
+        constant = list(getattr(model, "constant_inputs", []) or [])
+        if hasattr(data, "with_model_inputs"):   # measured-variable inputs from the record
+            data = data.with_model_inputs([u for u in model.input_names if u not in constant],
+                                          constant)
+            conv = data.to_frequency_data
         data = conv()
     outs = [n for n in model.output_names if n in data.output_names]
     if not outs:

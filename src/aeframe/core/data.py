@@ -280,7 +280,9 @@ class TimeSeriesData:
     def with_model_inputs(self, names: Sequence[str], constant: Sequence[str] = ()
                           ) -> TimeSeriesData:
         """The record with its inputs in a model's order; ``constant`` inputs (a model's offsets
-        and biases act through them) are supplied as columns of ones.
+        and biases act through them) are supplied as columns of ones, and a model input that the
+        record holds as an output channel (``V``, ``theta``: measured-variable inputs) is taken
+        from it.
 
         Raises
         ------
@@ -292,7 +294,8 @@ class TimeSeriesData:
         if names == self.input_names:
             return self
         src = str(self.metadata.get("source", "time-series data"))
-        missing = [n for n in names if n not in self.input_names and n not in constant]
+        missing = [n for n in names if n not in self.input_names and n not in constant
+                   and n not in self.output_names]
         if missing:
             raise DataError(f"the model's input(s) {missing} are not in the record (inputs "
                             f"{self.input_names})", source=src, field="input_names",
@@ -304,6 +307,10 @@ class TimeSeriesData:
                 j = self.input_names.index(n)
                 cols.append(self.inputs[:, j])
                 units.append((self.input_units or [""] * len(self.input_names))[j])
+            elif n in self.output_names and n not in constant:   # a recorded measured variable
+                j = self.output_names.index(n)
+                cols.append(self.outputs[:, j])
+                units.append((self.output_units or [""] * len(self.output_names))[j])
             else:
                 cols.append(np.ones(self.t.size))
                 units.append("1")

@@ -1,0 +1,71 @@
+"""The longitudinal model on the whole 60 s HFB-320 record (../shared/data/flight, skipped when
+absent), against the textbook's output-error estimates of the same record.
+
+Reference (R. V. Jategaonkar, *Flight Vehicle System Identification*, the book's four-state
+output-error model of hfb320_1_10 with lift/drag coefficients depending on V and thrust from
+the record; white-noise Cramér-Rao bounds): Cm_alpha -1.002 +- 0.009, Cm_q -27.06 +- 0.68,
+Cm_delta -1.437 +- 0.017. Cm's derivatives correspond one to one (same alpha, same q c/2V).
+The tolerance is two combined standard errors (the book's and the estimator's own reported
+bound): the two are independent fits of different model structures (nonlinear vs linearized
+about the trim, measured vs constant thrust) to the same data, see docs/aircraft_file.md.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import aeframe
+from conftest import FLIGHT
+
+RECORD = FLIGHT / "hfb320_1_10.asc"
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "aircraft"
+BOOK = {"Cm_alpha": (-1.002, 0.009), "Cm_q": (-27.06, 0.68), "Cm_delta": (-1.437, 0.017)}
+#: the book's lift model has no pitch-rate or elevator term
+FIXED = {"Cz_q": 0.0, "Cz_delta": 0.0}
+
+pytestmark = pytest.mark.skipif(not RECORD.is_file(), reason="flight data absent")
+
+
+def _data():
+    return aeframe.get_datasource("flight-file", path=RECORD,
+                                  channels=EXAMPLES / "hfb320_channels.toml",
+                                  aircraft=EXAMPLES / "hfb320.toml", trim="initial",
+                                  band=(0.1, 8.0)).load()
+
+
+def _model():
+    return aeframe.get_model("rigid", EXAMPLES / "hfb320.toml", rigid_body="longitudinal",
+                             fixed=list(FIXED), values=FIXED)
+
+
+def _agrees(res):
+    for n, (ref, se) in BOOK.items():
+        assert abs(res.estimates[n] - ref) < 2 * np.hypot(se, res.std[n]), \
+            f"{n}: {res.estimates[n]:.4f} +- {res.std[n]:.4f} vs book {ref} +- {se}"
+        assert res.std[n] < 0.1 * abs(ref), n
+
+
+def test_record_reads_all_longitudinal_channels():
+    data = _data()
+    assert data.output_names == ["alpha", "q", "a_z", "V", "theta", "a_x"]
+    trim = data.metadata["trim"]
+    assert trim["V"] == pytest.approx(105.98, abs=0.01)            # the aircraft file's airspeed
+    assert trim["a_z"] == pytest.approx(-np.cos(0.1027), abs=0.01)   # -g cos(theta), in g
+    assert trim["a_x"] == pytest.approx(np.sin(0.1027), abs=0.01)
+
+
+def test_fdmle_longitudinal_matches_the_book():
+    res = aeframe.get_estimator("fd-mle").fit(_model(), _data())
+    assert res.converged
+    _agrees(res)
+
+
+@pytest.mark.slow
+def test_ekf_longitudinal_matches_the_book():
+    """The EKF without process noise, with output biases: time-domain output error in effect."""
+    res = aeframe.get_estimator("ekf", biases=True, measurement_noise="estimate").fit(
+        _model(), _data())
+    _agrees(res)
