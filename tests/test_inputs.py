@@ -42,7 +42,7 @@ SPEC_ERRORS = [
     ("missing mode key", ("modes", 1, "C_q"), DELETE, "modes[2].C_q"),
     ("unknown top key", ("colour",), "red", "colour"),
     ("unknown flight key", ("flight", "speed"), (100.0, "m/s"), "flight.speed"),
-    ("unknown derivative", ("derivatives", "Cx_alpha"), 0.1, "derivatives.Cx_alpha"),
+    ("unknown derivative", ("derivatives", "Cy_beta"), 0.1, "derivatives.Cy_beta"),
     ("unknown mode key", ("modes", 0, "omgea"), (15.0, "rad/s"), "modes[1].omgea"),
     ("wrong type", ("derivatives", "Cz_alpha"), "large", "derivatives.Cz_alpha"),
     ("bool is not a number", ("modes", 0, "zeta"), True, "modes[1].zeta"),

@@ -28,10 +28,12 @@ def as_frequency_data(data: Any, model: Model) -> FrequencyResponseData:
                             "data", field="data", fix="load data with a frequency data source")
         constant = list(getattr(model, "constant_inputs", []) or [])
         if hasattr(data, "with_model_inputs"):   # measured-variable inputs from the record
-            data = data.with_model_inputs([u for u in model.input_names if u not in constant],
-                                          constant)
-            conv = data.to_frequency_data
-        data = conv()
+            recorded = [u for u in model.input_names if u not in constant]
+            data = data.with_model_inputs(recorded, constant)
+            data = data.to_frequency_data(measured=recorded[1:]) if recorded[1:] else \
+                data.to_frequency_data()
+        else:
+            data = conv()
     outs = [n for n in model.output_names if n in data.output_names]
     if not outs:
         raise DataError(f"the data's outputs {data.output_names} share none with the model's "
@@ -51,7 +53,7 @@ def as_frequency_data(data: Any, model: Model) -> FrequencyResponseData:
     return data.select_outputs(outs)
 
 
-class InputProjection(Model):
+class _InputProjection(Model):
     """A model seen through frequency-response data with fewer input columns than it has inputs.
 
     The data's transfer function is with respect to their first input; further recorded inputs
@@ -103,14 +105,14 @@ class InputProjection(Model):
 
 
 def frequency_view(model: Model, data: FrequencyResponseData) -> tuple[Model, list[str]]:
-    """``model`` itself when its inputs are the data's, else an :class:`InputProjection`; and
+    """``model`` itself when its inputs are the data's, else an :class:`_InputProjection`; and
     the names of the free parameters the frequency domain cannot identify (held fixed)."""
     ratio_inputs = list(data.metadata.get("ratio_inputs", []) or [])
     if list(model.input_names) == list(data.input_names) + ratio_inputs and not ratio_inputs:
         return model, []
     bias = list(getattr(model, "bias_parameters", []) or [])
     hold = [p for p in bias if p in model.free_names]
-    return InputProjection(model, data, hold), hold
+    return _InputProjection(model, data, hold), hold
 
 
 class FrequencyDomainMLE(Estimator):

@@ -273,7 +273,7 @@ def bin_frequencies(T: float, band: tuple[float, float]) -> np.ndarray:
 @extensions.provides("time_to_frequency")
 def time_to_frequency(data: Any, omega=None, *, band: tuple[float, float] | None = None,
                       hold: str | None = None, method: str = "auto",
-                      min_input: float = 1e-3):
+                      min_input: float = 1e-3, measured: list[str] | None = None):
     r"""Fourier-transform a single-input :class:`~aeframe.data.TimeSeriesData` record into
     :class:`~aeframe.data.FrequencyResponseData` for output-error estimation in the frequency
     domain.
@@ -317,6 +317,9 @@ def time_to_frequency(data: Any, omega=None, *, band: tuple[float, float] | None
         Evaluation of the transforms: ``"auto"``, ``"direct"`` or ``"czt"``.
     min_input
         Relative input-magnitude threshold below which frequencies are dropped.
+    measured
+        Names of the record's inputs after the first that are measured variables (a model's
+        ``measured_inputs``); see Notes.
 
     Notes
     -----
@@ -335,6 +338,13 @@ def time_to_frequency(data: Any, omega=None, *, band: tuple[float, float] | None
     from .inputs import excited_band
 
     src = str(data.metadata.get("source", "time-series data"))
+    measured = list(measured or [])
+    if data.inputs.shape[1] != 1 and list(data.input_names[1:]) != measured:
+        raise DataError(f"Fourier output error here handles one input (plus measured-variable "
+                        f"inputs named by measured=); the record has {data.inputs.shape[1]} "
+                        f"({data.input_names})", source=src, field="input_names",
+                        fix="select one input channel, or pass measured=[...] with the inputs "
+                            "after the first")
     hold = hold or str(data.metadata.get("input_hold", "none"))
     if hold not in ("zoh-mid", "zoh", "none"):
         raise InputError(f"unknown hold {hold!r}", field="hold",
