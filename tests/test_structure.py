@@ -362,3 +362,71 @@ def test_model_table_gives_default_options():
     spec["model"] = {"rigid": "yes"}
     with pytest.raises(AircraftError, match="unknown key"):
         aeframe.parse_aircraft(aircraft_toml(spec), source="m.toml")
+
+
+# ---------------------------------------------------------------------------------------------
+# the estimators with more states, inputs and outputs
+# ---------------------------------------------------------------------------------------------
+HFB = "examples/aircraft/hfb320.toml"
+TRUE_LON = {"Cx_alpha": 0.3, "Cz_V": -0.3, "Cm_V": 0.05, "Cx_V": -0.05}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("estimator", ["ekf", "ukf"])
+def test_kalman_filters_recover_longitudinal_model_with_biases(estimator):
+    """Speed variation (a long 3-2-1-1 excites the phugoid), an offset and two sensor biases:
+    every parameter within 3 of its reported std (one fixed-seed record)."""
+    opts = {"rigid_body": "longitudinal", "biases": ["Cm_0", "q", "a_z"]}
+    truth = {**TRUE_LON, "Cm_0": 0.002, "bias_q": 0.003, "bias_a_z": 0.01}
+    data = aeframe.get_datasource(
+        "simulated-time", aircraft=HFB, model="rigid", model_options=opts, values=truth,
+        input={"kind": "3211", "amplitude": 0.02, "unit_time": 1.0, "delay": 1.0, "rest": 30.0},
+        sample_rate=20, noise_snr=30, seed=2).load()
+    assert data.input_names == ["delta"]        # the constant input is the estimator's business
+    assert data.output_names == ["alpha", "q", "a_z", "V", "theta", "a_x"]
+    model = aeframe.get_model("rigid", HFB, **opts)
+    res = aeframe.get_estimator(estimator, measurement_noise="estimate").fit(model, data)
+    tv = data.metadata["true_values"]
+    for n in res.parameter_names:
+        assert abs(res.estimates[n] - tv[n]) < 3 * res.std[n], n
+
+
+def test_flight_file_measured_inputs_reach_fdmle(tmp_path):
+    """A recording with V and theta channels fits a measured-input model: the channels become
+    inputs, the estimate is the truth of a noise-free periodic record."""
+    opts = {"rigid_body": "longitudinal", "measured_inputs": ["V", "theta"]}
+    sim = aeframe.get_datasource(
+        "simulated-time", aircraft=HFB, model="rigid", model_options={"rigid_body": "longitudinal"},
+        values=TRUE_LON, sample_rate=20, initial_state="periodic",
+        input={"kind": "multisine", "amplitude": 0.01, "omega_min": 0.3, "omega_max": 8.0,
+               "duration": 4 * np.pi * 10}).load()
+    cols = {"t": sim.t, "elev": sim.inputs[:, 0],
+            **{n: sim.outputs[:, j] for j, n in enumerate(sim.output_names)}}
+    np.savez(tmp_path / "rec.npz", **cols)
+    cmap = {"time": "t", "delta": "elev", **{n: n for n in sim.output_names}}
+    data = aeframe.get_datasource("flight-file", path=tmp_path / "rec.npz", channels=cmap,
+                                  trim=None, band=(0.3, 8.0)).load()
+    model = aeframe.get_model("rigid", HFB, **opts)
+    assert model.input_names == ["delta", "V", "theta"]
+    res = aeframe.get_estimator("fd-mle").fit(model, data)
+    for n in ("Cz_alpha", "Cm_alpha", "Cm_q", "Cm_delta", "Cm_V", "Cz_V"):
+        ref = {**model.aircraft.derivatives, **TRUE_LON}[n]
+        # a recording has no hold: every channel by the cubic rule, also the simulation's held
+        # (stepped) elevator, whose transform then errs by O(omega dt): a few per cent on the
+        # weakly identified speed derivatives, far less on the others
+        tol = 4e-2 if n.endswith("_V") else 1e-2
+        assert res.estimates[n] == pytest.approx(ref, rel=tol), n
+
+
+@pytest.mark.slow
+def test_mcmc_samples_a_delay():
+    data = aeframe.get_datasource(
+        "simulated-time", aircraft=HFB, model="rigid", model_options={"delays": True},
+        values={"delay_delta": 0.08}, sample_rate=20, noise_snr=30, seed=4,
+        initial_state="periodic",
+        input={"kind": "multisine", "amplitude": 0.01, "omega_min": 0.5, "omega_max": 8.0,
+               "duration": 4 * np.pi * 5}).load()
+    model = aeframe.get_model("rigid", HFB, delays=True)
+    res = aeframe.get_estimator("mcmc", nwalkers=32, max_steps=400, seed=1,
+                                progress=False).fit(model, data)
+    assert abs(res.estimates["delay_delta"] - 0.08) < 4 * res.std["delay_delta"]

@@ -163,30 +163,42 @@ def delayed_hold_terms(A: np.ndarray, B: np.ndarray, dt: float, hold: str,
     return Phi, sorted(terms.items()), out_shift
 
 
-def _shifted(u: np.ndarray, k: int) -> np.ndarray:
-    """``u[n - k]`` for every n, holding the first sample before and the last after the record."""
+def _shifted(u: np.ndarray, k: int, periodic: bool = False) -> np.ndarray:
+    """``u[n - k]`` for every n, holding the first sample before and the last after the record
+    (or wrapping around, for a periodic input)."""
     N = u.shape[0]
-    idx = np.clip(np.arange(N) - k, 0, N - 1)
-    return u[idx]
+    idx = np.arange(N) - k
+    return u[idx % N] if periodic else u[np.clip(idx, 0, N - 1)]
 
 
 def simulate_delayed(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, u: np.ndarray,
                      dt: float, delays: np.ndarray, hold: str = "zoh-mid",
-                     x0: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+                     x0: np.ndarray | str | None = None) -> tuple[np.ndarray, np.ndarray]:
     """States and outputs of a continuous LTI model whose held inputs are delayed by ``delays``
     (s, per input column; exact, see :func:`delayed_hold_terms`). Samples before the record
-    hold the first value (trim), samples after it the last."""
+    hold the first value (trim), samples after it the last; with ``x0="periodic"`` the input
+    repeats (it wraps around) and the run starts in its periodic steady state."""
     u = np.asarray(u, dtype=float)
     u = u[:, None] if u.ndim == 1 else u
     Phi, terms, out_shift = delayed_hold_terms(A, B, dt, hold, delays)
-    drive = sum(_shifted(u, k) @ G.T for k, G in terms)
+    periodic = isinstance(x0, str)
+    if periodic and x0 != "periodic":
+        raise InputError(f"unknown initial state {x0!r}", field="initial_state",
+                         fix="use None (trim) or 'periodic'")
+    drive = sum(_shifted(u, k, periodic) @ G.T for k, G in terms)
     N, n = u.shape[0], Phi.shape[0]
+    if periodic:
+        xk = np.zeros(n)
+        for d in drive:
+            xk = Phi @ xk + d
+        x0 = np.linalg.solve(np.eye(n) - np.linalg.matrix_power(Phi, N), xk)
     x = np.empty((N, n))
     xk = np.zeros(n) if x0 is None else np.asarray(x0, dtype=float).copy()
     for k in range(N):             # the recursion is inherently sequential
         x[k] = xk
         xk = Phi @ xk + drive[k]
-    ud = np.column_stack([_shifted(u[:, j], int(out_shift[j])) for j in range(u.shape[1])])
+    ud = np.column_stack([_shifted(u[:, j], int(out_shift[j]), periodic)
+                          for j in range(u.shape[1])])
     return x, x @ np.asarray(C, dtype=float).T + ud @ np.asarray(D, dtype=float).T
 
 
@@ -311,10 +323,9 @@ def simulate_flight(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, 
     u2 = u[:, None] if u.ndim == 1 else u
     N, n = u2.shape[0], A.shape[0]
     if delays is not None and np.any(np.asarray(delays) != 0):
-        if turbulence or isinstance(x0, str):
-            raise InputError("input delays are simulated without turbulence and from a given "
-                             "initial state", field="turbulence",
-                             fix="drop turbulence / initial_state='periodic', or the delays")
+        if turbulence:
+            raise InputError("input delays are simulated without turbulence", field="turbulence",
+                             fix="drop the turbulence or the delays")
         x, y = simulate_delayed(A, B, C, D, u2, dt, np.asarray(delays, dtype=float), hold, x0)
         return {"x": x, "y": y, "w_g": np.zeros(N)}
     if isinstance(x0, str):
