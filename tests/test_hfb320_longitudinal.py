@@ -69,3 +69,19 @@ def test_ekf_longitudinal_matches_the_book():
     res = aeframe.get_estimator("ekf", biases=True, measurement_noise="estimate").fit(
         _model(), _data())
     _agrees(res)
+
+
+def test_tutorial_script_validates_the_fit(capsys):
+    """examples/hfb320_longitudinal.py (docs/aircraft_file.md's tutorial), fd-mle only: the model
+    flown through the recorded elevator reproduces the short-period channels."""
+    import importlib.util
+    path = EXAMPLES.parent / "hfb320_longitudinal.py"
+    spec = importlib.util.spec_from_file_location("example_hfb320_longitudinal", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    res = mod.run(FLIGHT, ekf=False)
+    val = res["validation"]
+    # better than the trim (fit 0 %) on every channel that the 3-2-1-1 and the pulse drive
+    for ch in ("alpha", "q", "a_z", "theta", "a_x"):
+        assert val[ch]["fit %"] > 25 and val[ch]["theil"] < 0.35, ch
+    assert "fd-mle model flown" in capsys.readouterr().out

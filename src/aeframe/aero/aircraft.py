@@ -205,10 +205,20 @@ class Aircraft:
             f"  pitch inertia Iy {self.pitch_inertia:12.4g} kg*m^2",
             f"  wing area S      {self.wing_area:12.3f} m^2",
             f"  chord c          {self.chord:12.4f} m",
-            "  rigid derivatives (per rad, rates with c/2u):",
         ]
+        if any((self.flight_path_angle, self.angle_of_attack, self.thrust, self.thrust_incidence)):
+            lines += [f"  trim gamma0 {self.flight_path_angle:.4f} rad, alpha0 "
+                      f"{self.angle_of_attack:.4f} rad, thrust {self.thrust:.1f} N at "
+                      f"{self.thrust_incidence:.4f} rad"]
+        lines.append("  rigid derivatives (per rad, rates with c/2u):")
         for d in RIGID_DERIVATIVES:
             lines.append(f"    {d:<9} {self.derivatives[d]:10.4f}")
+        for d in EXTRA_DERIVATIVES:
+            if self.derivatives.get(d, 0.0):
+                lines.append(f"    {d:<9} {self.derivatives[d]:10.4f}")
+        if self.sensors:
+            lines.append("  sensors: " + ", ".join(f"{sn.output_name} at x = {sn.x:g} m"
+                                                    for sn in self.sensors))
         if self.modes:
             F = self.flexibility_index()
             K = self.stiffness_ratios()
