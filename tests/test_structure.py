@@ -430,3 +430,25 @@ def test_mcmc_samples_a_delay():
     res = aeframe.get_estimator("mcmc", nwalkers=32, max_steps=400, seed=1,
                                 progress=False).fit(model, data)
     assert abs(res.estimates["delay_delta"] - 0.08) < 4 * res.std["delay_delta"]
+
+
+def test_longitudinal_frequency_response_against_python_control(omega):
+    model = aeframe.get_model("full", lon_aircraft(modes=True), rigid_body="longitudinal",
+                              measured_inputs=["theta"], delays=["delta"],
+                              values={"delay_delta": 0.03})
+    ss = model.statespace()
+    ref = control.ss(ss.A, ss.B, ss.C, ss.D).frequency_response(omega).complex   # (out, in, f)
+    ref = np.moveaxis(ref, -1, 0) * np.exp(-1j * omega * 0.03)[:, None, None] ** np.array([1, 0])
+    np.testing.assert_allclose(model.frequency_response(omega), ref, rtol=1e-9,
+                               atol=1e-12 * np.max(np.abs(ref)))
+
+
+def test_simulated_frequency_data_leave_out_the_constant_input():
+    data = aeframe.get_datasource("simulated-frequency", aircraft="c2", model="rigid",
+                                  model_options={"biases": True}).load()
+    assert data.input_names == ["delta"]
+    model = aeframe.get_model("rigid", "c2", biases=True)
+    with pytest.warns(aeframe.EstimationWarning, match="zero frequency"):
+        res = aeframe.get_estimator("fd-mle").fit(model, data)
+    for n in aeframe.RIGID_DERIVATIVES:
+        assert res.estimates[n] == pytest.approx(model.aircraft.derivatives[n], rel=1e-8)

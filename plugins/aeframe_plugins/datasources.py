@@ -104,6 +104,12 @@ class SimulatedFrequency(DataSource):
         H = model.frequency_response(w)
         ss = model.statespace()
         outs = ss.output_names
+        # a constant input (offsets, biases) has no frequency response to measure: zero frequency
+        # is never part of the data
+        keep = [j for j, u in enumerate(ss.input_names) if u not in model.constant_inputs]
+        H = H[:, :, keep]
+        in_names = [ss.input_names[j] for j in keep]
+        in_units = [ss.input_units[j] for j in keep]
         std = None
         if self.noise_std is not None:
             std = values_by_name(self.noise_std, outs, 0.0, "noise_std", kind="output",
@@ -123,7 +129,7 @@ class SimulatedFrequency(DataSource):
             std_arr = np.broadcast_to(std[None, :, None], H.shape) if np.all(std > 0) else None
         else:
             std_arr = None
-        return FrequencyResponseData(w, H, outs, ss.input_names, ss.output_units, ss.input_units,
+        return FrequencyResponseData(w, H, outs, in_names, ss.output_units, in_units,
                                      noise_std=std_arr, metadata=meta)
 
 
