@@ -371,8 +371,9 @@ def parse_aircraft(text: str, source: str = "<string>") -> Aircraft:
         if d not in der:
             raise err("missing", f"derivatives.{d}", f"add {d} = <value per rad>")
         derivatives[d] = _number(der[d], f"derivatives.{d}", err)
-    for d in EXTRA_DERIVATIVES:
-        derivatives[d] = _number(der[d], f"derivatives.{d}", err) if d in der else 0.0
+    for d in EXTRA_DERIVATIVES:      # optional: absent ones read as 0 (derivatives.get(d, 0.0))
+        if d in der:
+            derivatives[d] = _number(der[d], f"derivatives.{d}", err)
 
     modes_doc = doc.get("modes", [])
     if not isinstance(modes_doc, list) or not all(isinstance(m, dict) for m in modes_doc):
