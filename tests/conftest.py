@@ -9,7 +9,9 @@ independent of the shipped data. Tests that need the numbers themselves use ``ti
 from __future__ import annotations
 
 import copy
+import os
 from collections.abc import Callable
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -40,6 +42,22 @@ TINY_SPEC: dict = {
 }
 
 
+def flight_data_dir() -> Path:
+    """The shared flight recordings: ``$AEFRAME_FLIGHT_DATA``, else the first
+    ``shared/data/flight`` above the project (a clone in /work/main or a worktree deeper down)."""
+    env = os.environ.get("AEFRAME_FLIGHT_DATA")
+    if env:
+        return Path(env)
+    for parent in Path(__file__).resolve().parents:
+        cand = parent / "shared" / "data" / "flight"
+        if cand.is_dir():
+            return cand
+    return Path(__file__).resolve().parents[2] / "shared" / "data" / "flight"
+
+
+FLIGHT = flight_data_dir()
+
+
 def _fmt(v) -> str:
     if isinstance(v, tuple):
         return f'{{ value = {_fmt(v[0])}, unit = "{v[1]}" }}'
@@ -54,13 +72,14 @@ def _fmt(v) -> str:
 
 def aircraft_toml(spec: dict) -> str:
     """Serialize a spec like :data:`TINY_SPEC` to aircraft TOML (quantities as (value, unit))."""
-    tables = ("flight", "mass", "geometry", "derivatives", "modes")
+    tables = ("flight", "mass", "geometry", "derivatives", "modes", "sensors", "model")
     lines = [f"{k} = {_fmt(v)}" for k, v in spec.items() if k not in tables]
-    for sec in ("flight", "mass", "geometry", "derivatives"):
+    for sec in ("flight", "mass", "geometry", "derivatives", "model"):
         if sec in spec:
             lines += ["", f"[{sec}]"] + [f"{k} = {_fmt(v)}" for k, v in spec[sec].items()]
-    for mode in spec.get("modes", []):
-        lines += ["", "[[modes]]"] + [f"{k} = {_fmt(v)}" for k, v in mode.items()]
+    for arr in ("modes", "sensors"):
+        for item in spec.get(arr, []):
+            lines += ["", f"[[{arr}]]"] + [f"{k} = {_fmt(v)}" for k, v in item.items()]
     return "\n".join(lines) + "\n"
 
 
