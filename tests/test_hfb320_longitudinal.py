@@ -71,6 +71,29 @@ def test_ekf_longitudinal_matches_the_book():
     _agrees(res)
 
 
+def test_tdmle_longitudinal_matches_the_book_and_fdmle():
+    """Time-domain output error (initial state and output biases estimated, colour-corrected
+    bounds) on the whole record: within one combined standard error of the book on the moment
+    derivatives, and in agreement with fd-mle on the same record within their combined s.e.
+
+    On the white-noise bounds alone the same estimates are 2-3 combined s.e. from the book
+    (Cm_alpha -1.036 +- 0.009, Cm_q -29.0 +- 0.7, Cm_delta -1.519 +- 0.019): the residuals are
+    coloured (model structure: linear vs the book's nonlinear model, constant thrust), and the
+    estimates move by more than the white bound with the input hold and the nuisance
+    parameters estimated (docs/aircraft_file.md), so the white bound is not the uncertainty."""
+    data = _data()
+    td = aeframe.get_estimator("td-mle").fit(_model(), data)
+    assert td.converged
+    for n, (ref, se) in BOOK.items():
+        assert abs(td.estimates[n] - ref) < np.hypot(se, td.std[n]), \
+            f"{n}: {td.estimates[n]:.4f} +- {td.std[n]:.4f} vs book {ref} +- {se}"
+        assert td.std[n] < 0.15 * abs(ref), n
+    assert any("not white" in w for w in td.warnings)      # and it says its residuals are coloured
+    fd = aeframe.get_estimator("fd-mle").fit(_model(), data)
+    for n in BOOK:
+        assert abs(td.estimates[n] - fd.estimates[n]) < np.hypot(td.std[n], fd.std[n]), n
+
+
 def test_tutorial_script_validates_the_fit(capsys):
     """examples/hfb320_longitudinal.py (docs/aircraft_file.md's tutorial), fd-mle only: the model
     flown through the recorded elevator reproduces the short-period channels."""
