@@ -1,8 +1,17 @@
 """InferenceData for every estimator: the one module of aeframe that imports arviz.
 
 Everything else in aeframe (diagnostics, plots, the estimators) asks this module for plain numpy
-arrays and dicts, so a move to arviz 1.x (where ``InferenceData`` becomes an xarray ``DataTree`` and
-``from_dict``/``loo``/``compare`` change signature) touches only this file.
+arrays and dicts. Both arviz lines are supported here and only here:
+
+* arviz 0.x (Python 3.11): ``arviz.InferenceData``, ``from_dict(posterior=..., ...)``,
+  ``hdi(hdi_prob=)``, ``loo`` giving ``elpd_loo``/``p_loo``, ``compare(ic=)``;
+* arviz 1.x (Python >= 3.12): an xarray ``DataTree`` whose children are the groups,
+  ``from_dict({group: {...}})``, ``hdi(prob=)``, ``loo`` giving ``elpd``/``p``, ``compare`` without
+  ``ic`` and with the columns renamed.
+
+The objects this module returns are whatever the installed arviz makes (so an arviz user gets the
+native type), and every reader below accepts both. "InferenceData" in aeframe's docstrings means
+either.
 
 Layout of aeframe's InferenceData
 ---------------------------------
@@ -52,7 +61,7 @@ JSON_ATTRS = ("settings", "parameter_names", "units", "true_values", "eq4_predic
 _DIMS = ["omega", "output", "input"]
 
 
-def _az():
+def _az() -> Any:
     """arviz, imported on first use with its 'undergoing a major refactor' notice silenced."""
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", category=FutureWarning)
@@ -60,9 +69,18 @@ def _az():
     return arviz
 
 
+def arviz_major() -> int:
+    """The major version of the installed arviz (0 or 1)."""
+    return int(str(_az().__version__).split(".")[0])
+
+
+def _is_datatree(obj: Any) -> bool:
+    return type(obj).__name__ == "DataTree"
+
+
 def is_inference_data(obj: Any) -> bool:
-    """Whether ``obj`` is an arviz InferenceData."""
-    return type(obj).__name__ in ("InferenceData", "DataTree") and hasattr(obj, "groups")
+    """Whether ``obj`` is an arviz InferenceData (0.x) or an xarray DataTree (arviz 1.x)."""
+    return _is_datatree(obj) or (type(obj).__name__ == "InferenceData" and hasattr(obj, "groups"))
 
 
 # -- attrs --------------------------------------------------------------------------------------
@@ -84,7 +102,7 @@ def encode_attrs(attrs: Mapping[str, Any]) -> dict[str, Any]:
 
 def get_attrs(idata: Any) -> dict[str, Any]:
     """The attrs of aeframe's InferenceData, JSON fields decoded."""
-    raw = dict(getattr(idata, "attrs", {}) or {})
+    raw = dict(getattr(idata, "attrs", None) or {})
     if not raw and has_group(idata, "posterior"):
         raw = dict(idata.posterior.attrs)
     out: dict[str, Any] = {}
@@ -156,15 +174,25 @@ def build_inference_data(posterior: Mapping[str, np.ndarray], *,
     for group in (obs, const, ppc, ll):
         for k in group or {}:
             dims[k] = list(_DIMS)
+    data = {"posterior": {k: np.asarray(v, dtype=float) for k, v in posterior.items()},
+            "sample_stats": None if sample_stats is None else
+            {k: np.asarray(v) for k, v in sample_stats.items()},
+            "log_likelihood": ll, "posterior_predictive": ppc, "observed_data": obs,
+            "constant_data": const}
+    data = {k: v for k, v in data.items() if v is not None}
+    enc = encode_attrs(attrs or {})
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", category=FutureWarning)
         warnings.filterwarnings("ignore", message=".*More chains.*than draws.*")
-        idata = az.from_dict(
-            posterior={k: np.asarray(v, dtype=float) for k, v in posterior.items()},
-            sample_stats=None if sample_stats is None else
-            {k: np.asarray(v) for k, v in sample_stats.items()},
-            log_likelihood=ll, posterior_predictive=ppc, observed_data=obs, constant_data=const,
-            coords=coords or None, dims=dims or None, attrs=encode_attrs(attrs or {}))
+        warnings.filterwarnings("ignore", message=".*chain dimension to be longer than draw.*")
+        if arviz_major() >= 1:
+            idata = az.from_dict(data, coords=coords or None, dims=dims or None)
+            # arviz 1.x keeps creation metadata per group; aeframe's attrs live on the root node
+            # (where get_attrs reads them and netCDF keeps them) and on the posterior, as in 0.x
+            idata.attrs.update(enc)
+            idata["posterior"].attrs.update(enc)
+        else:
+            idata = az.from_dict(**data, coords=coords or None, dims=dims or None, attrs=enc)
     return idata
 
 
@@ -203,9 +231,13 @@ def load_netcdf(path: str | Path) -> Any:
     try:
         with warnings.catch_warnings():
             warnings.filterwarnings("ignore", category=FutureWarning)
-            idata = az.from_netcdf(str(path))
-            for g in idata.groups():
-                getattr(idata, g).load()
+            if arviz_major() >= 1:
+                idata = az.from_netcdf(str(path), engine="h5netcdf")
+                idata.load()
+            else:
+                idata = az.from_netcdf(str(path))
+                for g in idata.groups():
+                    getattr(idata, g).load()
     except Exception as exc:
         raise DataError(f"not a readable InferenceData netCDF file ({type(exc).__name__}: {exc})",
                         source=str(path), fix="write it with aeframe.inference.save_netcdf") from None
@@ -217,11 +249,15 @@ def load_netcdf(path: str | Path) -> Any:
 
 # -- access as numpy ----------------------------------------------------------------------------
 def groups(idata: Any) -> list[str]:
+    """The group names (``posterior``, ``sample_stats``, ...) of either arviz line's container."""
+    if _is_datatree(idata):
+        return [str(k) for k in idata.children]
     return list(idata.groups())
 
 
 def has_group(idata: Any, name: str) -> bool:
-    return name in idata.groups()
+    """Whether the container has the group ``name``."""
+    return name in groups(idata)
 
 
 def parameter_names(idata: Any) -> list[str]:
@@ -301,7 +337,13 @@ def rhat(idata: Any, var_names: Sequence[str] | None = None) -> dict[str, float]
 
 def ess(idata: Any, var_names: Sequence[str] | None = None, method: str = "bulk") -> dict[str, float]:
     """Effective sample size per parameter (``method`` ``"bulk"`` or ``"tail"``)."""
-    return _per_var(_az().ess(idata, var_names=_vars(idata, var_names), method=method))
+    return _per_var(_az().ess(idata, var_names=_vars(idata, var_names), method=method,
+                              **_tail_prob(method)))
+
+
+def _tail_prob(method: str) -> dict[str, Any]:
+    """arviz 1.x's tail ESS needs its quantiles spelled out; 0.x's default is (0.05, 0.95)."""
+    return {"prob": (0.05, 0.95)} if method == "tail" and arviz_major() >= 1 else {}
 
 
 def mcse(idata: Any, var_names: Sequence[str] | None = None, method: str = "mean") -> dict[str, float]:
@@ -312,7 +354,8 @@ def mcse(idata: Any, var_names: Sequence[str] | None = None, method: str = "mean
 def hdi(idata: Any, var_names: Sequence[str] | None = None, prob: float = 0.94
         ) -> dict[str, tuple[float, float]]:
     """Highest-density interval per parameter."""
-    ds = _az().hdi(idata, hdi_prob=prob, var_names=_vars(idata, var_names))
+    key = "prob" if arviz_major() >= 1 else "hdi_prob"
+    ds = _az().hdi(idata, var_names=_vars(idata, var_names), **{key: prob})
     return {str(k): (float(v.values[0]), float(v.values[1])) for k, v in ds.data_vars.items()}
 
 
@@ -340,7 +383,7 @@ def chain_diagnostics(x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray
             xi = x[..., i]
             out[0, i] = az.rhat(xi)
             out[1, i] = az.ess(xi, method="bulk")
-            out[2, i] = az.ess(xi, method="tail")
+            out[2, i] = az.ess(xi, method="tail", **_tail_prob("tail"))
     return out[0], out[1], out[2]
 
 
@@ -368,7 +411,8 @@ def summary(idata: Any, var_names: Sequence[str] | None = None, hdi_prob: float 
                       "mcse_mean": float(az.mcse(x, method="mean")),
                       "mcse_sd": float(az.mcse(x, method="sd")),
                       "ess_bulk": float(az.ess(x, method="bulk")),
-                      "ess_tail": float(az.ess(x, method="tail")), "r_hat": float(az.rhat(x))}
+                      "ess_tail": float(az.ess(x, method="tail", **_tail_prob("tail"))),
+                      "r_hat": float(az.rhat(x))}
     return out
 
 
@@ -407,8 +451,11 @@ def loo(idata: Any, label: str = "InferenceData") -> LooResult:
     res, msgs = _captured(_az().loo, idata, pointwise=True)
     k = np.asarray(res.pareto_k).ravel()
     good = float(getattr(res, "good_k", 0.7))
-    return LooResult(float(res.elpd_loo), float(res.se), float(res.p_loo), k, good,
-                     int(np.sum(k > good)), msgs)
+    if arviz_major() >= 1:
+        elpd, p_loo = res.elpd, res.p
+    else:
+        elpd, p_loo = res.elpd_loo, res.p_loo
+    return LooResult(float(elpd), float(res.se), float(p_loo), k, good, int(np.sum(k > good)), msgs)
 
 
 def compare(idatas: Mapping[str, Any]) -> tuple[Any, list[str]]:
@@ -417,18 +464,24 @@ def compare(idatas: Mapping[str, Any]) -> tuple[Any, list[str]]:
     Returns
     -------
     table : pandas.DataFrame
-        arviz's comparison table (rank, elpd_loo, p_loo, elpd_diff, weight, se, dse, warning).
+        arviz's comparison table with arviz 0.x's column names on either line (rank, elpd_loo,
+        p_loo, elpd_diff, weight, se, dse, warning).
     warnings : list of str
         arviz's warnings, captured.
     """
     for k, v in idatas.items():
         _need_loglik(v, repr(k))
-    table, msgs = _captured(_az().compare, dict(idatas), ic="loo")
+    if arviz_major() >= 1:
+        table, msgs = _captured(_az().compare, dict(idatas))
+        table = table.rename(columns={"elpd": "elpd_loo", "p": "p_loo"})
+    else:
+        table, msgs = _captured(_az().compare, dict(idatas), ic="loo")
     return table, msgs
 
 
 __all__ = [
     "JSON_ATTRS",
+    "arviz_major",
     "is_inference_data",
     "encode_attrs",
     "get_attrs",
