@@ -26,8 +26,8 @@ import warnings
 from pathlib import Path
 
 import aeframe
-from aeframe.core.errors import EstimationWarning
 from aeframe import inference
+from aeframe.core.errors import EstimationWarning
 from aeframe.inference import diagnostics, plotting
 
 MODELS = [("full", {}), ("truncated", {"keep": [1, 2]}), ("residualized", {}), ("rigid", {})]

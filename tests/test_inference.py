@@ -10,11 +10,11 @@ import pytest
 from scipy import integrate, stats
 
 import aeframe
+from aeframe import inference
 from aeframe.core.errors import DataError, EstimationWarning, InputError, ParameterError
 from aeframe.core.model import Model
 from aeframe.core.parameters import Parameter, ParameterSet
 from aeframe.core.priors import Normal
-from aeframe import inference
 from aeframe.inference import diagnostics
 from aeframe.inference.likelihood import (
     FrequencyLikelihood,

@@ -8,11 +8,11 @@ import numpy as np
 import pytest
 
 import aeframe
+from aeframe import inference
 from aeframe.core.errors import EstimationWarning, InputError, ParameterError
 from aeframe.core.model import Model
 from aeframe.core.parameters import Parameter, ParameterSet
 from aeframe.core.priors import Normal, Prior, Uniform
-from aeframe import inference
 from aeframe.lti.statespace import StateSpace
 
 POLES = (1.0, 5.0)

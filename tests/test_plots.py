@@ -13,10 +13,10 @@ import pytest
 matplotlib.use("Agg")
 
 import aeframe  # noqa: E402
+from aeframe import inference
 from aeframe.aero.equations import equivalent_derivatives  # noqa: E402
 from aeframe.cli import main as cli_main  # noqa: E402
 from aeframe.core.errors import EstimationWarning, InputError, ParameterError  # noqa: E402
-from aeframe import inference
 from aeframe.inference import plotting
 
 REPO = Path(__file__).resolve().parents[1]

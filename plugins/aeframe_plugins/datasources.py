@@ -244,7 +244,7 @@ def write_frequency_file(data: FrequencyResponseData, path: str | Path) -> Path:
     if path.suffix.lower() == ".npz":
         def w_npz(p: Path) -> None:
             with p.open("wb") as fh:
-                arrays = {"omega": data.omega, "response": data.response,
+                arrays: dict[str, Any] = {"omega": data.omega, "response": data.response,
                           "output_names": np.array(data.output_names),
                           "input_names": np.array(data.input_names)}
                 if data.noise_std is not None:

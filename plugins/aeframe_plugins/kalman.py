@@ -230,7 +230,7 @@ class AugmentedModel:
         if self.propagation == "expm":
             steps = self._intervals(u0, u1)
             h = steps[0][0]
-            ubar = sum(s[1] for s in steps) / len(steps)
+            ubar = np.asarray(sum(s[1] for s in steps) / len(steps))
             M = np.zeros((ns + k + self.nu, ns + k + self.nu))
             M[:ns, :ns] = A * h
             if k:
@@ -468,10 +468,9 @@ class _AugmentedKalman(Estimator):
         s_diag = np.empty((N, ny))
         nis = np.empty(N)
         loglik = 0.0
-        Ps_f = np.empty((N, L, L)) if keep_full else None
-        zs_p = np.empty((N, L)) if keep_full else None
-        Ps_p = np.empty((N, L, L)) if keep_full else None
-        Cs = np.empty((N, L, L)) if keep_full else None
+        nf = N if keep_full else 0      # the per-step covariances only when asked for
+        Ps_f, zs_p, Ps_p, Cs = (np.empty((nf, L, L)), np.empty((nf, L)), np.empty((nf, L, L)),
+                                np.empty((nf, L, L)))
         n_clipped = 0
         diverged = ""
         log2pi = ny * math.log(2 * math.pi)
@@ -516,7 +515,8 @@ class _AugmentedKalman(Estimator):
                     Cs[n] = C
         n_done = n + 1 if not diverged else n
         return {"zs": zs, "Pdiag": Pdiag, "Pth": Pth, "innov": innov, "s_diag": s_diag,
-                "nis": nis, "loglik": loglik, "Ps_f": Ps_f, "zs_p": zs_p, "Ps_p": Ps_p, "Cs": Cs,
+                "nis": nis, "loglik": loglik, **{k: v if keep_full else None for k, v in (
+                    ("Ps_f", Ps_f), ("zs_p", zs_p), ("Ps_p", Ps_p), ("Cs", Cs))},
                 "n_clipped": n_clipped, "diverged": diverged, "n_done": n_done}
 
     # -- setup -----------------------------------------------------------------------------------
@@ -752,6 +752,9 @@ class ExtendedKalman(_AugmentedKalman):
         class _EKF(ExtendedKalmanFilter):
             """filterpy's EKF with aeframe's propagation: ``predict_x`` sets ``x`` and ``F``."""
 
+            x: np.ndarray
+            F: np.ndarray
+
             def predict_x(self, u=0):
                 z, self.F = sys.propagate(self.x[:, 0], *u)
                 self.x = z[:, None]
@@ -802,6 +805,9 @@ class UnscentedKalman(_AugmentedKalman):
 
         class _UKF(UnscentedKalmanFilter):
             """filterpy's UKF with the sigma-point loops vectorized (same arithmetic)."""
+
+            x: np.ndarray
+            P: np.ndarray
 
             def compute_process_sigmas(self, dt, fx=None, **fx_args):
                 sig = self.points_fn.sigma_points(self.x, self.P)

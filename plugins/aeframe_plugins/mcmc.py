@@ -8,17 +8,17 @@ import sys
 import time
 import warnings
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from emcee.ensemble import walkers_independent as emcee_walkers_independent
 
+from aeframe import inference
 from aeframe.core.errors import EstimationWarning, InputError, ParameterError
 from aeframe.core.estimator import Estimator
 from aeframe.core.model import Model
 from aeframe.core.priors import Normal, Prior, Uniform, prior_from_dict
 from aeframe.core.result import EstimationResult
-from aeframe import inference
 from aeframe.inference import diagnostics
 from aeframe.inference.likelihood import NOISE_MODES, FrequencyLikelihood, Likelihood, likelihood_class
 
@@ -304,7 +304,7 @@ class EmceeSampler(Estimator):
         if ndim == 0:
             raise ParameterError("the model has no free parameters", field="free",
                                  fix="free at least one parameter")
-        nw = self.nwalkers if self.nwalkers is not None else default_nwalkers(ndim)
+        nw: Any = self.nwalkers if self.nwalkers is not None else default_nwalkers(ndim)
         if isinstance(nw, bool) or not isinstance(nw, int | np.integer) or nw < 2 * ndim:
             raise InputError(f"nwalkers={nw!r} is too few for {ndim} sampled parameters: emcee's "
                              "ensemble moves need at least twice as many walkers as dimensions",
@@ -312,7 +312,7 @@ class EmceeSampler(Estimator):
                              f"{default_nwalkers(ndim)})")
         nw = int(nw)
         ss = np.random.SeedSequence(self.seed)
-        seed_used = int(ss.entropy) if self.seed is None else self.seed
+        seed_used = int(cast(int, ss.entropy)) if self.seed is None else self.seed
         ss_start, ss_emcee, ss_post = ss.spawn(3)
         notes: list[str] = []
 
@@ -583,7 +583,7 @@ class EmceeSampler(Estimator):
         fd_settings = dict(self.fdmle or {})
         fd_settings.setdefault("noise", "known" if prob.like.noise == "known" else "estimate")
         fd = FrequencyDomainMLE(**fd_settings)
-        fd.name = "fd-mle"
+        fd.name = "fd-mle"  # type: ignore[misc]  # label of this instance (class may be unregistered)
         res = fd.fit(model, data)
         center = np.empty(ndim)
         cov = np.zeros((ndim, ndim))
@@ -598,7 +598,7 @@ class EmceeSampler(Estimator):
         if ndim > k:       # sampled noise: start at fd-mle's residual variance
             r = np.asarray(res.info["noise_variance"], dtype=float)
             center[k:] = 0.5 * np.log(r)
-            cov[k:, k:] = np.diag(np.full(ndim - k, 0.25 / prob.like.n_points))
+            cov[k:, k:] = np.diag(np.full(ndim - k, 0.25 / prob.like.n_observations))
         w, v = np.linalg.eigh(0.5 * (cov + cov.T))
         L = v * np.sqrt(np.clip(w, 0.0, None))
         lp_c = prob(center[None])[0]
@@ -641,7 +641,7 @@ class _LogProbability:
         x = np.atleast_2d(x)
         # the bounds and the uniform priors' supports in one test (_group_priors)
         inside = ((x >= self._lo) & (x <= self._hi)).all(axis=1)
-        lp = self._const             # a scalar until a term varies with x; np.where broadcasts it
+        lp: Any = self._const        # a scalar until a term varies with x; np.where broadcasts it
         if self._normal.size:        # Normal priors in one vectorized expression
             z = (x[:, self._normal] - self._mu) / self._sd
             lp = lp - 0.5 * np.sum(z * z, axis=1)
@@ -656,12 +656,14 @@ class _LogProbability:
         nor = [i for i, p in enumerate(self.priors) if type(p) is Normal]
         self._uniform, self._normal = np.array(uni, int), np.array(nor, int)
         self._other = [i for i in range(len(self.priors)) if i not in uni and i not in nor]
-        self._ulo = np.array([self.priors[i].lower for i in uni])
-        self._uhi = np.array([self.priors[i].upper for i in uni])
-        self._mu = np.array([self.priors[i].mean for i in nor])
-        self._sd = np.array([self.priors[i].std for i in nor])
-        self._const = (-sum(math.log(self.priors[i].upper - self.priors[i].lower) for i in uni)
-                       - sum(math.log(self.priors[i].std * math.sqrt(2 * math.pi)) for i in nor))
+        up = [cast(Uniform, self.priors[i]) for i in uni]
+        nop = [cast(Normal, self.priors[i]) for i in nor]
+        self._ulo = np.array([p.lower for p in up])
+        self._uhi = np.array([p.upper for p in up])
+        self._mu = np.array([p.mean for p in nop])
+        self._sd = np.array([p.std for p in nop])
+        self._const = (-sum(math.log(p.upper - p.lower) for p in up)
+                       - sum(math.log(p.std * math.sqrt(2 * math.pi)) for p in nop))
         # inside the bounds and inside a uniform prior's support: inside the tighter of the two
         self._lo, self._hi = self.lower.copy(), self.upper.copy()
         self._lo[self._uniform] = np.maximum(self._lo[self._uniform], self._ulo)

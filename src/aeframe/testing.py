@@ -27,7 +27,7 @@ import inspect
 import json
 from collections.abc import Callable, Iterable
 from functools import partial
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -224,7 +224,8 @@ def _as_model(model: Model | type | str, aircraft: Aircraft | str | None) -> Mod
     if isinstance(model, str):
         return REGISTRY.create("model", model, ac)
     if inspect.isclass(model) and issubclass(model, Model):
-        return model(ac)
+        cls: Any = model        # a Model subclass takes the aircraft first, by convention
+        return cls(ac)
     raise TypeError(f"expected a Model instance, a Model subclass or a registry name, got {model!r}")
 
 
@@ -305,7 +306,7 @@ def check_estimator(estimator: Estimator | type | str, model: Model | None = Non
     if isinstance(estimator, str):
         estimator = REGISTRY.create("estimator", estimator)
     elif inspect.isclass(estimator):
-        estimator = estimator()
+        estimator = cast(Estimator, estimator())
     who = _who(estimator)
     assert isinstance(estimator, Estimator), f"{who}: not an aeframe.Estimator"
     params = estimator.get_params()

@@ -213,13 +213,14 @@ def _tq(s: str) -> str:
 # ---------------------------------------------------------------------------------------------
 # loading and validation
 # ---------------------------------------------------------------------------------------------
-def load_aircraft(name_or_path: str | Path) -> Aircraft:
+def load_aircraft(name_or_path: str | Path | Aircraft) -> Aircraft:
     """Load a built-in aircraft (``"c2"``, ``"c3"``) or an aircraft TOML file.
 
     Parameters
     ----------
     name_or_path
-        Built-in name (case-insensitive) or path to a ``.toml`` file.
+        Built-in name (case-insensitive) or path to a ``.toml`` file; an :class:`Aircraft` is
+        returned as it is.
 
     Raises
     ------
@@ -267,7 +268,7 @@ def parse_aircraft(text: str, source: str = "<string>") -> Aircraft:
             raise err(f"unknown key(s) {sorted(extra)}", f"{sec}.{sorted(extra)[0]}",
                       f"allowed keys in [{sec}] are {sorted(allowed)}")
 
-    values: dict[str, float] = {}
+    values: dict[str, Any] = {}
     for (sec, key), (dim, positive, desc) in _QUANTITIES.items():
         fld = f"{sec}.{key}"
         if key not in doc[sec]:
@@ -309,8 +310,8 @@ def parse_aircraft(text: str, source: str = "<string>") -> Aircraft:
         if not 0.0 <= zeta < 1.0:
             raise err(f"damping ratio {zeta} outside [0, 1)", f"{pre}.zeta",
                       "give the structural damping ratio, e.g. 0.02")
-        scal = {k: _number(md[k], f"{pre}.{k}", err) for k in _MODE_SCALARS}
-        rows = {}
+        scal: dict[str, Any] = {k: _number(md[k], f"{pre}.{k}", err) for k in _MODE_SCALARS}
+        rows: dict[str, Any] = {}
         for k in ("C_eta", "C_etadot"):
             v = md[k]
             if not isinstance(v, list) or not all(isinstance(x, int | float) and not isinstance(x, bool)
@@ -336,11 +337,11 @@ def parse_aircraft(text: str, source: str = "<string>") -> Aircraft:
                   description=doc.get("description", ""), reference=doc.get("reference", ""),
                   source=source, **values)
     if modes:
-        k, diag = ac.stiffness_ratios(), ac.aerodynamic_stiffness()
-        bad = np.flatnonzero(k - diag <= 0)
+        ratio, diag = ac.stiffness_ratios(), ac.aerodynamic_stiffness()
+        bad = np.flatnonzero(ratio - diag <= 0)
         if bad.size:
             i = int(bad[0]) + 1
-            raise err(f"static aeroelastic divergence: 2 M omega^2/(rho u^2 S c) = {k[i - 1]:.4g} "
+            raise err(f"static aeroelastic divergence: 2 M omega^2/(rho u^2 S c) = {ratio[i - 1]:.4g} "
                       f"does not exceed C_eta[{i}] = {diag[i - 1]:.4g}", f"modes[{i}].omega",
                       "check omega, generalized_mass and the diagonal coupling coefficient")
     return ac

@@ -157,12 +157,64 @@ class FrequencyResponseData:
         idx = [self.output_names.index(n) for n in names]
         return FrequencyResponseData(
             self.omega, self.response[:, idx], names, self.input_names,
-            [self.output_units[i] for i in idx], self.input_units,
+            [(self.output_units or [""] * len(self.output_names))[i] for i in idx], self.input_units,
             None if self.noise_std is None else self.noise_std[:, idx], dict(self.metadata))
 
     def plot(self, ax=None, **kwargs):
-        """Bode plot of every output/input pair (see :func:`aeframe.plotting.bode`)."""
+        """Bode plot of every output/input pair (see :func:`aeframe.inference.plotting.bode`)."""
         return extensions.call("bode", [self], ax=ax, **kwargs)
+
+    # -- python-control -------------------------------------------------------------------------
+    def to_control(self) -> Any:
+        """The responses as a python-control ``FrequencyResponseData`` (python-control optional).
+
+        Channel names become the system's ``outputs``/``inputs`` labels; python-control's array
+        layout is ``(n_out, n_in, n_freq)``. Units, noise levels and metadata are not carried
+        (python-control has no place for them).
+        """
+        from .optional import require
+        ct = require("control", "FrequencyResponseData.to_control()")
+        return ct.FrequencyResponseData(np.transpose(self.response, (1, 2, 0)), self.omega,
+                                        outputs=list(self.output_names),
+                                        inputs=list(self.input_names))
+
+    @classmethod
+    def from_control(cls, frd: Any, *, output_units: Sequence[str] | None = None,
+                     input_units: Sequence[str] | None = None,
+                     noise_std: np.ndarray | None = None,
+                     metadata: dict[str, Any] | None = None) -> FrequencyResponseData:
+        """Data from a python-control ``FrequencyResponseData`` (or anything with ``omega``,
+        ``frdata``/``fresp`` of shape ``(n_out, n_in, n_freq)`` and channel labels).
+
+        Parameters
+        ----------
+        frd
+            The python-control object; a ``StateSpace``/``TransferFunction`` is evaluated with
+            ``control.frd(sys, omega)`` by the caller first.
+        output_units, input_units
+            Units per channel (python-control does not store them).
+        noise_std, metadata
+            As in the constructor.
+        """
+        resp = getattr(frd, "frdata", None)
+        if resp is None:
+            resp = getattr(frd, "fresp", None)
+        if resp is None or not hasattr(frd, "omega"):
+            raise DataError(f"{type(frd).__name__} is not a frequency response",
+                            source=type(frd).__name__, field="frd",
+                            fix="pass a control.FrequencyResponseData (control.frd(sys, omega))")
+        resp = np.asarray(resp, dtype=complex)
+        if resp.ndim != 3:
+            raise DataError(f"response has shape {resp.shape}; expected (n_out, n_in, n_freq)",
+                            source=type(frd).__name__, field="frdata",
+                            fix="build it with control.frd or control.FrequencyResponseData")
+        n_out, n_in, _ = resp.shape
+        outs = list(getattr(frd, "output_labels", None) or [f"y[{i}]" for i in range(n_out)])
+        ins = list(getattr(frd, "input_labels", None) or [f"u[{i}]" for i in range(n_in)])
+        meta = {"source": "python-control FrequencyResponseData"} | dict(metadata or {})
+        return cls(np.asarray(frd.omega, dtype=float), np.transpose(resp, (2, 0, 1)), outs, ins,
+                   None if output_units is None else list(output_units),
+                   None if input_units is None else list(input_units), noise_std, meta)
 
 
 @dataclass

@@ -23,6 +23,15 @@ from .parameters import ParameterSet, edit_count
 
 _CS_STEP = 1e-30
 
+#: ``A, B, C, D`` (or their derivatives, or batches of them)
+Matrices = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
+
+def _four(mats: Iterable[np.ndarray]) -> Matrices:
+    """The four arrays of an ``A, B, C, D``-ordered iterable as a typed 4-tuple."""
+    a, b, c, d = mats
+    return a, b, c, d
+
 
 @dataclass
 class _Linearization:
@@ -35,7 +44,7 @@ class _Linearization:
     dD: np.ndarray
     affine: bool        # A(theta) = A0 + sum_k dA_k (theta_k - theta0_k) exactly
     p_index: np.ndarray  # states whose rows/columns vary with the free parameters
-    theta0: np.ndarray | None = None     # free-parameter values at the linearization point
+    theta0: np.ndarray = field(default_factory=lambda: np.zeros(0))  # free values there
     # frequency-response engines of this linearization, by frequency grid (see Model._engine)
     engines: dict = field(default_factory=dict, repr=False)
 
@@ -129,19 +138,38 @@ class Model(ABC):
                                  fix="use statespace_batch() for a batch")
         return self.assemble(self._values(full[0]))
 
-    def statespace_batch(self, theta) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def to_control(self, theta=None) -> Any:
+        """The state-space system at ``theta`` as a python-control ``StateSpace``.
+
+        python-control is an optional dependency (``pip install control``); state, input and
+        output names become the system's labels. Units are not carried.
+
+        Parameters
+        ----------
+        theta
+            Free-parameter values, shape ``(n_free,)``; default: the current values.
+        """
+        from .optional import require
+        ct = require("control", "Model.to_control()")
+        ss = self.statespace(theta)
+        A, B, C, D = (np.asarray(getattr(ss, m), dtype=float) for m in "ABCD")
+        labels = {k: list(v) for k, v in (("states", ss.state_names), ("inputs", ss.input_names),
+                                          ("outputs", ss.output_names)) if v}
+        return ct.ss(A, B, C, D, **labels)
+
+    def statespace_batch(self, theta) -> Matrices:
         """Batched ``A, B, C, D`` for ``theta`` of shape ``(batch, n_free)``."""
         lin = self._linearization()
         if lin.affine:
             d, _ = self._offsets(lin, np.atleast_2d(theta))
             ss = lin.ss0
             k = d.shape[1]
-            return tuple(m0 + (d @ dm.reshape(k, m0.size)).reshape((d.shape[0],) + m0.shape)
+            return _four(m0 + (d @ dm.reshape(k, m0.size)).reshape((d.shape[0],) + m0.shape)
                          for m0, dm in ((ss.A, lin.dA), (ss.B, lin.dB), (ss.C, lin.dC),
                                         (ss.D, lin.dD)))
         full, _ = self._full_vectors(np.atleast_2d(theta))
         sss = [self.assemble(self._values(v)) for v in full]
-        return tuple(np.stack([np.asarray(getattr(s, m), dtype=float) for s in sss])
+        return _four(np.stack([np.asarray(getattr(s, m), dtype=float) for s in sss])
                      for m in "ABCD")
 
     def _offsets(self, lin: _Linearization, theta) -> tuple[np.ndarray, bool]:
@@ -165,7 +193,8 @@ class Model(ABC):
         ``O(step^2)``. Falls back to :meth:`_jacobian_at` for models that drop imaginary parts."""
         idx = self.parameters.free_index
         if idx.size:
-            vals, ders = None, []
+            vals: list[np.ndarray] = []
+            ders: list[list[np.ndarray]] = []
             for i in idx:
                 v = vec.astype(complex)
                 v[i] += 1j * _CS_STEP
@@ -173,7 +202,7 @@ class Model(ABC):
                 mats = [np.asarray(getattr(ss, m)) for m in "ABCD"]
                 if not np.iscomplexobj(mats[0]):
                     break
-                if vals is None:
+                if not vals:
                     vals = [np.real(m) for m in mats]
                 ders.append([np.imag(m) / _CS_STEP for m in mats])
             else:
@@ -182,7 +211,7 @@ class Model(ABC):
         return (*(np.asarray(getattr(ss, m), dtype=float) for m in "ABCD"),
                 *(np.real(j) for j in self._jacobian_at(vec)))
 
-    def _jacobian_at(self, vec: np.ndarray) -> tuple[np.ndarray, ...]:
+    def _jacobian_at(self, vec: np.ndarray) -> Matrices:
         """d(A,B,C,D)/d theta at one full vector, by complex step (exact) or central differences."""
         idx = self.parameters.free_index
         out = []
@@ -202,8 +231,8 @@ class Model(ABC):
                             for m in "ABCD"])
         if not out:
             ss = self.assemble(self._values(vec))
-            return tuple(np.zeros((0,) + np.shape(getattr(ss, m))) for m in "ABCD")
-        return tuple(np.stack([o[k] for o in out]) for k in range(4))
+            return _four(np.zeros((0,) + np.shape(getattr(ss, m))) for m in "ABCD")
+        return _four(np.stack([o[k] for o in out]) for k in range(4))
 
     def _linearization(self) -> _Linearization:
         # O(1) check first: the same ParameterSet and no parameter edited anywhere since the last
@@ -222,8 +251,8 @@ class Model(ABC):
             return cache[key]
         vec = self.parameters.full_vector()
         ss0 = self.assemble(self._values(vec))
-        ss0 = StateSpace(*(np.asarray(getattr(ss0, m), dtype=float) for m in "ABCD"),
-                         state_names=ss0.state_names, input_names=ss0.input_names,
+        A0, B0, C0, D0 = (np.asarray(getattr(ss0, m), dtype=float) for m in "ABCD")
+        ss0 = StateSpace(A0, B0, C0, D0, state_names=ss0.state_names, input_names=ss0.input_names,
                          output_names=ss0.output_names, output_units=ss0.output_units,
                          input_units=ss0.input_units)
         jac0 = self._jacobian_at(vec)
@@ -357,4 +386,4 @@ class Model(ABC):
         if batched:
             raise ParameterError("statespace_jacobian() takes one parameter set", field="theta",
                                  fix="call it once per parameter set")
-        return tuple(np.asarray(np.real(j), dtype=float) for j in self._jacobian_at(full[0]))
+        return _four(np.asarray(np.real(j), dtype=float) for j in self._jacobian_at(full[0]))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from abc import ABC, abstractmethod
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -118,7 +119,7 @@ class LogNormal(Prior):
 PRIOR_KINDS: dict[str, type[Prior]] = {"uniform": Uniform, "normal": Normal, "lognormal": LogNormal}
 
 
-def prior_from_dict(spec: dict[str, Any], *, where: str = "prior") -> Prior:
+def prior_from_dict(spec: Mapping[str, Any], *, where: str = "prior") -> Prior:
     """Build a prior from a TOML/JSON table such as ``{kind = "normal", mean = -2.9, std = 0.3}``."""
     spec = dict(spec)
     kind = spec.pop("kind", None)

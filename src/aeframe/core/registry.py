@@ -146,7 +146,7 @@ class Registry:
         """Class decorator registering a plugin from a running Python session."""
         k = _kind(kind)
 
-        def deco(cls: type) -> type:
+        def deco(cls: type[Any]) -> type[Any]:
             self._check_class(k, name, cls, f"{cls.__module__}.{cls.__qualname__}")
             if not replace and (name in self._runtime[k] or name in self._entry_points(k)):
                 raise PluginError(f"{k} name '{name}' is already taken; pass replace=True to "
@@ -185,7 +185,7 @@ def _option_names(cls: type) -> list[str]:
     for klass in cls.__mro__:
         if "__init__" not in vars(klass):
             continue
-        params = list(inspect.signature(klass.__init__).parameters.values())[1:]
+        params = list(inspect.signature(vars(klass)["__init__"]).parameters.values())[1:]
         names += [p.name for p in params if p.kind not in (p.VAR_POSITIONAL, p.VAR_KEYWORD)
                   and p.name not in names]
         if not any(p.kind == p.VAR_KEYWORD for p in params):

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -113,6 +114,27 @@ class EstimationResult:
         if self.idata is not None:
             return self.idata
         return extensions.call("result_to_inference_data", self, **kwargs)
+
+    def to_dataframe(self, true_values: Mapping[str, float] | None = None) -> Any:
+        """The estimates as a :class:`pandas.DataFrame` (pandas is optional).
+
+        One row per estimated parameter (index ``parameter``), columns ``estimate``, ``std``
+        (the result's reported standard deviation: Cramér-Rao bound, posterior sd or filter
+        covariance) and ``unit``; with ``true_values`` also ``true`` and ``error``
+        (``estimate - true``) for the parameters it names.
+        """
+        from .optional import require
+        pd = require("pandas", "EstimationResult.to_dataframe()")
+        std = self.std
+        df = pd.DataFrame({"estimate": self.theta.astype(float),
+                           "std": [std[n] for n in self.parameter_names],
+                           "unit": [self.units.get(n, "") for n in self.parameter_names]},
+                          index=pd.Index(self.parameter_names, name="parameter"))
+        if true_values is not None:
+            df["true"] = [float(true_values[n]) if n in true_values else float("nan")
+                          for n in self.parameter_names]
+            df["error"] = df["estimate"] - df["true"]
+        return df
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready summary (no InferenceData; see :meth:`save`)."""

@@ -83,6 +83,10 @@ class Likelihood(ABC):
     noise: str
     data_types: tuple[type, ...] = ()
 
+    def __init__(self, model: Any, data: Any, noise: str = "auto") -> None:
+        # the signature :func:`likelihood_for` builds every registered likelihood with
+        self.model, self.data, self.noise = model, data, noise
+
     @property
     @abstractmethod
     def output_names(self) -> list[str]:
@@ -105,6 +109,12 @@ class Likelihood(ABC):
         """Pointwise log-likelihood terms (``"log_likelihood"``), model predictions
         (``"model"``), replicated data (``"replicate"``) and the noise std per draw and output
         (``"sigma"``) at draws ``theta (n, n_free)``."""
+
+    @property
+    def n_observations(self) -> int:
+        """Number of independent observations per output channel (complex points for frequency
+        data); sets the scale of a sampled noise parameter's starting ball."""
+        raise NotImplementedError(f"{type(self).__name__} does not define n_observations")
 
     @abstractmethod
     def output_rms(self) -> np.ndarray:
@@ -301,7 +311,7 @@ class FrequencyLikelihood(Likelihood):
         # from the model's frequency-response engine, without forming H (see _plan_sumsq)
         self._row_idx = idx
         self._use_plan = getattr(type(model), "frequency_response", None) is Model.frequency_response
-        self._plan = None
+        self._plan: tuple[Any, Any] | None = None
         #: complex points per output (frequencies x inputs)
         self.n_points = self.z.shape[0] * self.z.shape[2]
 
@@ -328,6 +338,10 @@ class FrequencyLikelihood(Likelihood):
     @property
     def n_outputs(self) -> int:
         return self.z.shape[1]
+
+    @property
+    def n_observations(self) -> int:
+        return int(self.n_points)
 
     def output_rms(self) -> np.ndarray:
         return np.sqrt(np.mean(np.abs(self.z) ** 2, axis=(0, 2)))
@@ -410,6 +424,7 @@ class FrequencyLikelihood(Likelihood):
         sampled one, or a draw from the conditional posterior ``InvGamma(N_j, S_j)``."""
         p = 1.0 if self.profile is None else self.profile
         if self.noise == "known":
+            assert self.variance is not None   # set whenever noise == "known" (see __init__)
             return self.variance
         if self.noise == "sampled":
             return np.exp(2.0 * np.asarray(log_sigma, dtype=float))[..., None, :, None] * p

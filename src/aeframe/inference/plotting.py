@@ -115,8 +115,7 @@ def _entries(objs: Any, labels: Sequence[str] | None = None) -> list[tuple[str, 
         items = [(str(k), _idata(v)) for k, v in objs.items()]
     else:
         seq = list(objs) if isinstance(objs, list | tuple) else [objs]
-        items = [(None, _idata(v)) for v in seq]
-        items = [(_label(i, f"result {k + 1}"), i) for k, (_, i) in enumerate(items)]
+        items = [(_label(i, f"result {k + 1}"), i) for k, i in enumerate(_idata(v) for v in seq)]
     if labels is not None:
         labels = list(labels)
         if len(labels) != len(items):
@@ -452,11 +451,14 @@ def plot_ppc(results: Any, outputs: Sequence[str] | None = None, prob: float = 0
                              field="posterior_predictive",
                              fix="fit with mcmc(predictive=True), or convert a point estimate with "
                                  "to_inference_data(model=..., data=...)")
-        o_names = inference.observed_data(idata).output_names
+        own = inference.observed_data(idata)
+        if own is None:
+            raise InputError(f"{lab} has no observed data", field="observed_data",
+                             fix="for a point estimator, use to_inference_data(model=..., data=...)")
+        o_names, w = own.output_names, own.omega
         P = pred.reshape((-1,) + pred.shape[2:])
         if P.shape[0] > max_draws:
             P = P[rng.choice(P.shape[0], max_draws, replace=False)]
-        w = inference.observed_data(idata).omega
         col = f"C{ci}"
         for j, o in enumerate(outs):
             if o not in o_names:

@@ -355,6 +355,7 @@ class SchurFrequencyResponse:
         """
         b = App.shape[0]
         nf, _, _, nu = self._dims
+        shape: tuple[int, ...]
         if b == 1:
             shape = (nf,)
             a00, a01, a10, a11 = App.ravel().tolist()

@@ -24,7 +24,7 @@ All frequencies are in rad/s, times in s.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
@@ -158,7 +158,7 @@ def multisine(dt: float, omega_min: float, omega_max: float, duration: float,
     return u
 
 
-_DESIGNS = {
+_DESIGNS: dict[str, Callable[..., np.ndarray]] = {
     "doublet": doublet,
     "3211": three_two_one_one,
     "3-2-1-1": three_two_one_one,

@@ -30,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from ..core.errors import AircraftError, InputError
 
@@ -39,7 +40,7 @@ TWO_SIGMA = 2.0
 FIVE_PERCENT = 0.05
 
 
-def flexibility_table(aircraft: Any) -> list[dict[str, float]]:
+def flexibility_table(aircraft: Any) -> list[dict[str, Any]]:
     """Per mode: in-vacuo frequency, stiffness ratio ``K_i = 2 M_i omega_i^2/(rho u^2 S c)``, the
     diagonal coupling ``C^{eta_i}_{eta_i}`` and ``F_i`` (from :meth:`Aircraft.flexibility_index`)."""
     from ..aero.aircraft import load_aircraft
@@ -75,8 +76,8 @@ class Crossing:
         return f"{what} nowhere in the sweep (F up to the most flexible point)"
 
 
-def crossing(F: Sequence[float], y: Sequence[float], threshold: float,
-             scales: Sequence[float] | None = None) -> Crossing:
+def crossing(F: ArrayLike, y: ArrayLike, threshold: float,
+             scales: ArrayLike | None = None) -> Crossing:
     """First crossing of ``threshold`` by ``y`` along increasing ``F``, linearly interpolated.
 
     Parameters
@@ -90,24 +91,24 @@ def crossing(F: Sequence[float], y: Sequence[float], threshold: float,
     scales
         Frequency scale factors of the points, interpolated alongside ``F``.
     """
-    F = np.asarray(F, dtype=float)
-    y = np.asarray(y, dtype=float)
-    if F.ndim != 1 or F.shape != y.shape or F.size == 0:
+    Fa = np.asarray(F, dtype=float)
+    ya = np.asarray(y, dtype=float)
+    if Fa.ndim != 1 or Fa.shape != ya.shape or Fa.size == 0:
         raise InputError("F and y must be 1-D arrays of the same, non-zero length", field="F",
                          fix="pass one y value per sweep point")
-    if np.any(np.diff(F) <= 0):
+    if np.any(np.diff(Fa) <= 0):
         raise InputError("F must be strictly increasing", field="F", fix="sort the sweep by F")
-    s = np.asarray(scales, dtype=float) if scales is not None else np.full(F.shape, np.nan)
-    ok = np.flatnonzero(np.isfinite(y))
+    s = np.asarray(scales, dtype=float) if scales is not None else np.full(Fa.shape, np.nan)
+    ok = np.flatnonzero(np.isfinite(ya))
     if ok.size == 0:
         return Crossing(threshold, None, None, "not-reached")
-    if y[ok[0]] >= threshold:
-        return Crossing(threshold, float(F[ok[0]]), float(s[ok[0]]), "below-range",
+    if ya[ok[0]] >= threshold:
+        return Crossing(threshold, float(Fa[ok[0]]), float(s[ok[0]]), "below-range",
                         bracket=(int(ok[0]), int(ok[0])))
     for a, b in zip(ok[:-1], ok[1:], strict=True):
-        if y[b] >= threshold:
-            t = (threshold - y[a]) / (y[b] - y[a])
-            return Crossing(threshold, float(F[a] + t * (F[b] - F[a])),
+        if ya[b] >= threshold:
+            t = (threshold - ya[a]) / (ya[b] - ya[a])
+            return Crossing(threshold, float(Fa[a] + t * (Fa[b] - Fa[a])),
                             float(s[a] + t * (s[b] - s[a])), "crossed", bracket=(int(a), int(b)))
     return Crossing(threshold, None, None, "not-reached")
 
@@ -207,7 +208,7 @@ class CriterionResult:
             r = {n: self.bias_over_sigma(n)[i] for n in self.parameters}
             e = {n: self.rel_bias(n)[i] for n in self.parameters}
             q = {n: abs(self.eq4[n][i] - self.true[n]) / abs(self.true[n]) for n in self.parameters}
-            pr, pe, pq = (max(d, key=lambda n, d=d: d[n]) for d in (r, e, q))
+            pr, pe, pq = (max(d, key=d.__getitem__) for d in (r, e, q))
             mark = "  <- this aircraft" if i == self.own_index else ""
             lines.append(f"{s:7.3g} {f:8.4g} {r[pr]:13.3g} {pr:<10} {100 * e[pe]:9.3g} {pe:<10} "
                          f"{100 * q[pq]:9.3g}{mark}")

@@ -17,9 +17,12 @@ import multiprocessing
 import os
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterator, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ..core.errors import AeframeError, InputError, PluginError
+
+if TYPE_CHECKING:
+    from concurrent.futures import ProcessPoolExecutor
 
 EXECUTORS = ("local", "dask", "serial")
 
@@ -107,7 +110,7 @@ class LocalExecutor(Executor):
                              field="start_method", fix=f"use one of {methods}")
         self.start_method = start_method
         self.window = max(1, int(window))
-        self._pool = None
+        self._pool: ProcessPoolExecutor | None = None
 
     def _choose_start_method(self) -> str:
         import threading
@@ -215,8 +218,8 @@ class DaskExecutor(Executor):
         self.workers = workers or _default_workers()
         self.processes = processes
         self.window = max(1, int(window))
-        self._client = None
-        self._cluster = None
+        self._client: Any = None       # distributed.Client (optional dependency)
+        self._cluster: Any = None
 
     def _ensure_client(self):
         if self._client is None:

@@ -167,7 +167,50 @@ def write_csv(path: Path, rows: Sequence[dict[str, Any]], columns: Sequence[str]
     w.writerow(columns)
     for r in rows:
         w.writerow([_cell(r.get(c)) for c in columns])
+    if "parameter" in columns:
+        write_units_sidecar(path, rows, columns)
     return atomic_write_text(path, buf.getvalue())
+
+
+#: units of the study-table columns; "parameter" means: the unit of the row's parameter
+COLUMN_UNITS: dict[str, str] = {
+    **dict.fromkeys(("true", "estimate", "std", "error", "lower", "upper", "eq4", "mean", "bias",
+                     "bias_se", "rmse", "mean_sigma", "empirical_sigma"), "parameter"),
+    **dict.fromkeys(("rel_error", "rel_bias", "eq4_rel", "sigma_ratio", "bias_over_sigma",
+                     "coverage", "coverage_se", "interval", "scale", "F_max"), "1"),
+    **dict.fromkeys(("replicate", "n", "n_converged"), "count"),
+    **dict.fromkeys(("covered", "converged", "eq4_applies"), "bool"),
+}
+
+
+def units_sidecar_path(csv_path: str | Path) -> Path:
+    """``results.csv`` -> ``results.units.json``."""
+    p = Path(csv_path)
+    return p.with_name(p.stem + ".units.json")
+
+
+def write_units_sidecar(csv_path: str | Path, rows: Sequence[dict[str, Any]],
+                        columns: Sequence[str]) -> Path:
+    """Write the units of a study table beside it (``<name>.units.json``), atomically.
+
+    ``{"columns": {column: unit}, "parameters": {parameter: unit}}``: a column whose unit is
+    ``"parameter"`` carries the unit of its row's ``parameter`` (the rigid derivatives are per
+    radian; modal frequencies rad/s); ``"1"`` is dimensionless, ``""`` text. The CSV itself stays
+    a plain table that ``pandas.read_csv`` reads as is.
+    """
+    from ..core.io import atomic_write_json
+    from ..core.registry import get_model
+    params: dict[str, str] = {}
+    for ac in dict.fromkeys(str(r.get("aircraft")) for r in rows if r.get("aircraft")):
+        try:
+            known = get_model("full", ac).parameters.units
+        except Exception:        # an aircraft file moved since the study ran: units unknown
+            continue
+        params.update({k: v for k, v in known.items() if k not in params})
+    used = dict.fromkeys(str(r["parameter"]) for r in rows if r.get("parameter"))
+    doc = {"columns": {c: COLUMN_UNITS.get(c, "") for c in columns},
+           "parameters": {n: params.get(n, "") for n in used}}
+    return atomic_write_json(units_sidecar_path(csv_path), doc)
 
 
 def _cell(v: Any) -> str:

@@ -25,6 +25,7 @@ differences between conditions are not masked by different noise realizations.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import inspect
 import json
@@ -33,6 +34,7 @@ import tomllib
 import typing
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import MISSING, dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -45,7 +47,7 @@ SPEC_VERSION = 1
 def _key(default: Any = MISSING, doc: str = "") -> Any:
     """A spec key: its default (``MISSING``: required) and its one-line meaning."""
     if isinstance(default, list | dict):
-        return field(default_factory=lambda d=default: type(d)(d), metadata={"doc": doc})
+        return field(default_factory=partial(copy.copy, default), metadata={"doc": doc})
     return field(default=default, metadata={"doc": doc})
 
 

@@ -19,16 +19,18 @@ import time
 import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
 from ..aero.aircraft import load_aircraft
 from ..aero.equations import equivalent_derivatives
-from ..core.data import frequency_grid
+from ..core.data import FrequencyResponseData, frequency_grid
 from ..core.errors import EstimationWarning
 from ..core.io import atomic_write
 from ..core.parameters import RIGID_DERIVATIVES
 from ..core.registry import get_datasource, get_estimator, get_model
+from ..core.result import EstimationResult
 
 #: frequency grid of the study, rad/s (the note does not state its grid; Fig. 1 spans about 1-100 rad/s)
 OMEGA_MIN, OMEGA_MAX, N_FREQ = 0.5, 50.0, 200
@@ -83,8 +85,8 @@ class Table1:
     values: dict[str, dict[str, float]]
     std: dict[str, dict[str, float]]
     omega: np.ndarray
-    data: dict[str, object] = field(default_factory=dict)       # aircraft -> FrequencyResponseData
-    results: dict[str, object] = field(default_factory=dict)    # column -> EstimationResult
+    data: dict[str, FrequencyResponseData] = field(default_factory=dict)   # by aircraft
+    results: dict[str, EstimationResult] = field(default_factory=dict)      # by column
     seconds: float = 0.0
 
     def error_percent(self, column: str, parameter: str) -> float:
@@ -130,17 +132,18 @@ class Table1:
 
     def figure(self, path: Path | None = None):
         """The note's Fig. 1: Bode plots of alpha/delta, q/delta, a_z/delta, true vs. cases 1-4 (C2)."""
-        from ..core.data import FrequencyResponseData
         from ..inference.plotting import bode
 
         true = self.data["c2"]
         sets, labels = [true], ["true (all modes)"]
-        styles = [{"color": "k", "lw": 2.5, "alpha": 0.45}]
+        styles: list[dict[str, Any]] = [{"color": "k", "lw": 2.5, "alpha": 0.45}]
         for col, lab, sty in (("all_modes_C2", "case 1: all modes", {"ls": "--", "color": "C0"}),
                               ("modes_1_2_C2", "case 2: modes 1, 2", {"color": "C1"}),
                               ("mode_1_C2", "case 3: mode 1", {"color": "C2"}),
                               ("rigid_C2", "case 4: rigid", {"color": "C3", "ls": ":"})):
             pred = self.results[col].predicted
+            if pred is None:       # fd-mle always sets it; a result without cannot be drawn
+                raise ValueError(f"the {col} result carries no predicted response")
             sets.append(FrequencyResponseData(pred.omega, pred.response, pred.output_names,
                                               pred.input_names, true.output_units, true.input_units))
             labels.append(lab)
