@@ -50,7 +50,8 @@ def _close(fig):
 def test_forest_marks_truth_and_eq4_and_shows_the_rigid_model_confidently_wrong(fits):
     fig, axes = plotting.plot_forest(fits)
     names = list(aeframe.RIGID_DERIVATIVES)
-    assert axes.shape == (2, 3) and [a.get_title() for a in axes.ravel()] == names
+    assert axes.shape == (2, 3)
+    assert [a.get_title() for a in axes.ravel()] == [plotting.symbol(n) for n in names]
     rows = plotting.forest_rows(fits)
     assert len(rows) == len(fits) * 6
     for a, n in zip(axes.ravel(), names, strict=True):

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import hashlib
 import math
-import sys
 import time
 import warnings
 from collections.abc import Mapping
@@ -160,7 +159,8 @@ class EmceeSampler(Estimator):
     seed
         Seed: the same seed gives an identical chain. ``None`` draws one (recorded in ``info``).
     progress
-        tqdm progress bar; default: only when stderr is a terminal.
+        Progress: a tqdm bar when stderr is a terminal, a log line every 10 s otherwise
+        (:class:`aeframe.core.progress.Progress`); ``False``: silent. Default ``None``: on.
     backend
         Path of an HDF5 file (emcee ``HDFBackend``) that stores the chain as it grows.
     resume
@@ -330,7 +330,8 @@ class EmceeSampler(Estimator):
             sampler.random_state = np.random.RandomState(np.random.MT19937(ss_emcee)).get_state()
             initial, start_info = self._initial(model, data, prob, nw, np.random.default_rng(ss_start))
 
-        progress = self.progress if self.progress is not None else sys.stderr.isatty()
+        # default: a bar on a terminal, log lines otherwise (Progress decides); off only on request
+        progress = self.progress if self.progress is not None else True
         stopped_by, tau, conv_state = self._run(sampler, initial, progress, resumed, nw, k)
         n_steps = int(sampler.iteration)
         chain = sampler.get_chain()                              # (steps, walkers, ndim)
@@ -480,13 +481,13 @@ class EmceeSampler(Estimator):
         return True, ""
 
     def _run(self, sampler, initial, progress: bool, resumed: bool, nw: int, k: int):
-        from tqdm.auto import tqdm
+        from aeframe.core.progress import Progress
         done = int(sampler.iteration)
         remaining = self.max_steps - done
         tau, tau_prev = None, None
         stopped_by, state = "step cap", ""
-        bar = tqdm(total=self.max_steps, initial=done, disable=not progress, desc="mcmc",
-                   unit="step", leave=False)
+        bar = Progress(self.max_steps, "mcmc", "step", enabled=progress, initial=done,
+                       leave=False)
         try:
             if remaining > 0:
                 if not resumed and not emcee_walkers_independent(np.asarray(initial)):

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import re
 import sys
 import warnings
 
@@ -24,13 +25,40 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
+def plain_text(text: str) -> str:
+    """reST markup of docstrings as plain terminal text: ``x`` and :func:`x` -> x."""
+    text = re.sub(r":[a-z]+:`~?([^`<]*?)(?:\s*<[^>]*>)?`", r"\1", text)
+    return re.sub(r"``([^`]*)``", r"\1", text)
+
+
+class HelpFormatter(argparse.RawDescriptionHelpFormatter):
+    """Help without reST markup, every option's default shown.
+
+    An option whose help already names its default (``"... (default: cores)"``) is left as it
+    is; otherwise ``(default: X)`` is appended whenever there is a value to show.
+    """
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = plain_text(action.help or "")
+        if "default" in text.lower() or any(action.default is v for v in (None, False,
+                                                                           argparse.SUPPRESS)):
+            return text
+        if action.option_strings or action.nargs in ("?", "*"):
+            text += " (default: %(default)s)"
+        return text
+
+    def _format_text(self, text: str) -> str:
+        return super()._format_text(plain_text(text))
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="aeframe", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(prog="aeframe", description=plain_text(__doc__.splitlines()[0]),
+                                     formatter_class=HelpFormatter)
     from ..core.version import __version__
     parser.add_argument("--version", action="version", version=f"aeframe {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (mod, help_) in COMMANDS.items():
-        p = sub.add_parser(name, help=help_, description=help_)
+        p = sub.add_parser(name, help=help_, description=help_, formatter_class=HelpFormatter)
         try:
             module = importlib.import_module(mod)
         except ImportError:

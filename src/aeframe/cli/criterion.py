@@ -24,9 +24,14 @@ def add_arguments_criterion(p: argparse.ArgumentParser) -> None:
     p.add_argument("--omega-max", type=float, default=60.0, help="highest frequency [rad/s]")
     p.add_argument("--seed", type=int, default=0, help="seed of the noise draws")
     p.add_argument("--workers", type=int, default=None,
-                   help="run the fits on a local process pool of this many workers")
+                   help="run the fits on a local process pool of this many workers "
+                        "(default: in this process)")
     p.add_argument("--out", default=None,
-                   help="directory for criterion.png, criterion.json and criterion.txt")
+                   help="directory for criterion.png, criterion.json and criterion.txt "
+                        "(default: print only)")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress (otherwise a bar on a terminal, a log line every 10 s "
+                        "when the output is not a terminal)")
 
 
 def run_criterion(args: argparse.Namespace) -> int:
@@ -35,7 +40,7 @@ def run_criterion(args: argparse.Namespace) -> int:
     res = flexibility_criterion(
         args.aircraft, noise=args.noise, scales=args.scales, replicates=args.replicates,
         model=args.model, model_options={"keep": args.keep} if args.keep else None,
-        estimator=args.estimator, seed=args.seed, executor=ex,
+        estimator=args.estimator, seed=args.seed, executor=ex, progress=not args.no_progress,
         data_options={"n_freq": args.n_freq, "omega_min": args.omega_min,
                       "omega_max": args.omega_max})
     if ex is not None:

@@ -19,13 +19,13 @@ def add_arguments_plot(p) -> None:
                    help="parameter to show (repeatable; default all)")
     p.add_argument("--label", action="append", dest="labels", metavar="TEXT",
                    help="label per result file (repeatable; default model / estimator / aircraft)")
-    p.add_argument("--hdi-prob", type=float, default=0.94, help="interval probability (0.94)")
+    p.add_argument("--hdi-prob", type=float, default=0.94, help="interval probability")
     p.add_argument("--no-true", action="store_true", help="do not mark true values")
     p.add_argument("--replicate", action="store_true",
                    help="ppc: bands of replicated data instead of the model response")
     p.add_argument("--output", action="append", dest="outputs", metavar="NAME",
                    help="ppc: output channel to show (repeatable)")
-    p.add_argument("--dpi", type=int, default=150)
+    p.add_argument("--dpi", type=int, default=150, help="resolution of raster images")
 
 
 def run_plot(args) -> int:

@@ -24,8 +24,17 @@ def add_arguments_study(p: argparse.ArgumentParser) -> None:
     p.add_argument("--resume", action="store_true",
                    help="continue the study in --out, skipping finished jobs")
     p.add_argument("--max-jobs", type=int, default=None,
-                   help="run at most this many pending jobs now (resume later for the rest)")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+                   help="run at most this many pending jobs now (resume later for the rest; "
+                        "default: all)")
+    p.add_argument("--replicates", type=int, default=None, metavar="N",
+                   help="replicates per condition, overriding the spec's [study] and [[data]] "
+                        "values (default: as in the spec)")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",
+                   help="override one spec value, e.g. --set study.replicates=3 or --set "
+                        "'models[1].options.keep=[1]' (repeatable; TOML values; default: none)")
+    p.add_argument("--no-progress", action="store_true",
+                   help="no progress (otherwise a bar on a terminal, a log line every 10 s "
+                        "when the output is not a terminal)")
     p.add_argument("--check", action="store_true",
                    help="validate the spec and list the job counts, run nothing")
     p.add_argument("--report-only", action="store_true",
@@ -33,7 +42,7 @@ def add_arguments_study(p: argparse.ArgumentParser) -> None:
 
 
 def run_study(args: argparse.Namespace) -> int:
-    spec = load_spec(args.spec)
+    spec = load_spec(args.spec, args.overrides, replicates=args.replicates)
     jobs = expand_jobs(spec)
     if args.check:
         print(describe_jobs(spec, jobs))

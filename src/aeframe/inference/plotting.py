@@ -25,10 +25,85 @@ def _has_display() -> bool:
     return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
+#: how Bode plots draw the phase (see :func:`phase_deg`)
+PHASE_MODES = ("wrap", "unwrap", "raw")
+#: degrees below the low-frequency phase that a wrapped phase axis shows (the rest of 360° above)
+PHASE_LAG_ROOM = 270.0
+
+#: display symbols of channel and parameter names (mathtext)
+SYMBOLS = {"alpha": r"$\alpha$", "q": r"$q$", "a_z": r"$a_z$", "delta": r"$\delta$",
+           "theta": r"$\theta$", "u": r"$u$", "w": r"$w$"}
+
+
+def symbol(name: str) -> str:
+    r"""Display label of a channel or parameter name: ``"alpha"`` -> α, ``"Cm_q"`` ->
+    :math:`C_{m_q}`, ``"omega_1"`` -> :math:`\omega_1` (matplotlib mathtext); unknown names are
+    returned unchanged."""
+    import re
+    if name in SYMBOLS:
+        return SYMBOLS[name]
+    greek = {"alpha": r"\alpha", "delta": r"\delta", "eta": r"\eta", "etadot": r"\dot\eta",
+             "q": "q", "zeta": r"\zeta", "omega": r"\omega"}
+    m = re.fullmatch(r"C([zm])_(alpha|q|delta|eta|etadot)(?:_(\d+))?", name)
+    if m:
+        sub = greek[m.group(2)] + (f"_{m.group(3)}" if m.group(3) else "")
+        return rf"$C_{{{m.group(1)}_{{{sub}}}}}$"
+    m = re.fullmatch(r"(omega|zeta)_(\d+)", name)
+    if m:
+        return rf"${greek[m.group(1)]}_{{{m.group(2)}}}$"
+    m = re.fullmatch(r"sigma_(\w+)", name)
+    if m and m.group(1) in SYMBOLS:
+        return rf"$\sigma_{{{SYMBOLS[m.group(1)].strip('$')}}}$"
+    return name
+
+
+def phase_deg(h: np.ndarray, mode: str = "wrap", center: float | None = None) -> np.ndarray:
+    """Phase in degrees of a response ``h`` along its last (frequency) axis.
+
+    ``"unwrap"``: continuous, starting from the principal value at the lowest frequency.
+    ``"wrap"``: the unwrapped phase moved by whole turns into the 360° window
+    ``[center - 270°, center + 90°)`` (``center`` default: the low-frequency value; the window
+    leaves more room for lag than for lead, as poles and non-minimum-phase zeros lag), so a
+    response with many elastic modes stays on one readable scale instead of drifting to -900°;
+    :func:`break_wraps` interrupts the line at the wrap points. ``"raw"``: ``np.angle``.
+    """
+    if mode not in PHASE_MODES:
+        from ..core.errors import InputError
+        raise InputError(f"unknown phase mode {mode!r}", field="phase", fix=f"use one of {PHASE_MODES}")
+    if mode == "raw":
+        return np.degrees(np.angle(h))
+    ph = np.degrees(np.unwrap(np.angle(h), axis=-1))
+    if mode == "unwrap":
+        return ph
+    c = ph[..., :1] if center is None else center
+    return ph - 360.0 * np.floor((ph - (c - PHASE_LAG_ROOM)) / 360.0)
+
+
+def break_wraps(x: np.ndarray, y: np.ndarray, jump: float = 180.0) -> tuple[np.ndarray, np.ndarray]:
+    """``x, y`` with a NaN inserted wherever ``y`` jumps by more than ``jump`` (a phase wrap), so
+    matplotlib draws no vertical line there."""
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    idx = np.flatnonzero(np.abs(np.diff(y)) > jump) + 1
+    if not idx.size:
+        return x, y
+    xm = np.sqrt(x[idx - 1] * x[idx]) if np.all(x > 0) else 0.5 * (x[idx - 1] + x[idx])
+    return np.insert(x, idx, xm), np.insert(y, idx, np.nan)
+
+
+def _break_at(x: np.ndarray, ref: np.ndarray, *ys: np.ndarray) -> tuple[np.ndarray, ...]:
+    """``x, *ys`` with NaN rows inserted where the reference curve ``ref`` wraps."""
+    idx = np.flatnonzero(np.abs(np.diff(ref)) > 180.0) + 1
+    if not idx.size:
+        return (np.asarray(x, dtype=float), *ys)
+    xm = np.sqrt(x[idx - 1] * x[idx])
+    return (np.insert(np.asarray(x, dtype=float), idx, xm),
+            *(np.insert(np.asarray(y, dtype=float), idx, np.nan) for y in ys))
+
+
 @extensions.provides("bode")
 def bode(datasets: Sequence[Any], labels: Sequence[str] | None = None, outputs: Sequence[str] | None = None,
          input_index: int = 0, styles: Sequence[dict] | None = None, title: str | None = None,
-         ax=None, unwrap: bool = True):
+         ax=None, unwrap: bool = True, phase: str | None = None):
     """Bode magnitude (dB) and phase (deg) of several frequency-response data sets.
 
     Parameters
@@ -43,6 +118,11 @@ def bode(datasets: Sequence[Any], labels: Sequence[str] | None = None, outputs: 
         Matplotlib keyword arguments per data set.
     ax
         Existing ``(2, n_out)`` axes array to draw into.
+    unwrap
+        ``False``: principal-value phase (the same as ``phase="raw"``).
+    phase
+        One of :data:`PHASE_MODES` (see :func:`phase_deg`); default ``"wrap"``: every curve in
+        the 360° window centred on the first data set's low-frequency phase.
 
     Returns
     -------
@@ -58,15 +138,23 @@ def bode(datasets: Sequence[Any], labels: Sequence[str] | None = None, outputs: 
     labels = list(labels or [str(d.metadata.get("source", f"data {i}")) for i, d in enumerate(datasets)])
     styles = list(styles or [{} for _ in datasets])
     units_in = datasets[0].input_units[input_index] if datasets[0].input_units else ""
+    mode = phase or ("wrap" if unwrap else "raw")
+    centers: dict[str, float] = {}
     for d, lab, sty in zip(datasets, labels, styles, strict=True):
         for j, o in enumerate(outs):
             if o not in d.output_names:
                 continue
             k = d.output_names.index(o)
             h = d.response[:, k, input_index]
-            ph = np.degrees(np.unwrap(np.angle(h)) if unwrap else np.angle(h))
+            if o not in centers:        # one window per output: the first data set's start
+                centers[o] = float(phase_deg(h[:1], "unwrap")[0])
+            ph = phase_deg(h, mode, centers[o])
             ax[0, j].semilogx(d.omega, 20 * np.log10(np.abs(h)), label=lab, **sty)
-            ax[1, j].semilogx(d.omega, ph, label=lab, **sty)
+            ax[1, j].semilogx(*break_wraps(d.omega, ph), label=lab, **sty)
+    if mode == "wrap":
+        for j, o in enumerate(outs):
+            if o in centers:
+                _phase_window(ax[1, j], centers[o])
     first = datasets[0]
     units = [first.output_units[first.output_names.index(o)]
              if o in first.output_names and first.output_units else "" for o in outs]
@@ -78,12 +166,19 @@ def bode(datasets: Sequence[Any], labels: Sequence[str] | None = None, outputs: 
     return fig, ax
 
 
+def _phase_window(a, center: float) -> None:
+    """y limits and 90° ticks of a wrapped phase axis: the 360° window of :func:`phase_deg`."""
+    lo, hi = center - PHASE_LAG_ROOM, center + 360.0 - PHASE_LAG_ROOM
+    a.set_ylim(lo - 8.0, hi + 8.0)
+    a.set_yticks(90.0 * np.arange(np.ceil(lo / 90.0), np.floor(hi / 90.0) + 1))
+
+
 def _label_bode_axes(ax, outs: Sequence[str], input_name: str, units: Sequence[str] | None = None,
                      input_unit: str = "") -> None:
     """Titles, axis labels and grids of a ``(2, n_out)`` Bode axes array, one column per output."""
     for j, o in enumerate(outs):
         unit = units[j] if units else ""
-        ax[0, j].set_title(f"{o} / {input_name}")
+        ax[0, j].set_title(f"{symbol(o)} / {symbol(input_name)}")
         ax[0, j].set_ylabel(f"magnitude, dB ({unit}/{input_unit})" if unit else "magnitude, dB")
         ax[1, j].set_ylabel("phase, deg")
         ax[1, j].set_xlabel("frequency, rad/s")
@@ -189,7 +284,7 @@ def plot_trace(result: Any, var_names: Sequence[str] | None = None, true_values:
         if n in truth:
             for a in ax[r]:
                 a.axhline(truth[n], color="k", lw=1.2, ls="-", label="true")
-        ax[r, 0].set_ylabel(n)
+        ax[r, 0].set_ylabel(symbol(n))
         ax[r, 1].set_yticklabels([])
         ax[r, 1].sharey(ax[r, 0])
     ax[-1, 0].set_xlabel("step" if at.get("posterior_kind") == "mcmc" else "draw")
@@ -229,7 +324,7 @@ def plot_rank(result: Any, var_names: Sequence[str] | None = None, bins: int | N
             a.hlines([base + expected], edges[0], edges[-1], colors="k", linestyles="--", lw=0.7)
             a.fill_between([edges[0], edges[-1]], base + expected - band, base + expected + band,
                            color="k", alpha=0.08, lw=0)
-        a.set_title(n)
+        a.set_title(symbol(n))
         a.set_yticks([])
         a.set_xlabel("rank (all chains)")
     ax[0].set_ylabel(f"chains ({len(pick)} of {draws[names[0]].shape[0]})")
@@ -279,11 +374,11 @@ def plot_pair(result: Any, var_names: Sequence[str] | None = None, true_values: 
                 if names[i] in truth and names[j] in truth:
                     a.plot(truth[names[j]], truth[names[i]], "k*", ms=8, label="true")
             if i == k - 1:
-                a.set_xlabel(names[j])
+                a.set_xlabel(symbol(names[j]))
             else:
                 a.set_xticklabels([])
             if j == 0 and i > 0:
-                a.set_ylabel(names[i])
+                a.set_ylabel(symbol(names[i]))
             elif i != j:
                 a.set_yticklabels([])
     fig.suptitle(f"posterior pairs: {_label(idata)}" + ("  (black: true values)" if truth else ""))
@@ -396,7 +491,7 @@ def plot_forest(results: Any, var_names: Sequence[str] | None = None, hdi_prob: 
             h = a.vlines(v, min(ys) - 0.45, max(ys) + 0.45, colors="C3", linestyles="--", lw=1.1)
             handles.setdefault("Eq. (4) prediction", h)
             a.annotate(ac, (v, max(ys) + 0.45), fontsize=6, color="C3", ha="center", va="bottom")
-        a.set_title(par, fontsize=9)
+        a.set_title(symbol(par), fontsize=9)
         a.grid(True, axis="x", alpha=0.3)
         a.tick_params(labelsize=7)
     for k in range(len(params), nrows * ncols):
@@ -443,7 +538,8 @@ def plot_ppc(results: Any, outputs: Sequence[str] | None = None, prob: float = 0
     fig, ax = plt.subplots(2, len(outs), figsize=(4.2 * len(outs), 6.0), sharex=True, squeeze=False)
     lo_q, hi_q = (1 - prob) / 2, (1 + prob) / 2
     rng = np.random.default_rng(seed)
-    ref_phase: dict[str, np.ndarray] = {}
+    centers: dict[str, float] = {}          # per output: the first result's low-frequency phase
+    ref_phase: dict[str, np.ndarray] = {}    # per output: the first result's displayed phase
     for ci, (lab, idata) in enumerate(items):
         pred = inference.predictive(idata, kind)
         if pred is None:
@@ -465,21 +561,29 @@ def plot_ppc(results: Any, outputs: Sequence[str] | None = None, prob: float = 0
                 continue
             h = P[:, :, o_names.index(o), input_index]
             mag = 20 * np.log10(np.abs(h))
-            ph = np.degrees(np.unwrap(np.angle(h), axis=1))
-            if o not in ref_phase:
-                ref_phase[o] = np.median(ph, axis=0)
-            # put every draw on the reference branch (whole turns only)
-            ph -= 360.0 * np.round((ph[:, :1] - ref_phase[o][:1]) / 360.0)
-            for r, y in ((0, mag), (1, ph)):
-                qlo, med, qhi = np.quantile(y, [lo_q, 0.5, hi_q], axis=0)
-                ax[r, j].fill_between(w, qlo, qhi, color=col, alpha=0.3, lw=0)
-                ax[r, j].semilogx(w, med, color=col, lw=1.0, label=f"{lab}")
+            # The draws' phases are compared point by point with the circular mean of the draws
+            # (never unwrapped one by one: a draw that unwraps differently near a lightly damped
+            # mode would add a 360° band that is no uncertainty at all); the reference itself is
+            # shown wrapped into the window of the first result's low-frequency value.
+            mean_dir = np.mean(h / np.where(np.abs(h) > 0, np.abs(h), 1.0), axis=0)
+            centers.setdefault(o, float(phase_deg(mean_dir, "unwrap")[0]))
+            ref = phase_deg(mean_dir, "wrap", centers[o])
+            ref_phase.setdefault(o, ref)
+            ph = ref + (np.degrees(np.angle(h)) - ref + 180.0) % 360.0 - 180.0
+            qlo, med, qhi = np.quantile(mag, [lo_q, 0.5, hi_q], axis=0)
+            ax[0, j].fill_between(w, qlo, qhi, color=col, alpha=0.3, lw=0)
+            ax[0, j].semilogx(w, med, color=col, lw=1.0, label=f"{lab}")
+            qlo, med, qhi = np.quantile(ph, [lo_q, 0.5, hi_q], axis=0)
+            wb, qlo, med, qhi = _break_at(w, ref, qlo, med, qhi)
+            ax[1, j].fill_between(wb, qlo, qhi, color=col, alpha=0.3, lw=0)
+            ax[1, j].semilogx(wb, med, color=col, lw=1.0, label=f"{lab}")
     for j, o in enumerate(outs):
         k = obs.output_names.index(o)
         z = obs.response[:, k, input_index]
         ph = np.degrees(np.angle(z))
         if o in ref_phase:
             ph = ref_phase[o] + (ph - ref_phase[o] + 180.0) % 360.0 - 180.0
+            _phase_window(ax[1, j], centers[o])
         ax[0, j].semilogx(obs.omega, 20 * np.log10(np.abs(z)), "k.", ms=2.5, label="data")
         ax[1, j].semilogx(obs.omega, ph, "k.", ms=2.5, label="data")
     _label_bode_axes(ax, outs, obs.input_names[input_index])

@@ -308,7 +308,7 @@ def flexibility_criterion(aircraft: Any, *, noise: float = 0.05, scales: Sequenc
                           model_options: dict[str, Any] | None = None, estimator: str = "fd-mle",
                           settings: dict[str, Any] | None = None,
                           data_options: dict[str, Any] | None = None, seed: int = 0,
-                          executor: Any = None) -> CriterionResult:
+                          executor: Any = None, progress: bool = False) -> CriterionResult:
     """Run the flexibility sweep for ``aircraft`` and locate the crossings (module docstring).
 
     Parameters
@@ -331,6 +331,8 @@ def flexibility_criterion(aircraft: Any, *, noise: float = 0.05, scales: Sequenc
         Study seed (the sweep reuses the noise draws across points: common random numbers).
     executor
         Where the fits run (default: in this process).
+    progress
+        Show the fits' progress (:class:`aeframe.core.progress.Progress`).
     """
     from ..aero.aircraft import load_aircraft
     from .jobs import expand_jobs
@@ -369,7 +371,7 @@ def flexibility_criterion(aircraft: Any, *, noise: float = 0.05, scales: Sequenc
     spec = parse_spec(doc, source="aeframe criterion", aircraft_objects={"<criterion>": ac},
                       default_name="criterion")
     jobs = expand_jobs(spec)
-    outcomes = execute(jobs, executor)
+    outcomes = execute(jobs, executor, progress=f"criterion {ac.name}" if progress else None)
     return _analyse(ac, sc, jobs, outcomes, model, estimator, float(noise), replicates)
 
 

@@ -263,88 +263,206 @@ def _params(summary: Sequence[dict]) -> list[str]:
     return list(seen)
 
 
+@dataclass
+class _Facets:
+    """How a study's conditions are laid out in small multiples.
+
+    One panel per (row, parameter): ``rows`` are the compared fits (model / estimator, when they
+    vary), ``ycats`` the positions inside a panel (the frequency scales when they vary, otherwise
+    the remaining varying conditions), ``hues`` one colour and marker each (noise, data,
+    aircraft when the scale takes the positions).
+    """
+
+    rows: list[tuple]
+    row_keys: list[str]
+    ycats: list[tuple]
+    y_keys: list[str]
+    hues: list[tuple]
+    hue_keys: list[str]
+    params: list[str]
+
+    def where(self, s: dict[str, Any]) -> tuple[int, int, int]:
+        return (self.rows.index(tuple(s[k] for k in self.row_keys)),
+                self.ycats.index(tuple(s[k] for k in self.y_keys)),
+                self.hues.index(tuple(s[k] for k in self.hue_keys)))
+
+    def row_label(self, r: int) -> str:
+        return _case_label(dict(zip(self.row_keys, self.rows[r], strict=True)), self.row_keys)
+
+    def y_label(self, y: int) -> str:
+        return _case_label(dict(zip(self.y_keys, self.ycats[y], strict=True)), self.y_keys)
+
+    def hue_label(self, h: int) -> str:
+        return _case_label(dict(zip(self.hue_keys, self.hues[h], strict=True)), self.hue_keys)
+
+
+def _facets(summary: Sequence[dict]) -> _Facets:
+    vary = _varying(summary, CONDITION_KEYS)
+    row_keys: list[str] = [k for k in ("model", "estimator") if k in vary]
+    rest = [k for k in vary if k not in row_keys]
+    if "scale" in rest:
+        y_keys, hue_keys = ["scale"], [k for k in rest if k != "scale"]
+    else:
+        y_keys, hue_keys = rest, []
+
+    def uniq(keys: Sequence[str]) -> list[tuple]:
+        return list(dict.fromkeys(tuple(s[k] for k in keys) for s in summary))
+    return _Facets(uniq(row_keys), row_keys, uniq(y_keys), y_keys, uniq(hue_keys), hue_keys,
+                   _params(summary))
+
+
+_MARKERS = "osD^vP*Xh<>"
+
+
+def _hue_style(h: int, n: int) -> dict[str, Any]:
+    """Colour and marker of hue ``h`` of ``n`` (a qualitative map without repeats up to 20)."""
+    import matplotlib
+    cmap = matplotlib.colormaps["tab10" if n <= 10 else "tab20"]
+    return {"color": cmap(h % cmap.N), "marker": _MARKERS[h % len(_MARKERS)]}
+
+
+def _offsets(n: int, span: float = 0.6) -> np.ndarray:
+    """Positions of ``n`` hues around a category, within ``span``."""
+    return np.zeros(1) if n <= 1 else np.linspace(-span / 2, span / 2, n)
+
+
+def _grid(plt, fx: _Facets, panel: tuple[float, float], title: str):
+    """Figure and ``(n_rows, n_params)`` axes, constrained layout (legend goes outside)."""
+    nrow, ncol = max(len(fx.rows), 1), max(len(fx.params), 1)
+    w = min(2.35 * ncol + 1.4, 22.0)
+    h = min(panel[1] * nrow + 1.3, 24.0)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(w, h), squeeze=False, layout="constrained",
+                             sharey="row")
+    fig.suptitle(title, fontsize=9)
+    return fig, axes
+
+
+def _legend(fig, handles: dict[str, Any], fx: _Facets) -> None:
+    """One legend below the panels: the colours in condition order, then the reference marks."""
+    hue_names = [fx.hue_label(h) for h in range(len(fx.hues))] if fx.hue_keys else []
+    order = [k for k in hue_names if k in handles] + [k for k in handles if k not in hue_names]
+    if order:
+        fig.legend([handles[k] for k in order], order, loc="outside lower center",
+                   ncol=min(len(order), 6), fontsize=7, frameon=False)
+
+
 def plot_forest(summary: Sequence[dict], rows: Sequence[dict], path: Path,
                 interval: float = 0.9) -> Path:
-    """Relative error of the mean estimate per case, one panel per parameter.
+    """Relative error of the mean estimate, small multiples: one panel per compared fit (model /
+    estimator, panel rows) and parameter (columns), one line per condition inside (the frequency
+    scales of a sweep top to bottom, stiff to flexible; noise levels etc. as colours).
 
-    Thick bar: the mean reported ``interval`` (±z·mean sigma); thin whisker: the empirical
-    5-95 % range of the estimates over replicates; ``x``: the Eq. (4) prediction, drawn for
-    models that drop every mode (the prediction applies to them).
+    Thick bar: the mean reported ``interval`` (±z·mean sigma) around the mean error (marker);
+    thin whisker: the empirical 5-95 % range of the estimates over replicates; ``x``: the Eq. (4)
+    prediction, drawn for models that drop every mode (the prediction applies to them). Each
+    panel has its own error axis (a rigid model's errors dwarf the full model's).
     """
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from ..inference.plotting import symbol
     z = NormalDist().inv_cdf((1 + interval) / 2)
-    cases = _cases(summary)
-    params = _params(summary)
-    vary = _varying(summary, CONDITION_KEYS)
-    by = {(tuple(s[k] for k in CONDITION_KEYS), s["parameter"]): s for s in summary}
+    fx = _facets(summary)
     spread: dict[tuple, list[float]] = {}
-    for r in rows:
-        spread.setdefault((tuple(r[k] for k in CONDITION_KEYS), r["parameter"]), []).append(
-            r["rel_error"])
-    ncol = min(3, len(params))
-    nrow = math.ceil(len(params) / ncol)
-    fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 0.9 + 0.32 * len(cases) * nrow),
-                             sharey=True, squeeze=False)
-    ys = np.arange(len(cases))[::-1]
-    labels = [_case_label(dict(zip(CONDITION_KEYS, c, strict=True)), vary) for c in cases]
-    for ax, p in zip(axes.flat, params, strict=False):
-        for y, c in zip(ys, cases, strict=True):
-            s = by.get((c, p))
-            if s is None or not s["true"]:
-                continue
-            scale = 100.0 / abs(s["true"])
-            sp = spread.get((c, p), [])
-            if len(sp) > 1:
-                lo, hi = np.percentile(np.asarray(sp) * 100, [5, 95])
-                ax.plot([lo, hi], [y, y], color="0.6", lw=1)
-            half = z * s["mean_sigma"] * scale
-            ax.plot([s["rel_bias"] * 100 - half, s["rel_bias"] * 100 + half], [y, y],
-                    color="C0", lw=4, solid_capstyle="butt")
-            ax.plot(s["rel_bias"] * 100, y, "o", color="C3", ms=4, zorder=3)
-            if s["eq4_applies"] and np.isfinite(s["eq4_rel"]):
-                ax.plot(s["eq4_rel"] * 100, y, "x", color="k", ms=6, zorder=4)
-        ax.axvline(0.0, color="k", lw=0.8)
-        ax.set_title(p)
-        ax.set_xlabel("error of mean estimate [% of true]")
-        ax.grid(axis="x", alpha=0.3)
-    for ax in axes.flat[len(params):]:
-        ax.set_visible(False)
-    for ax in axes[:, 0]:
-        ax.set_yticks(ys, labels, fontsize=8)
-    fig.suptitle(f"Estimates across cases: mean error (dot), mean reported {interval:.0%} interval "
-                 "(bar), empirical 5-95 % (line), Eq. (4) (x)", fontsize=9)
-    fig.tight_layout()
+    for row in rows:
+        spread.setdefault((tuple(row[k] for k in CONDITION_KEYS), row["parameter"]), []).append(
+            row["rel_error"])
+    n_y, n_h = len(fx.ycats), len(fx.hues)
+    panel_h = float(np.clip(0.35 + 0.2 * n_y * (1 + 0.3 * (n_h - 1)), 1.4, 4.5))
+    fig, axes = _grid(plt, fx, (2.35, panel_h),
+                      f"Error of the mean estimate [% of true]: marker = mean error, bar = mean "
+                      f"reported {interval:.0%} interval, line = empirical 5-95 %, x = Eq. (4)")
+    off = _offsets(n_h, 0.55)
+    handles: dict[str, Any] = {}
+    for s in summary:
+        if s["parameter"] not in fx.params or not s["true"]:
+            continue
+        r, y, h = fx.where(s)
+        ax = axes[r, fx.params.index(s["parameter"])]
+        yy = (n_y - 1 - y) + off[h]
+        sty = _hue_style(h, n_h)
+        scale = 100.0 / abs(s["true"])
+        sp = spread.get((tuple(s[k] for k in CONDITION_KEYS), s["parameter"]), [])
+        if len(sp) > 1:
+            lo, hi = np.percentile(np.asarray(sp) * 100, [5, 95])
+            ax.plot([lo, hi], [yy, yy], color=sty["color"], lw=0.8, alpha=0.6)
+        half = z * s["mean_sigma"] * scale
+        m = s["rel_bias"] * 100
+        ax.plot([m - half, m + half], [yy, yy], color=sty["color"], lw=3.2, alpha=0.55,
+                solid_capstyle="butt")
+        hnd, = ax.plot(m, yy, sty["marker"], color=sty["color"], ms=3.5, mec="k", mew=0.3,
+                       zorder=3)
+        handles.setdefault(fx.hue_label(h) if fx.hue_keys else "mean error", hnd)
+        if s["eq4_applies"] and np.isfinite(s["eq4_rel"]):
+            handles.setdefault("Eq. (4) prediction",
+                               ax.plot(s["eq4_rel"] * 100, yy, "x", color="k", ms=5, zorder=4)[0])
+    for r in range(axes.shape[0]):
+        for c, p in enumerate(fx.params):
+            ax = axes[r, c]
+            ax.axvline(0.0, color="k", lw=0.7)
+            ax.grid(axis="x", alpha=0.3)
+            ax.tick_params(labelsize=7)
+            ax.set_ylim(-0.6, n_y - 0.4)
+            ax.set_yticks(np.arange(n_y)[::-1], [fx.y_label(y) for y in range(n_y)], fontsize=7)
+            if r == 0:
+                ax.set_title(symbol(p), fontsize=10)
+            if r == axes.shape[0] - 1:
+                ax.set_xlabel("error [%]", fontsize=7)
+        if fx.row_keys:
+            axes[r, 0].set_ylabel(fx.row_label(r), fontsize=8)
+    _legend(fig, handles, fx)
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
 
 
 def plot_coverage(summary: Sequence[dict], path: Path, interval: float = 0.9) -> Path:
-    """Coverage of the reported interval per case and parameter, with binomial 95 % error bars."""
+    """Coverage of the reported interval with binomial 95 % error bars, small multiples: one panel
+    per compared fit (rows) and parameter (columns), the conditions along the x axis (frequency
+    scales of a sweep, stiff to flexible), noise levels etc. as colours; dashed: nominal."""
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    cases = _cases(summary)
-    params = _params(summary)
-    vary = _varying(summary, CONDITION_KEYS)
-    by = {(tuple(s[k] for k in CONDITION_KEYS), s["parameter"]): s for s in summary}
-    width = 0.8 / max(len(cases), 1)
-    fig, ax = plt.subplots(figsize=(max(6.0, 1.2 * len(params) + 0.15 * len(cases) * len(params)),
-                                    3.8))
-    x = np.arange(len(params))
-    for j, c in enumerate(cases):
-        vals = [by.get((c, p), {}).get("coverage", math.nan) for p in params]
-        err = [1.96 * by.get((c, p), {}).get("coverage_se", math.nan) for p in params]
-        ax.bar(x + (j - (len(cases) - 1) / 2) * width, vals, width, yerr=err, capsize=2,
-               label=_case_label(dict(zip(CONDITION_KEYS, c, strict=True)), vary))
-    ax.axhline(interval, color="k", ls="--", lw=1, label=f"nominal {interval:.0%}")
-    ax.set_xticks(x, params)
-    ax.set_ylim(0, 1.05)
-    ax.set_ylabel(f"coverage of the {interval:.0%} interval")
-    ax.legend(fontsize=7, ncol=2, loc="lower left")
-    fig.tight_layout()
+
+    from ..inference.plotting import symbol
+    fx = _facets(summary)
+    n_x, n_h = len(fx.ycats), len(fx.hues)
+    fig, axes = _grid(plt, fx, (2.35, 1.75),
+                      f"Coverage of the reported {interval:.0%} interval (bars: binomial 95 %; "
+                      "dashed: nominal)")
+    off = _offsets(n_h, 0.5)
+    handles: dict[str, Any] = {}
+    for s in summary:
+        if s["parameter"] not in fx.params:
+            continue
+        r, x, h = fx.where(s)
+        ax = axes[r, fx.params.index(s["parameter"])]
+        sty = _hue_style(h, n_h)
+        cov, se = s.get("coverage", math.nan), s.get("coverage_se", math.nan)
+        cont = ax.errorbar(x + off[h], cov, yerr=1.96 * se, fmt=sty["marker"], color=sty["color"],
+                           ms=3.2, mec="k", mew=0.3, elinewidth=0.8, capsize=1.5)
+        handles.setdefault(fx.hue_label(h) if fx.hue_keys else "coverage", cont)
+    labels = [fx.y_label(i) for i in range(n_x)]
+    for r in range(axes.shape[0]):
+        for c, p in enumerate(fx.params):
+            ax = axes[r, c]
+            handles.setdefault(f"nominal {interval:.0%}",
+                               ax.axhline(interval, color="k", ls="--", lw=0.8))
+            ax.set_ylim(-0.03, 1.05)
+            ax.set_xlim(-0.6, n_x - 0.4)
+            ax.grid(axis="y", alpha=0.3)
+            ax.tick_params(labelsize=7)
+            ax.set_xticks(np.arange(n_x))
+            if r == axes.shape[0] - 1:
+                ax.set_xticklabels(labels, rotation=90, fontsize=7)
+            else:
+                ax.set_xticklabels([])
+            if r == 0:
+                ax.set_title(symbol(p), fontsize=10)
+        axes[r, 0].set_ylabel((fx.row_label(r) + "\n" if fx.row_keys else "") + "coverage",
+                              fontsize=8)
+    _legend(fig, handles, fx)
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
@@ -397,10 +515,11 @@ def plot_bias_vs_flexibility(summary: Sequence[dict], path: Path, interval: floa
         if ss[0]["eq4_applies"] and ac_key not in eq4_drawn:
             eq4_drawn.add(ac_key)
             ax.plot(F, [s["eq4_rel"] * 100 for s in ss], "k--", lw=1, label=f"Eq. (4), {case[0]}")
+    from ..inference.plotting import symbol
     for ax, p in zip(axes.flat, params, strict=False):
         ax.axhline(0, color="k", lw=0.6)
-        ax.set_title(p)
-        ax.set_xlabel("flexibility max_i F_i")
+        ax.set_title(symbol(p))
+        ax.set_xlabel(r"flexibility $\max_i F_i$")
         ax.set_ylabel("bias [% of true]")
         ax.grid(alpha=0.3)
     for ax in axes.flat[len(params):]:

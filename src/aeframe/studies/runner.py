@@ -185,7 +185,7 @@ def run(spec: StudySpec, out_dir: str | Path, executor: Any = None, *, resume: b
     max_jobs
         Run at most this many of the pending jobs (the rest stay pending for a later ``resume``).
     progress
-        Show a tqdm progress bar.
+        Show progress: a tqdm bar on a terminal, periodic log lines on stderr otherwise.
     report
         Write the tables and ``report.html`` at the end.
     figures
@@ -228,9 +228,9 @@ def run(spec: StudySpec, out_dir: str | Path, executor: Any = None, *, resume: b
     t0 = time.perf_counter()
     n_ok = n_failed = 0
     bar = None
-    if progress and todo:
-        from tqdm.auto import tqdm
-        bar = tqdm(total=len(todo), desc=spec.study.name, unit="job", dynamic_ncols=True)
+    if progress and todo:    # a bar on a terminal, a log line every few seconds otherwise
+        from ..core.progress import Progress
+        bar = Progress(len(todo), f"study {spec.study.name}", "job")
     try:
         if todo:
             for i, outcome in ex.imap_unordered(run_job, todo):
@@ -267,19 +267,25 @@ def run(spec: StudySpec, out_dir: str | Path, executor: Any = None, *, resume: b
     return res
 
 
-def execute(jobs: Sequence[Job], executor: Any = None) -> list[dict[str, Any]]:
-    """Run ``jobs`` without writing files; outcomes in job order (used by the criterion)."""
+def execute(jobs: Sequence[Job], executor: Any = None, progress: str | None = None
+            ) -> list[dict[str, Any]]:
+    """Run ``jobs`` without writing files; outcomes in job order (used by the criterion).
+    ``progress``: a description to show progress under (``None``: silent)."""
+    from ..core.progress import Progress
     from .executors import SerialExecutor
     ex = executor if executor is not None else SerialExecutor()
     outcomes: list[dict[str, Any] | None] = [None] * len(jobs)
+    bar = Progress(len(jobs), progress or "", "fit", enabled=progress is not None)
     try:
         for i, oc in ex.imap_unordered(run_job, list(jobs)):
+            bar.update(1)
             if isinstance(oc, BaseException):
                 oc = {"job": jobs[i].record(), "status": "error", "phase": "executor",
                       "error_type": type(oc).__name__, "message": str(oc), "traceback": ""}
             oc.pop("netcdf_bytes", None)
             outcomes[i] = oc
     finally:
+        bar.close()
         if executor is None:
             ex.close()
     return outcomes   # type: ignore[return-value]

@@ -264,8 +264,20 @@ class StudySpec:
         return self.study.name
 
 
-def load_spec(path: str | Path) -> StudySpec:
+def load_spec(path: str | Path, overrides: Sequence[str] = (), *,
+              replicates: int | None = None) -> StudySpec:
     """Read and validate a study spec TOML file.
+
+    Parameters
+    ----------
+    path
+        The spec file.
+    overrides
+        ``"key=value"`` settings applied before validation (see :func:`apply_overrides`), e.g.
+        ``["study.replicates=3"]`` to shrink a long study from the command line.
+    replicates
+        Shorthand: replicates per condition, set in ``[study]`` and in every ``[[data]]`` block
+        that sets its own (applied before ``overrides``).
 
     Raises
     ------
@@ -283,7 +295,70 @@ def load_spec(path: str | Path) -> StudySpec:
     except tomllib.TOMLDecodeError as exc:
         raise InputError(f"not valid TOML ({exc})", source=str(p),
                          fix="correct the TOML syntax at the reported line") from None
+    if replicates is not None:
+        raw_data = doc.get("data")
+        data: list[Any] = raw_data if isinstance(raw_data, list) else []
+        overrides = [f"study.replicates={int(replicates)}",
+                     *(f"data[{i}].replicates={int(replicates)}" for i, d in enumerate(data)
+                       if isinstance(d, dict) and d.get("replicates")), *overrides]
+    if overrides:
+        doc = apply_overrides(doc, overrides, source=str(p))
+        # the copy saved with the study records what was changed (jobs.json holds the jobs)
+        text += "\n# overridden on the command line:\n" + "".join(f"#   {o}\n" for o in overrides)
     return parse_spec(doc, source=str(p), base_dir=p.parent, text=text, default_name=p.stem)
+
+
+def apply_overrides(doc: Mapping[str, Any], overrides: Sequence[str], *,
+                    source: str = "<spec>") -> dict[str, Any]:
+    """A copy of the parsed spec ``doc`` with ``"dotted.key=value"`` settings applied.
+
+    Keys are dotted paths; a list of tables is indexed from 0 (``models[1].options.keep``).
+    Values are TOML values (``3``, ``0.05``, ``[1, 2]``, ``true``, ``"text"``); anything that is
+    not valid TOML is taken as a string. The spec is validated afterwards as usual, so a wrong
+    key is reported as an unknown key of its section.
+    """
+    import copy
+    import re
+    out = copy.deepcopy(dict(doc))
+    for item in overrides:
+        key, sep, raw = str(item).partition("=")
+        key = key.strip()
+        if not sep or not key:
+            raise InputError(f"override {item!r} is not key=value", source=source, field="--set",
+                             fix="write e.g. --set study.replicates=3")
+        try:
+            value = tomllib.loads(f"v = {raw.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            value = raw.strip()
+        node: Any = out
+        parts = key.split(".")
+        for i, part in enumerate(parts):
+            m = re.fullmatch(r"([A-Za-z_][\w-]*)(?:\[(\d+)\])?", part)
+            if m is None:
+                raise InputError(f"bad key {key!r} in override", source=source, field="--set",
+                                 fix="use dotted names, lists indexed as models[0].name")
+            name, idx = m.group(1), m.group(2)
+            last = i == len(parts) - 1
+            if not isinstance(node, dict):
+                raise InputError(f"{'.'.join(parts[:i])} is not a table", source=source,
+                                 field=key, fix="override a key inside a table")
+            if idx is None:
+                if last:
+                    node[name] = value
+                else:
+                    node = node.setdefault(name, {})
+                continue
+            seq = node.get(name)
+            if not isinstance(seq, list) or int(idx) >= len(seq):
+                have = len(seq) if isinstance(seq, list) else 0
+                raise InputError(f"{name}[{idx}] does not exist (the spec has {have})",
+                                 source=source, field=key,
+                                 fix=f"index {name} from 0 to {max(have - 1, 0)}")
+            if last:
+                seq[int(idx)] = value
+            else:
+                node = seq[int(idx)]
+    return out
 
 
 def parse_spec(doc: Mapping[str, Any], *, source: str = "<spec>", base_dir: str | Path = ".",

@@ -136,8 +136,12 @@ class Table1:
 
         true = self.data["c2"]
         sets, labels = [true], ["true (all modes)"]
-        styles: list[dict[str, Any]] = [{"color": "k", "lw": 2.5, "alpha": 0.45}]
-        for col, lab, sty in (("all_modes_C2", "case 1: all modes", {"ls": "--", "color": "C0"}),
+        # the true curve wide and light underneath, case 1 (which matches it to 1e-6) dashed on
+        # top, so both stay visible where they coincide
+        styles: list[dict[str, Any]] = [{"color": "0.55", "lw": 5.0, "alpha": 0.6, "zorder": 1,
+                                         "solid_capstyle": "butt"}]
+        for col, lab, sty in (("all_modes_C2", "case 1: all modes",
+                               {"ls": (0, (5, 3)), "color": "C0", "lw": 1.4, "zorder": 3}),
                               ("modes_1_2_C2", "case 2: modes 1, 2", {"color": "C1"}),
                               ("mode_1_C2", "case 3: mode 1", {"color": "C2"}),
                               ("rigid_C2", "case 4: rigid", {"color": "C3", "ls": ":"})):
