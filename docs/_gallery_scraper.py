@@ -7,6 +7,7 @@ scraper finds nothing open; this one picks up the new PNG files instead.
 
 from __future__ import annotations
 
+import os
 import shutil
 import tempfile
 from pathlib import Path
@@ -40,20 +41,8 @@ class ExampleOutputScraper:
         return d
 
     @classmethod
-    def argv_for(cls, quick: bool = True):
-        table = QUICK_ARGS if quick else FULL_ARGS
-
-        class _ResetArgv:
-            def __repr__(self) -> str:
-                return f"ResetArgv(quick={quick})"
-
-            def __call__(self, gallery_conf, script_vars) -> list[str]:
-                name = Path(script_vars["src_file"]).name
-                scraper = next(s for s in gallery_conf["image_scrapers"]
-                               if isinstance(s, ExampleOutputScraper))
-                out = str(scraper.out_dir(script_vars["src_file"]))
-                return [a.replace("{out}", out) for a in table.get(name, [])]
-        return _ResetArgv()
+    def argv_for(cls, quick: bool = True) -> ResetArgv:
+        return ResetArgv(quick)
 
     def __call__(self, block, block_vars, gallery_conf) -> str:
         from sphinx_gallery.scrapers import figure_rst
@@ -65,3 +54,25 @@ class ExampleOutputScraper:
             self.seen.add(png)
             paths.append(dest)
         return figure_rst(paths, gallery_conf["src_dir"])
+
+
+class ResetArgv:
+    """sphinx-gallery's ``reset_argv``: the arguments of each example (module level: Sphinx
+    pickles its configuration)."""
+
+    def __init__(self, quick: bool = True) -> None:
+        self.quick = quick
+
+    def __repr__(self) -> str:
+        return f"ResetArgv(quick={self.quick})"
+
+    def __call__(self, gallery_conf, script_vars) -> list[str]:
+        name = Path(script_vars["src_file"]).name
+        scraper = next(s for s in gallery_conf["image_scrapers"]
+                       if isinstance(s, ExampleOutputScraper))
+        out = str(scraper.out_dir(script_vars["src_file"]))
+        args = [a.replace("{out}", out) for a in (QUICK_ARGS if self.quick else FULL_ARGS).get(name, [])]
+        data = os.environ.get("AEFRAME_FLIGHT_DATA")
+        if name == "recorded_flight.py" and data:
+            args += ["--data", data]
+        return args

@@ -45,7 +45,10 @@ templates_path = ["_templates"]
 # -- API reference ---------------------------------------------------------------------------
 autosummary_generate = True
 autosummary_imported_members = False
-autodoc_default_options = {"members": True, "show-inheritance": True, "member-order": "bysource"}
+autosummary_ignore_module_all = True
+autodoc_default_options = {"members": True, "undoc-members": True, "show-inheritance": True,
+                           "ignore-module-all": True,
+                           "member-order": "bysource"}
 autodoc_typehints = "none"            # numpydoc's Parameters sections carry the types
 autodoc_mock_imports: list[str] = []
 numpydoc_show_class_members = False
@@ -62,6 +65,7 @@ suppress_warnings = ["myst.header"]
 nitpicky = True
 nitpick_ignore_regex = [
     (r"py:.*", r"(?!aeframe)(?!aeframe_plugins).*"),   # numpy, scipy, arviz, pandas, builtins ...
+    (r"py:.*", r"aeframe(_plugins)?(\.\w+)*\._\w+.*"),   # private names are not documented
 ]
 
 # -- gallery ---------------------------------------------------------------------------------
@@ -73,8 +77,8 @@ sphinx_gallery_conf = {
     "examples_dirs": [str(ROOT / "examples")],
     "gallery_dirs": [str(GALLERY_OUT)],
     "filename_pattern": r".*\.py$",               # run every example
-    "ignore_pattern": r"(__init__|_.*)\.py$",
-    "image_scrapers": ("matplotlib", ExampleOutputScraper()),
+    "ignore_pattern": r"[\\/]_[^\\/]*\.py$",       # private helpers (none yet)
+    "image_scrapers": (ExampleOutputScraper(),),   # the PNGs the examples write
     "reset_argv": ExampleOutputScraper.argv_for(quick=_quick),
     "download_all_examples": False,
     "remove_config_comments": True,

@@ -1,5 +1,6 @@
 #!/usr/bin/env python3
 """Quick start: fit the four estimation models to noisy C3 data and register a custom model.
+=========================================================================================
 
 Prints, per model, the fd-mle estimates with their Cramér-Rao standard deviations next to the true values and
 the Eq. (4) prediction, then shows a model registered from this session with ``aeframe.register``.
@@ -10,6 +11,7 @@ Run: ``python examples/quickstart.py [--aircraft c3] [--noise 0.02] [--seed 1]``
 from __future__ import annotations
 
 import argparse
+import sys
 import warnings
 
 import aeframe
@@ -26,7 +28,7 @@ class ModeOneDynamic(aeframe.ModalModel):
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(description=(__doc__ or "").partition("\n")[0])
     ap.add_argument("--aircraft", default="c3")
     ap.add_argument("--noise", type=float, default=0.02, help="noise, fraction of each output's RMS")
     ap.add_argument("--seed", type=int, default=1)
@@ -58,4 +60,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    # exit only on failure: the documentation gallery runs this file in its own process
+    if (status := main()) != 0:
+        sys.exit(status)

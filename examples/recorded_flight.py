@@ -1,4 +1,5 @@
 """Short-period derivatives of the HFB-320 from its recorded 3-2-1-1 flight test.
+==============================================================================
 
 The recording ``hfb320_1_10.asc`` (R. V. Jategaonkar, *Flight Vehicle System Identification*,
 supplementary data; 10 Hz, SI units, angles in radians; see ``../shared/data/flight/README.md``)
@@ -37,7 +38,8 @@ import numpy as np
 import aeframe
 from aeframe.core.errors import EstimationWarning
 
-HERE = Path(__file__).resolve().parent
+# the documentation gallery runs this file without __file__, from the examples folder
+HERE = Path(__file__).resolve().parent if "__file__" in globals() else Path.cwd()
 DEFAULT_DATA = HERE.parents[1] / "shared" / "data" / "flight"
 AIRCRAFT = HERE / "aircraft" / "hfb320.toml"
 
@@ -108,7 +110,7 @@ def run(data_dir: Path, out: Path | None = None) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=(__doc__ or "").partition("\n")[0])
     p.add_argument("--data", type=Path, default=DEFAULT_DATA,
                    help="folder holding hfb320_1_10.asc (default ../shared/data/flight)")
     p.add_argument("--out", type=Path, default=None, help="directory for the EKF history plot")
@@ -121,4 +123,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # exit only on failure: the documentation gallery runs this file in its own process
+    if (status := main()) != 0:
+        sys.exit(status)

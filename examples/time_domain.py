@@ -1,4 +1,5 @@
 """A simulated flight test of C2 in the time domain, estimated four ways.
+======================================================================
 
 C2 (all four elastic modes) flies a 3-2-1-1 elevator input followed by a Schroeder-phased
 multisine (0.5 to 30 rad/s); alpha, q and a_z are recorded with white sensor noise (amplitude SNR
@@ -7,11 +8,11 @@ and the full estimation model by
 
 * ``ekf`` and ``ukf``: Kalman filters on the parameter-augmented state (time domain),
 * ``fd-mle``: maximum likelihood on the record's Fourier transform (output error in the frequency
-  domain: the empirical transfer function weighted by |U|),
+  domain: the empirical transfer function weighted by ``|U|``),
 * ``mcmc``: emcee posterior on the same Fourier transform (when the plugin is importable),
 
 every estimator starting from the same a priori values (the truth plus 10 %). The script prints
-one table (estimate ± std per parameter, model and estimator, and |error| / std) and writes one
+one table (estimate ± std per parameter, model and estimator, and ``|error| / std``) and writes one
 forest plot (``forest.png``) to ``--out``.
 
 Run::
@@ -153,7 +154,7 @@ def forest(idatas: dict, truth: dict):
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=(__doc__ or "").partition("\n")[0])
     p.add_argument("--out", type=Path, default=None, help="directory for forest.png")
     p.add_argument("--quick", action="store_true", help="50 Hz, short multisine, short chains")
     p.add_argument("--seed", type=int, default=1)
@@ -165,4 +166,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # exit only on failure: the documentation gallery runs this file in its own process
+    if (status := main()) != 0:
+        sys.exit(status)

@@ -1,11 +1,12 @@
 """Compare the estimation models by their parameter uncertainty, not only their bias.
+==================================================================================
 
 Noisy frequency responses of C2 and of the more flexible C3 (always generated with all four elastic
 modes, as in the note) are fitted with the four estimation models -- full (case 1), truncated to
 modes 1 and 2 (case 2), residualized (every mode quasi-static, the Eq. 4 model) and rigid (case 4)
 -- by frequency-domain maximum likelihood (Cramér-Rao bounds) and by emcee (posteriors). For each
 aircraft, model and parameter the script prints the estimate, the CRB std, the posterior std, the
-error against the true value and |error| / posterior std, ranks the models by PSIS-LOO, and writes
+error against the true value and ``|error| / posterior std``, ranks the models by PSIS-LOO, and writes
 the forest plot (``forest.png``) and the posterior-predictive Bode bands of C3 (``ppc_c3.png``).
 
 Noise: circular complex Gaussian with a standard deviation of ``--noise`` (default 5 %) of each
@@ -100,7 +101,7 @@ def run(out: Path, quick: bool = False, noise: float = 0.05, seed: int = 1,
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=(__doc__ or "").partition("\n")[0])
     p.add_argument("--out", type=Path, default=Path("uncertainty_comparison_out"),
                    help="output directory (figures, optional .nc files)")
     p.add_argument("--quick", action="store_true", help="short chains, 40 frequencies")
@@ -115,4 +116,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # exit only on failure: the documentation gallery runs this file in its own process
+    if (status := main()) != 0:
+        sys.exit(status)

@@ -34,7 +34,7 @@ def simulation_model(aircraft: Aircraft | str, model: str, model_options: Mappin
     Parameters
     ----------
     aircraft
-        Built-in name, TOML path or :class:`~aeframe.aircraft.Aircraft`.
+        Built-in name, TOML path or :class:`~aeframe.aero.aircraft.Aircraft`.
     model, model_options
         Model plugin name and its options.
     values
@@ -57,7 +57,7 @@ class SimulatedFrequency(DataSource):
     Parameters
     ----------
     aircraft
-        Built-in name, TOML path or :class:`~aeframe.aircraft.Aircraft`.
+        Built-in name, TOML path or :class:`~aeframe.aero.aircraft.Aircraft`.
     model
         Model plugin that generates the data (default ``"full"``: every mode, as in the note).
     model_options

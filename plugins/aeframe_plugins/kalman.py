@@ -31,7 +31,7 @@ unscented filter propagates every sigma point with its own exact
 :math:`\Phi_h(\theta_i), \Gamma_h(\theta_i)` (one batched exponential).
 ``propagation="rk4"`` uses a classical Runge-Kutta step per hold interval instead, with the exact
 Jacobian of that step. The model's analytic derivatives
-(:meth:`aeframe.model.Model.statespace_jacobian`) give :math:`G` and the measurement Jacobian
+(:meth:`aeframe.core.model.Model.statespace_jacobian`) give :math:`G` and the measurement Jacobian
 :math:`[C,\ \sum_k (\partial C/\partial\theta_k\,x + \partial D/\partial\theta_k\,u)e_k^T,\ I]`.
 """
 
@@ -111,7 +111,7 @@ def expm_small(M: np.ndarray, degree: int = 12, norm: float | None = None) -> np
 
 
 class AugmentedModel:
-    """The parameter-augmented system of a :class:`~aeframe.model.Model` for one record.
+    """The parameter-augmented system of a :class:`~aeframe.core.model.Model` for one record.
 
     State ``z = [x (n_s), theta (n_p), b (n_b)]``; every method takes and returns plain arrays.
     Affine models (all rigid derivatives are) use ``A(theta) = A_0 + sum_k dA_k (theta_k -

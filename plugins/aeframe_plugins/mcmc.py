@@ -29,7 +29,7 @@ _START = ("fd-mle", "prior")
 def resolve_priors(model: Model, overrides: Mapping[str, Any] | None = None) -> list[Prior]:
     """The prior of every free parameter, in ``model.free_names`` order.
 
-    Precedence: ``overrides[name]`` (a :class:`~aeframe.priors.Prior` or a TOML-style table), then
+    Precedence: ``overrides[name]`` (a :class:`~aeframe.core.priors.Prior` or a TOML-style table), then
     the parameter's own ``.prior``, then ``Uniform(lower, upper)`` when both bounds are finite.
 
     Raises
@@ -110,7 +110,7 @@ class EmceeSampler(Estimator):
     r"""Posterior sampling with emcee's affine-invariant ensemble sampler.
 
     The likelihood is the complex-Gaussian frequency-domain likelihood that fd-mle maximizes
-    (:mod:`aeframe.likelihood`), so with flat priors fd-mle's estimate is the posterior mode.
+    (:mod:`aeframe.inference.likelihood`), so with flat priors fd-mle's estimate is the posterior mode.
     The log-probability is vectorized: every proposal of the ensemble is one batched
     ``model.frequency_response(omega, theta_batch)`` call.
 
@@ -169,7 +169,7 @@ class EmceeSampler(Estimator):
     fdmle
         Settings for the fd-mle fit that provides the start.
     rhat_max, ess_min
-        Convergence thresholds: warn (:class:`~aeframe.errors.EstimationWarning`) above/below.
+        Convergence thresholds: warn (:class:`~aeframe.core.errors.EstimationWarning`) above/below.
     hdi_prob
         Probability mass of the highest-density intervals in ``info["posterior"]``.
     predictive

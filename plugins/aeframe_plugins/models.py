@@ -1,5 +1,5 @@
 """Built-in estimation models: the same aeroelastic equations with modes kept, dropped or
-residualized (see :class:`aeframe.ModalModel`)."""
+residualized (see :class:`aeframe.aero.modal.ModalModel`)."""
 
 from __future__ import annotations
 

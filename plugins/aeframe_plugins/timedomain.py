@@ -7,7 +7,7 @@ and seeded sensor noise. ``flight-file`` reads a recording (CSV, whitespace text
 says which column is which signal and in which unit, converts to aeframe's SI channels
 (``delta`` rad; ``alpha`` rad, ``q`` rad/s, ``a_z`` g) and removes trims.
 
-Both produce :class:`~aeframe.data.TimeSeriesData`; ``fd-mle`` (and every estimator using the
+Both produce :class:`~aeframe.core.data.TimeSeriesData`; ``fd-mle`` (and every estimator using the
 frequency-data path) accepts it through ``TimeSeriesData.to_frequency_data()``, the Kalman
 filters directly.
 """
@@ -46,14 +46,14 @@ class SimulatedTime(DataSource):
     Parameters
     ----------
     aircraft
-        Built-in name, TOML path or :class:`~aeframe.aircraft.Aircraft`.
+        Built-in name, TOML path or :class:`~aeframe.aero.aircraft.Aircraft`.
     model
         Model plugin that generates the data (default ``"full"``: every elastic mode).
     model_options
         Options for that model (``{"keep": [1, 2]}``, ...).
     input
         Maneuver: a design name, a spec dict or a list of specs played in sequence (see
-        :func:`aeframe.signals.design_input`), or an array of input samples (rad). Default
+        :func:`aeframe.signals.inputs.design_input`), or an array of input samples (rad). Default
         :data:`DEFAULT_INPUT` (3-2-1-1 then multisine).
     sample_rate
         Samples per second.
@@ -62,7 +62,7 @@ class SimulatedTime(DataSource):
     hold
         How the command is held between samples: ``"zoh-mid"`` (default; it changes halfway
         between samples, so no output is sampled at a jump) or ``"zoh"`` (it changes at the
-        samples); see :func:`aeframe.signals.hold_matrices`.
+        samples); see :func:`aeframe.signals.simulation.hold_matrices`.
     noise_std
         Sensor noise standard deviation: one value or ``{channel: std}`` in channel units
         (rad, rad/s, g).

@@ -235,7 +235,7 @@ def check_model(model: Model | type | str, aircraft: Aircraft | str | None = Non
     Parameters
     ----------
     model
-        A :class:`~aeframe.model.Model` instance, a subclass (instantiated as ``cls(aircraft)``),
+        A :class:`~aeframe.core.model.Model` instance, a subclass (instantiated as ``cls(aircraft)``),
         or a registered model name.
     aircraft
         Aircraft for a class or name (default ``"c2"``).
@@ -287,7 +287,7 @@ def check_estimator(estimator: Estimator | type | str, model: Model | None = Non
     """Run the estimator checks on a simple case.
 
     Checks that ``get_params``/``set_params`` round-trip and that the class can be rebuilt from
-    them; that ``fit`` returns an :class:`~aeframe.result.EstimationResult` with finite estimates,
+    them; that ``fit`` returns an :class:`~aeframe.core.result.EstimationResult` with finite estimates,
     a symmetric positive semi-definite covariance and a std for every free parameter, in the
     model's order; that the estimates are near the truth (within ``rtol`` relative or five
     stds); that ``summary()`` and ``to_dict()`` work (JSON-serializable); and that ``fit`` leaves
@@ -372,8 +372,8 @@ def _data_equal(a: Any, b: Any) -> bool:
 def check_datasource(datasource: DataSource | str, **options: Any) -> None:
     """Run the data-source checks.
 
-    ``load()`` returns :class:`~aeframe.data.FrequencyResponseData` or
-    :class:`~aeframe.data.TimeSeriesData` with unique channel names and a ``metadata['source']``;
+    ``load()`` returns :class:`~aeframe.core.data.FrequencyResponseData` or
+    :class:`~aeframe.core.data.TimeSeriesData` with unique channel names and a ``metadata['source']``;
     ``get_params`` round-trips (the rebuilt source loads the same data); loading twice gives the
     same data unless the source draws unseeded noise.
 

@@ -3,7 +3,7 @@
 Every mode of the aircraft is either *dynamic* (kept with its two states), *residualized*
 (quasi-static, folded into the other equations by Eq. 4) or *dropped* (truncated). The four
 built-in models ``full``, ``truncated``, ``residualized`` and ``rigid`` are this class with
-different partitions; the state-space assembly is :func:`aeframe.statespace.assemble`.
+different partitions; the state-space assembly is :func:`aeframe.aero.equations.assemble`.
 """
 
 from __future__ import annotations
@@ -50,7 +50,7 @@ class ModalModel(Model):
     Parameters
     ----------
     aircraft
-        :class:`~aeframe.aircraft.Aircraft`, a built-in name or a TOML path.
+        :class:`~aeframe.aero.aircraft.Aircraft`, a built-in name or a TOML path.
     dynamic
         1-based numbers of the modes kept with their dynamics.
     residualized
@@ -137,7 +137,7 @@ class ModalModel(Model):
         return ps
 
     def system(self, values: Mapping[str, complex] | None = None) -> ModalSystem:
-        """The reduced :class:`~aeframe.statespace.ModalSystem` this model assembles."""
+        """The reduced :class:`~aeframe.aero.equations.ModalSystem` this model assembles."""
         sys = modal_system(self.aircraft, values)
         retained = sorted(self.dynamic_modes + self.residualized_modes)
         sub = sys.subset(retained)

@@ -285,12 +285,12 @@ class TimeSeriesData:
     def to_frequency_data(self, omega=None, **options: Any) -> FrequencyResponseData:
         """Fourier transforms as frequency-response data for output error in the frequency domain
         (the empirical transfer function with ``|U|``-scaled noise levels; see
-        :func:`aeframe.fourier.time_to_frequency` for the equivalence and its conditions)."""
+        :func:`aeframe.signals.fourier.time_to_frequency` for the equivalence and its conditions)."""
         return extensions.call("time_to_frequency", self, omega, **options)
 
     def frequency_response_estimate(self, **options: Any) -> FrequencyResponseData:
         """H1 frequency-response estimate with Welch averaging and coherence
-        (:func:`aeframe.fourier.h1_estimate`)."""
+        (:func:`aeframe.signals.fourier.h1_estimate`)."""
         return extensions.call("h1_estimate", self, **options)
 
     def remove_trim(self, method: str = "initial", duration: float = 1.0) -> TimeSeriesData:

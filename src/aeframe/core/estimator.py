@@ -42,7 +42,7 @@ class _Configurable:
 class Estimator(_Configurable, ABC):
     """Abstract estimator: configured by keyword arguments, applied by :meth:`fit`.
 
-    An estimator works on any :class:`~aeframe.model.Model` through its public methods
+    An estimator works on any :class:`~aeframe.core.model.Model` through its public methods
     (``parameters``, ``frequency_response``, ``sensitivities``, ``statespace``); it never asks
     which model it fits.
     """
@@ -60,5 +60,5 @@ class DataSource(_Configurable, ABC):
 
     @abstractmethod
     def load(self) -> Any:
-        """Return a data object (:class:`~aeframe.data.FrequencyResponseData`,
-        :class:`~aeframe.data.TimeSeriesData`, ...)."""
+        """Return a data object (:class:`~aeframe.core.data.FrequencyResponseData`,
+        :class:`~aeframe.core.data.TimeSeriesData`, ...)."""

@@ -23,11 +23,11 @@ from .parameters import ParameterSet, edit_count
 
 _CS_STEP = 1e-30
 
-#: ``A, B, C, D`` (or their derivatives, or batches of them)
-Matrices = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+# A, B, C, D (or their derivatives, or batches of them)
+_Matrices = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
 
 
-def _four(mats: Iterable[np.ndarray]) -> Matrices:
+def _four(mats: Iterable[np.ndarray]) -> _Matrices:
     """The four arrays of an ``A, B, C, D``-ordered iterable as a typed 4-tuple."""
     a, b, c, d = mats
     return a, b, c, d
@@ -52,7 +52,7 @@ class _Linearization:
 class Model(ABC):
     """Abstract estimation model.
 
-    Subclasses set ``self.parameters`` (a :class:`~aeframe.parameters.ParameterSet`) in
+    Subclasses set ``self.parameters`` (a :class:`~aeframe.core.parameters.ParameterSet`) in
     ``__init__`` and implement :meth:`assemble`. Everything else is derived.
 
     Notes
@@ -157,7 +157,7 @@ class Model(ABC):
                                           ("outputs", ss.output_names)) if v}
         return ct.ss(A, B, C, D, **labels)
 
-    def statespace_batch(self, theta) -> Matrices:
+    def statespace_batch(self, theta) -> _Matrices:
         """Batched ``A, B, C, D`` for ``theta`` of shape ``(batch, n_free)``."""
         lin = self._linearization()
         if lin.affine:
@@ -211,7 +211,7 @@ class Model(ABC):
         return (*(np.asarray(getattr(ss, m), dtype=float) for m in "ABCD"),
                 *(np.real(j) for j in self._jacobian_at(vec)))
 
-    def _jacobian_at(self, vec: np.ndarray) -> Matrices:
+    def _jacobian_at(self, vec: np.ndarray) -> _Matrices:
         """d(A,B,C,D)/d theta at one full vector, by complex step (exact) or central differences."""
         idx = self.parameters.free_index
         out = []

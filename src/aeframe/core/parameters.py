@@ -44,7 +44,7 @@ class Parameter:
     lower, upper
         Bounds respected by every estimator (``-inf``/``inf`` when unbounded).
     prior
-        Optional :class:`~aeframe.priors.Prior`; Bayesian estimators require a proper one for every
+        Optional :class:`~aeframe.core.priors.Prior`; Bayesian estimators require a proper one for every
         free parameter (a uniform prior on finite bounds is used when none is given).
     description
         Human-readable meaning.

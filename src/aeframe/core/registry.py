@@ -3,7 +3,7 @@
 Plugins come from entry points (groups ``aeframe.models``, ``aeframe.estimators``,
 ``aeframe.datasources``; aeframe's own built-ins are declared there exactly as a third party's
 would be) and from the :func:`register` decorator at run time. Entry points are loaded lazily: a
-plugin whose import fails raises a :class:`~aeframe.errors.PluginError` naming it when it is
+plugin whose import fails raises a :class:`~aeframe.core.errors.PluginError` naming it when it is
 used, while every other plugin keeps working.
 """
 

@@ -35,7 +35,7 @@ def to_si(value: float, unit: str, dimension: str) -> float:
     ------
     KeyError
         If the unit is not known for that dimension; the message lists the known units. Callers
-        turn this into an :class:`~aeframe.errors.InputError` naming the file and field.
+        turn this into an :class:`~aeframe.core.errors.InputError` naming the file and field.
     """
     table = UNITS[dimension]
     key = unit.strip().replace(" ", "").replace("²", "^2").replace("³", "^3").replace("·", "*")

@@ -126,7 +126,7 @@ class ModelComparison:
     table
         arviz's comparison table (pandas DataFrame) ranked by expected log predictive density.
     loo
-        :class:`aeframe.inference.LooResult` per candidate.
+        :class:`aeframe.inference.adapter.LooResult` per candidate.
     warnings
         arviz's warnings (e.g. Pareto k above its threshold), prefixed by the candidate.
     """

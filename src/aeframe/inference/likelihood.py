@@ -227,9 +227,9 @@ class FrequencyLikelihood(Likelihood):
     Parameters
     ----------
     model
-        An :class:`aeframe.Model`.
+        An :class:`aeframe.core.model.Model`.
     data
-        :class:`~aeframe.data.FrequencyResponseData` whose outputs are among the model's (in any
+        :class:`~aeframe.core.data.FrequencyResponseData` whose outputs are among the model's (in any
         order; use :func:`aeframe_plugins.fdmle.as_frequency_data` to match them).
     noise
         ``"auto"`` (``"known"`` when the data carry an absolute ``noise_std``, else ``"marginal"``),
@@ -362,7 +362,7 @@ class FrequencyLikelihood(Likelihood):
 
     def _plan_sumsq(self, theta: np.ndarray) -> np.ndarray | None:
         """``_sumsq(residuals(theta))`` from the engine's residual plan
-        (:meth:`~aeframe.statespace.SchurFrequencyResponse.residual_plan`), or ``None`` where it
+        (:meth:`~aeframe.lti.engine.SchurFrequencyResponse.residual_plan`), or ``None`` where it
         does not apply (another model, a non-affine or ``p != 2`` route, a non-finite result)."""
         if not self._use_plan:
             return None

@@ -109,7 +109,7 @@ def bode(datasets: Sequence[Any], labels: Sequence[str] | None = None, outputs: 
     Parameters
     ----------
     datasets
-        :class:`~aeframe.data.FrequencyResponseData` objects.
+        :class:`~aeframe.core.data.FrequencyResponseData` objects.
     labels
         Legend entry per data set.
     outputs
@@ -253,7 +253,7 @@ def plot_trace(result: Any, var_names: Sequence[str] | None = None, true_values:
     Parameters
     ----------
     result
-        :class:`~aeframe.result.EstimationResult`, InferenceData or ``.nc`` path.
+        :class:`~aeframe.core.result.EstimationResult`, InferenceData or ``.nc`` path.
     var_names
         Parameters to show (default: all estimated).
     true_values

@@ -58,7 +58,7 @@ def result_to_inference_data(result: Any, model: Any = None, data: Any = None, *
                              n_chains: int = 4, n_draws: int = 500, seed: int = 0,
                              true_values: Mapping[str, float] | None = None,
                              eq4_prediction: Mapping[str, float] | None = None) -> Any:
-    r"""InferenceData of any :class:`~aeframe.result.EstimationResult`.
+    r"""InferenceData of any :class:`~aeframe.core.result.EstimationResult`.
 
     A result that carries samples (``result.idata``, e.g. from ``mcmc``) is returned as is. For a
     point estimator (fd-mle, Kalman filters) the posterior is the Gaussian (Laplace) approximation

@@ -274,8 +274,8 @@ def bin_frequencies(T: float, band: tuple[float, float]) -> np.ndarray:
 def time_to_frequency(data: Any, omega=None, *, band: tuple[float, float] | None = None,
                       hold: str | None = None, method: str = "auto",
                       min_input: float = 1e-3):
-    r"""Fourier-transform a single-input :class:`~aeframe.data.TimeSeriesData` record into
-    :class:`~aeframe.data.FrequencyResponseData` for output-error estimation in the frequency
+    r"""Fourier-transform a single-input :class:`~aeframe.core.data.TimeSeriesData` record into
+    :class:`~aeframe.core.data.FrequencyResponseData` for output-error estimation in the frequency
     domain.
 
     The result holds the *empirical transfer function* :math:`Z_j(\omega)/U(\omega)` with
@@ -309,7 +309,7 @@ def time_to_frequency(data: Any, omega=None, *, band: tuple[float, float] | None
         peak; either capped at :math:`0.25/\Delta t` for held inputs (aliasing error below 0.3 %)
         or at half the Nyquist frequency for measured ones.
     hold
-        ``"zoh-mid"`` or ``"zoh"`` (held inputs, see :func:`aeframe.signals.hold_matrices`:
+        ``"zoh-mid"`` or ``"zoh"`` (held inputs, see :func:`aeframe.signals.simulation.hold_matrices`:
         outputs by the rectangle rule, the input by its exact rule) or ``"none"`` (measured
         continuous signals: every channel by end-corrected cubic quadrature). Default
         ``data.metadata.get("input_hold", "none")``.

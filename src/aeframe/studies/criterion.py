@@ -242,7 +242,7 @@ class CriterionResult:
         }
 
     def plot(self, path: str | Path | None = None):
-        """|bias|/sigma and |bias| % against F_max, one line per derivative, with the thresholds,
+        """``|bias|/sigma`` and ``|bias|`` % against ``F_max``, one line per derivative, with the thresholds,
         the crossings and the aircraft's own F. Returns the figure (saved if ``path``)."""
         import matplotlib
         if path is not None:
@@ -314,7 +314,7 @@ def flexibility_criterion(aircraft: Any, *, noise: float = 0.05, scales: Sequenc
     Parameters
     ----------
     aircraft
-        Built-in name, TOML path or :class:`~aeframe.Aircraft` (with at least one mode).
+        Built-in name, TOML path or :class:`~aeframe.aero.aircraft.Aircraft` (with at least one mode).
     noise
         Relative noise level of the simulated responses (fraction of each output's RMS response).
     scales

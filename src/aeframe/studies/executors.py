@@ -58,7 +58,7 @@ class SerialExecutor(Executor):
     """Every job in the calling process, one after the other.
 
     Useful for debugging (a debugger or a profiler sees the job) and for plugins registered at run
-    time with :func:`aeframe.register`, which worker processes started afresh do not see.
+    time with :func:`aeframe.core.registry.register`, which worker processes started afresh do not see.
     """
 
     kind = "serial"

@@ -175,9 +175,9 @@ def run(spec: StudySpec, out_dir: str | Path, executor: Any = None, *, resume: b
     out_dir
         Output directory: ``spec.toml`` (copy), ``jobs.json`` (manifest), ``jobs/<id>.json`` and
         ``.nc`` per finished job, ``jobs/<id>.error.json`` per failed job, ``run_log.jsonl``, and
-        the report files (:func:`aeframe.report.write_report`).
+        the report files (:func:`aeframe.studies.report.write_report`).
     executor
-        An :class:`~aeframe.executors.Executor` (default: a local process pool). It is closed on
+        An :class:`~aeframe.studies.executors.Executor` (default: a local process pool). It is closed on
         return.
     resume
         Continue a study in ``out_dir``: jobs whose results are complete are skipped; failed and

@@ -4,9 +4,9 @@ A study spec names aircraft (with an optional sweep of in-vacuo frequency scale 
 sources (with noise levels and a number of seeded replicates), estimation models and estimators,
 all by their registry names. :func:`load_spec` validates the whole spec before anything runs;
 :func:`expand_jobs` turns it into independent, deterministic :class:`Job` objects; :func:`run`
-executes them on an :mod:`~aeframe.executors` executor (local processes, Dask, or in-process),
+executes them on an :mod:`~aeframe.studies.executors` executor (local processes, Dask, or in-process),
 writes each job's result atomically under ``DIR/jobs/`` as it arrives, and resumes an interrupted
-study from what is on disk. :mod:`aeframe.report` turns the results into tables, plots and
+study from what is on disk. :mod:`aeframe.studies.report` turns the results into tables, plots and
 ``DIR/report.html``.
 
 The spec schema is one dataclass per section (:class:`StudySection`, :class:`AircraftSection`,
@@ -366,8 +366,8 @@ def parse_spec(doc: Mapping[str, Any], *, source: str = "<spec>", base_dir: str 
                aircraft_objects: Mapping[str, Any] | None = None) -> StudySpec:
     """Validate a spec given as a parsed TOML document (see :func:`load_spec`).
 
-    ``aircraft_objects`` maps ``source`` strings to ready :class:`~aeframe.Aircraft` objects
-    (programmatic use, e.g. by :mod:`aeframe.criterion`).
+    ``aircraft_objects`` maps ``source`` strings to ready :class:`~aeframe.aero.aircraft.Aircraft` objects
+    (programmatic use, e.g. by :mod:`aeframe.studies.criterion`).
     """
     from ..core.registry import REGISTRY
     base = Path(base_dir)

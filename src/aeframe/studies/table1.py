@@ -5,7 +5,7 @@ Estimator: ``fd-mle`` (frequency-domain maximum likelihood, output error). Estim
 four modes (``full``), case 2 modes 1 and 2 (``truncated keep=[1, 2]``), case 3 mode 1
 (``truncated keep=[1]``), case 4 no modes (``rigid``); and, beyond the note, the all-quasi-static
 ``residualized`` model. Only the six rigid derivatives are estimated; the modal data of included modes are
-taken as known. The Eq. (4) columns are :func:`aeframe.equivalent_derivatives` (all modes folded in).
+taken as known. The Eq. (4) columns are :func:`aeframe.aero.equations.equivalent_derivatives` (all modes folded in).
 
 Everything goes through the public plugin interfaces (``get_datasource``, ``get_model``,
 ``get_estimator``), exactly as a third party would use them.
@@ -36,8 +36,9 @@ from ..core.result import EstimationResult
 OMEGA_MIN, OMEGA_MAX, N_FREQ = 0.5, 50.0, 200
 
 
-#: the note's Table 1, with each value's own sign (the note prints -Cz_alpha, Cz_q, -Cz_delta, -Cm_...;
-#: Cz_q lost its minus sign in the OCR: the aircraft's Cz_q is -14.70 in the usual convention)
+#: the note's Table 1, with each value's own sign (the note prints ``-Cz_alpha, Cz_q, -Cz_delta,
+#: -Cm_...``; ``Cz_q`` lost its minus sign in the OCR: the aircraft's ``Cz_q`` is -14.70 in the
+#: usual convention)
 PAPER: dict[str, dict[str, float]] = {
     "true": {"Cz_alpha": -2.922, "Cz_q": -14.700, "Cz_delta": -0.435,
              "Cm_alpha": -1.660, "Cm_q": -34.750, "Cm_delta": -2.578},
