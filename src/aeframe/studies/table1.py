@@ -5,7 +5,8 @@ Estimator: ``fd-mle`` (frequency-domain maximum likelihood, output error). Estim
 four modes (``full``), case 2 modes 1 and 2 (``truncated keep=[1, 2]``), case 3 mode 1
 (``truncated keep=[1]``), case 4 no modes (``rigid``); and, beyond the note, the all-quasi-static
 ``residualized`` model. Only the six rigid derivatives are estimated; the modal data of included modes are
-taken as known. The Eq. (4) columns are :func:`aeframe.aero.equations.equivalent_derivatives` (all modes folded in).
+taken as known. The Eq. (4) columns are
+:func:`aeframe.aero.equations.equivalent_derivatives` (all modes folded in).
 
 Everything goes through the public plugin interfaces (``get_datasource``, ``get_model``,
 ``get_estimator``), exactly as a third party would use them.
