@@ -34,7 +34,7 @@ def simulation_model(aircraft: Aircraft | str, model: str, model_options: Mappin
     Parameters
     ----------
     aircraft
-        Built-in name, TOML path or :class:`~aeframe.aircraft.Aircraft`.
+        Built-in name, TOML path or :class:`~aeframe.aero.aircraft.Aircraft`.
     model, model_options
         Model plugin name and its options.
     values
@@ -57,7 +57,7 @@ class SimulatedFrequency(DataSource):
     Parameters
     ----------
     aircraft
-        Built-in name, TOML path or :class:`~aeframe.aircraft.Aircraft`.
+        Built-in name, TOML path or :class:`~aeframe.aero.aircraft.Aircraft`.
     model
         Model plugin that generates the data (default ``"full"``: every mode, as in the note).
     model_options
@@ -250,7 +250,7 @@ def write_frequency_file(data: FrequencyResponseData, path: str | Path) -> Path:
     if path.suffix.lower() == ".npz":
         def w_npz(p: Path) -> None:
             with p.open("wb") as fh:
-                arrays = {"omega": data.omega, "response": data.response,
+                arrays: dict[str, Any] = {"omega": data.omega, "response": data.response,
                           "output_names": np.array(data.output_names),
                           "input_names": np.array(data.input_names)}
                 if data.noise_std is not None:

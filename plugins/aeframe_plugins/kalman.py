@@ -31,7 +31,7 @@ unscented filter propagates every sigma point with its own exact
 :math:`\Phi_h(\theta_i), \Gamma_h(\theta_i)` (one batched exponential).
 ``propagation="rk4"`` uses a classical Runge-Kutta step per hold interval instead, with the exact
 Jacobian of that step. The model's analytic derivatives
-(:meth:`aeframe.model.Model.statespace_jacobian`) give :math:`G` and the measurement Jacobian
+(:meth:`aeframe.core.model.Model.statespace_jacobian`) give :math:`G` and the measurement Jacobian
 :math:`[C,\ \sum_k (\partial C/\partial\theta_k\,x + \partial D/\partial\theta_k\,u)e_k^T,\ I]`.
 """
 
@@ -119,7 +119,7 @@ def expm_small(M: np.ndarray, degree: int = 12, norm: float | None = None) -> np
 
 
 class AugmentedModel:
-    """The parameter-augmented system of a :class:`~aeframe.model.Model` for one record.
+    """The parameter-augmented system of a :class:`~aeframe.core.model.Model` for one record.
 
     State ``z = [x (n_s), theta (n_p), b (n_b)]``; every method takes and returns plain arrays.
     Affine models (all rigid derivatives are) use ``A(theta) = A_0 + sum_k dA_k (theta_k -
@@ -238,7 +238,7 @@ class AugmentedModel:
         if self.propagation == "expm":
             steps = self._intervals(u0, u1)
             h = steps[0][0]
-            ubar = sum(s[1] for s in steps) / len(steps)
+            ubar = np.asarray(sum(s[1] for s in steps) / len(steps))
             M = np.zeros((ns + k + self.nu, ns + k + self.nu))
             M[:ns, :ns] = A * h
             if k:
@@ -476,10 +476,9 @@ class _AugmentedKalman(Estimator):
         s_diag = np.empty((N, ny))
         nis = np.empty(N)
         loglik = 0.0
-        Ps_f = np.empty((N, L, L)) if keep_full else None
-        zs_p = np.empty((N, L)) if keep_full else None
-        Ps_p = np.empty((N, L, L)) if keep_full else None
-        Cs = np.empty((N, L, L)) if keep_full else None
+        nf = N if keep_full else 0      # the per-step covariances only when asked for
+        Ps_f, zs_p, Ps_p, Cs = (np.empty((nf, L, L)), np.empty((nf, L)), np.empty((nf, L, L)),
+                                np.empty((nf, L, L)))
         n_clipped = 0
         diverged = ""
         log2pi = ny * math.log(2 * math.pi)
@@ -524,7 +523,8 @@ class _AugmentedKalman(Estimator):
                     Cs[n] = C
         n_done = n + 1 if not diverged else n
         return {"zs": zs, "Pdiag": Pdiag, "Pth": Pth, "innov": innov, "s_diag": s_diag,
-                "nis": nis, "loglik": loglik, "Ps_f": Ps_f, "zs_p": zs_p, "Ps_p": Ps_p, "Cs": Cs,
+                "nis": nis, "loglik": loglik, **{k: v if keep_full else None for k, v in (
+                    ("Ps_f", Ps_f), ("zs_p", zs_p), ("Ps_p", Ps_p), ("Cs", Cs))},
                 "n_clipped": n_clipped, "diverged": diverged, "n_done": n_done}
 
     # -- setup -----------------------------------------------------------------------------------
@@ -760,6 +760,9 @@ class ExtendedKalman(_AugmentedKalman):
         class _EKF(ExtendedKalmanFilter):
             """filterpy's EKF with aeframe's propagation: ``predict_x`` sets ``x`` and ``F``."""
 
+            x: np.ndarray
+            F: np.ndarray
+
             def predict_x(self, u=0):
                 z, self.F = sys.propagate(self.x[:, 0], *u)
                 self.x = z[:, None]
@@ -810,6 +813,9 @@ class UnscentedKalman(_AugmentedKalman):
 
         class _UKF(UnscentedKalmanFilter):
             """filterpy's UKF with the sigma-point loops vectorized (same arithmetic)."""
+
+            x: np.ndarray
+            P: np.ndarray
 
             def compute_process_sigmas(self, dt, fx=None, **fx_args):
                 sig = self.points_fn.sigma_points(self.x, self.P)

@@ -4,11 +4,10 @@ from __future__ import annotations
 
 import hashlib
 import math
-import sys
 import time
 import warnings
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from emcee.ensemble import walkers_independent as emcee_walkers_independent
@@ -30,7 +29,7 @@ _START = ("fd-mle", "prior")
 def resolve_priors(model: Model, overrides: Mapping[str, Any] | None = None) -> list[Prior]:
     """The prior of every free parameter, in ``model.free_names`` order.
 
-    Precedence: ``overrides[name]`` (a :class:`~aeframe.priors.Prior` or a TOML-style table), then
+    Precedence: ``overrides[name]`` (a :class:`~aeframe.core.priors.Prior` or a TOML-style table), then
     the parameter's own ``.prior``, then ``Uniform(lower, upper)`` when both bounds are finite.
 
     Raises
@@ -111,7 +110,7 @@ class EmceeSampler(Estimator):
     r"""Posterior sampling with emcee's affine-invariant ensemble sampler.
 
     The likelihood is the complex-Gaussian frequency-domain likelihood that fd-mle maximizes
-    (:mod:`aeframe.likelihood`), so with flat priors fd-mle's estimate is the posterior mode.
+    (:mod:`aeframe.inference.likelihood`), so with flat priors fd-mle's estimate is the posterior mode.
     The log-probability is vectorized: every proposal of the ensemble is one batched
     ``model.frequency_response(omega, theta_batch)`` call.
 
@@ -160,7 +159,8 @@ class EmceeSampler(Estimator):
     seed
         Seed: the same seed gives an identical chain. ``None`` draws one (recorded in ``info``).
     progress
-        tqdm progress bar; default: only when stderr is a terminal.
+        Progress: a tqdm bar when stderr is a terminal, a log line every 10 s otherwise
+        (:class:`aeframe.core.progress.Progress`); ``False``: silent. Default ``None``: on.
     backend
         Path of an HDF5 file (emcee ``HDFBackend``) that stores the chain as it grows.
     resume
@@ -169,7 +169,7 @@ class EmceeSampler(Estimator):
     fdmle
         Settings for the fd-mle fit that provides the start.
     rhat_max, ess_min
-        Convergence thresholds: warn (:class:`~aeframe.errors.EstimationWarning`) above/below.
+        Convergence thresholds: warn (:class:`~aeframe.core.errors.EstimationWarning`) above/below.
     hdi_prob
         Probability mass of the highest-density intervals in ``info["posterior"]``.
     predictive
@@ -310,7 +310,7 @@ class EmceeSampler(Estimator):
         if ndim == 0:
             raise ParameterError("the model has no free parameters", field="free",
                                  fix="free at least one parameter")
-        nw = self.nwalkers if self.nwalkers is not None else default_nwalkers(ndim)
+        nw: Any = self.nwalkers if self.nwalkers is not None else default_nwalkers(ndim)
         if isinstance(nw, bool) or not isinstance(nw, int | np.integer) or nw < 2 * ndim:
             raise InputError(f"nwalkers={nw!r} is too few for {ndim} sampled parameters: emcee's "
                              "ensemble moves need at least twice as many walkers as dimensions",
@@ -318,7 +318,7 @@ class EmceeSampler(Estimator):
                              f"{default_nwalkers(ndim)})")
         nw = int(nw)
         ss = np.random.SeedSequence(self.seed)
-        seed_used = int(ss.entropy) if self.seed is None else self.seed
+        seed_used = int(cast(int, ss.entropy)) if self.seed is None else self.seed
         ss_start, ss_emcee, ss_post = ss.spawn(3)
         notes: list[str] = []
 
@@ -336,7 +336,8 @@ class EmceeSampler(Estimator):
             sampler.random_state = np.random.RandomState(np.random.MT19937(ss_emcee)).get_state()
             initial, start_info = self._initial(model, data, prob, nw, np.random.default_rng(ss_start))
 
-        progress = self.progress if self.progress is not None else sys.stderr.isatty()
+        # default: a bar on a terminal, log lines otherwise (Progress decides); off only on request
+        progress = self.progress if self.progress is not None else True
         stopped_by, tau, conv_state = self._run(sampler, initial, progress, resumed, nw, k)
         n_steps = int(sampler.iteration)
         chain = sampler.get_chain()                              # (steps, walkers, ndim)
@@ -496,13 +497,13 @@ class EmceeSampler(Estimator):
         return True, ""
 
     def _run(self, sampler, initial, progress: bool, resumed: bool, nw: int, k: int):
-        from tqdm.auto import tqdm
+        from aeframe.core.progress import Progress
         done = int(sampler.iteration)
         remaining = self.max_steps - done
         tau, tau_prev = None, None
         stopped_by, state = "step cap", ""
-        bar = tqdm(total=self.max_steps, initial=done, disable=not progress, desc="mcmc",
-                   unit="step", leave=False)
+        bar = Progress(self.max_steps, "mcmc", "step", enabled=progress, initial=done,
+                       leave=False)
         try:
             if remaining > 0:
                 if not resumed and not emcee_walkers_independent(np.asarray(initial)):
@@ -598,7 +599,7 @@ class EmceeSampler(Estimator):
         fd_settings = dict(self.fdmle or {})
         fd_settings.setdefault("noise", "known" if prob.like.noise == "known" else "estimate")
         fd = FrequencyDomainMLE(**fd_settings)
-        fd.name = "fd-mle"
+        fd.name = "fd-mle"  # type: ignore[misc]  # label of this instance (class may be unregistered)
         res = fd.fit(model, data)
         center = np.empty(ndim)
         cov = np.zeros((ndim, ndim))
@@ -613,7 +614,7 @@ class EmceeSampler(Estimator):
         if ndim > k:       # sampled noise: start at fd-mle's residual variance
             r = np.asarray(res.info["noise_variance"], dtype=float)
             center[k:] = 0.5 * np.log(r)
-            cov[k:, k:] = np.diag(np.full(ndim - k, 0.25 / prob.like.n_points))
+            cov[k:, k:] = np.diag(np.full(ndim - k, 0.25 / prob.like.n_observations))
         w, v = np.linalg.eigh(0.5 * (cov + cov.T))
         L = v * np.sqrt(np.clip(w, 0.0, None))
         lp_c = prob(center[None])[0]
@@ -656,7 +657,7 @@ class _LogProbability:
         x = np.atleast_2d(x)
         # the bounds and the uniform priors' supports in one test (_group_priors)
         inside = ((x >= self._lo) & (x <= self._hi)).all(axis=1)
-        lp = self._const             # a scalar until a term varies with x; np.where broadcasts it
+        lp: Any = self._const        # a scalar until a term varies with x; np.where broadcasts it
         if self._normal.size:        # Normal priors in one vectorized expression
             z = (x[:, self._normal] - self._mu) / self._sd
             lp = lp - 0.5 * np.sum(z * z, axis=1)
@@ -671,12 +672,14 @@ class _LogProbability:
         nor = [i for i, p in enumerate(self.priors) if type(p) is Normal]
         self._uniform, self._normal = np.array(uni, int), np.array(nor, int)
         self._other = [i for i in range(len(self.priors)) if i not in uni and i not in nor]
-        self._ulo = np.array([self.priors[i].lower for i in uni])
-        self._uhi = np.array([self.priors[i].upper for i in uni])
-        self._mu = np.array([self.priors[i].mean for i in nor])
-        self._sd = np.array([self.priors[i].std for i in nor])
-        self._const = (-sum(math.log(self.priors[i].upper - self.priors[i].lower) for i in uni)
-                       - sum(math.log(self.priors[i].std * math.sqrt(2 * math.pi)) for i in nor))
+        up = [cast(Uniform, self.priors[i]) for i in uni]
+        nop = [cast(Normal, self.priors[i]) for i in nor]
+        self._ulo = np.array([p.lower for p in up])
+        self._uhi = np.array([p.upper for p in up])
+        self._mu = np.array([p.mean for p in nop])
+        self._sd = np.array([p.std for p in nop])
+        self._const = (-sum(math.log(p.upper - p.lower) for p in up)
+                       - sum(math.log(p.std * math.sqrt(2 * math.pi)) for p in nop))
         # inside the bounds and inside a uniform prior's support: inside the tighter of the two
         self._lo, self._hi = self.lower.copy(), self.upper.copy()
         self._lo[self._uniform] = np.maximum(self._lo[self._uniform], self._ulo)

@@ -27,7 +27,7 @@ import inspect
 import json
 from collections.abc import Callable, Iterable
 from functools import partial
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -229,7 +229,8 @@ def _as_model(model: Model | type | str, aircraft: Aircraft | str | None) -> Mod
     if isinstance(model, str):
         return REGISTRY.create("model", model, ac)
     if inspect.isclass(model) and issubclass(model, Model):
-        return model(ac)
+        cls: Any = model        # a Model subclass takes the aircraft first, by convention
+        return cls(ac)
     raise TypeError(f"expected a Model instance, a Model subclass or a registry name, got {model!r}")
 
 
@@ -239,7 +240,7 @@ def check_model(model: Model | type | str, aircraft: Aircraft | str | None = Non
     Parameters
     ----------
     model
-        A :class:`~aeframe.model.Model` instance, a subclass (instantiated as ``cls(aircraft)``),
+        A :class:`~aeframe.core.model.Model` instance, a subclass (instantiated as ``cls(aircraft)``),
         or a registered model name.
     aircraft
         Aircraft for a class or name (default ``"c2"``).
@@ -291,7 +292,7 @@ def check_estimator(estimator: Estimator | type | str, model: Model | None = Non
     """Run the estimator checks on a simple case.
 
     Checks that ``get_params``/``set_params`` round-trip and that the class can be rebuilt from
-    them; that ``fit`` returns an :class:`~aeframe.result.EstimationResult` with finite estimates,
+    them; that ``fit`` returns an :class:`~aeframe.core.result.EstimationResult` with finite estimates,
     a symmetric positive semi-definite covariance and a std for every free parameter, in the
     model's order; that the estimates are near the truth (within ``rtol`` relative or five
     stds); that ``summary()`` and ``to_dict()`` work (JSON-serializable); and that ``fit`` leaves
@@ -310,7 +311,7 @@ def check_estimator(estimator: Estimator | type | str, model: Model | None = Non
     if isinstance(estimator, str):
         estimator = REGISTRY.create("estimator", estimator)
     elif inspect.isclass(estimator):
-        estimator = estimator()
+        estimator = cast(Estimator, estimator())
     who = _who(estimator)
     assert isinstance(estimator, Estimator), f"{who}: not an aeframe.Estimator"
     params = estimator.get_params()
@@ -376,8 +377,8 @@ def _data_equal(a: Any, b: Any) -> bool:
 def check_datasource(datasource: DataSource | str, **options: Any) -> None:
     """Run the data-source checks.
 
-    ``load()`` returns :class:`~aeframe.data.FrequencyResponseData` or
-    :class:`~aeframe.data.TimeSeriesData` with unique channel names and a ``metadata['source']``;
+    ``load()`` returns :class:`~aeframe.core.data.FrequencyResponseData` or
+    :class:`~aeframe.core.data.TimeSeriesData` with unique channel names and a ``metadata['source']``;
     ``get_params`` round-trips (the rebuilt source loads the same data); loading twice gives the
     same data unless the source draws unseeded noise.
 

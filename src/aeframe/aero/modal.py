@@ -3,7 +3,7 @@
 Every mode of the aircraft is either *dynamic* (kept with its two states), *residualized*
 (quasi-static, folded into the other equations by Eq. 4) or *dropped* (truncated). The four
 built-in models ``full``, ``truncated``, ``residualized`` and ``rigid`` are this class with
-different partitions; the state-space assembly is :func:`aeframe.statespace.assemble`.
+different partitions; the state-space assembly is :func:`aeframe.aero.equations.assemble`.
 """
 
 from __future__ import annotations
@@ -83,7 +83,7 @@ class ModalModel(Model):
     Parameters
     ----------
     aircraft
-        :class:`~aeframe.aircraft.Aircraft`, a built-in name or a TOML path.
+        :class:`~aeframe.aero.aircraft.Aircraft`, a built-in name or a TOML path.
     dynamic
         1-based numbers of the modes kept with their dynamics.
     residualized
@@ -277,7 +277,7 @@ class ModalModel(Model):
         return list(self.offsets) + [f"bias_{o}" for o in self.bias_outputs]
 
     def system(self, values: Mapping[str, complex] | None = None) -> ModalSystem:
-        """The reduced :class:`~aeframe.statespace.ModalSystem` this model assembles."""
+        """The reduced :class:`~aeframe.aero.equations.ModalSystem` this model assembles."""
         st = structure_for(self.aircraft, values or {}, rigid_body=self.rigid_body,
                            measured=self.measured_inputs, offsets=self.offsets,
                            biases=self.bias_outputs)

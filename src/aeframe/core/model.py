@@ -27,6 +27,16 @@ from .parameters import ParameterSet
 
 _CS_STEP = 1e-30
 
+# A, B, C, D (or their derivatives, or batches of them)
+_Matrices = tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]
+
+
+def _four(mats: Iterable[np.ndarray]) -> _Matrices:
+    """The four arrays of an ``A, B, C, D``-ordered iterable as a typed 4-tuple."""
+    a, b, c, d = mats
+    return a, b, c, d
+
+
 #: linearizations shared between equal model instances (see Model.share_linearization), newest last
 _SHARED_LINEARIZATIONS: OrderedDict = OrderedDict()
 _SHARED_MAX = 32
@@ -52,7 +62,7 @@ class _Linearization:
 class Model(ABC):
     """Abstract estimation model.
 
-    Subclasses set ``self.parameters`` (a :class:`~aeframe.parameters.ParameterSet`) in
+    Subclasses set ``self.parameters`` (a :class:`~aeframe.core.parameters.ParameterSet`) in
     ``__init__`` and implement :meth:`assemble`. Everything else is derived.
 
     Notes
@@ -210,19 +220,38 @@ class Model(ABC):
                                  fix="use statespace_batch() for a batch")
         return self.assemble(self._values(full[0]))
 
-    def statespace_batch(self, theta) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def to_control(self, theta=None) -> Any:
+        """The state-space system at ``theta`` as a python-control ``StateSpace``.
+
+        python-control is an optional dependency (``pip install control``); state, input and
+        output names become the system's labels. Units are not carried.
+
+        Parameters
+        ----------
+        theta
+            Free-parameter values, shape ``(n_free,)``; default: the current values.
+        """
+        from .optional import require
+        ct = require("control", "Model.to_control()")
+        ss = self.statespace(theta)
+        A, B, C, D = (np.asarray(getattr(ss, m), dtype=float) for m in "ABCD")
+        labels = {k: list(v) for k, v in (("states", ss.state_names), ("inputs", ss.input_names),
+                                          ("outputs", ss.output_names)) if v}
+        return ct.ss(A, B, C, D, **labels)
+
+    def statespace_batch(self, theta) -> _Matrices:
         """Batched ``A, B, C, D`` for ``theta`` of shape ``(batch, n_free)``."""
         lin = self._linearization()
         if lin.affine:
             d, _ = self._offsets(lin, np.atleast_2d(theta))
             ss = lin.ss0
             k = d.shape[1]
-            return tuple(m0 + (d @ dm.reshape(k, m0.size)).reshape((d.shape[0],) + m0.shape)
+            return _four(m0 + (d @ dm.reshape(k, m0.size)).reshape((d.shape[0],) + m0.shape)
                          for m0, dm in ((ss.A, lin.dA), (ss.B, lin.dB), (ss.C, lin.dC),
                                         (ss.D, lin.dD)))
         full, _ = self._full_vectors(np.atleast_2d(theta))
         ss = self.assemble_batch(self._batch_values(full))
-        return tuple(np.asarray(getattr(ss, m), dtype=float) for m in "ABCD")
+        return _four(np.asarray(getattr(ss, m), dtype=float) for m in "ABCD")
 
     def _batch_values(self, full: np.ndarray) -> dict[str, np.ndarray]:
         """``{name: column}`` of full parameter vectors ``(..., n_params)`` for
@@ -274,7 +303,8 @@ class Model(ABC):
         ``O(step^2)``. Falls back to :meth:`_jacobian_at` for models that drop imaginary parts."""
         idx = self.parameters.free_index
         if idx.size:
-            vals, ders = None, []
+            vals: list[np.ndarray] = []
+            ders: list[list[np.ndarray]] = []
             for i in idx:
                 v = vec.astype(complex)
                 v[i] += 1j * _CS_STEP
@@ -282,7 +312,7 @@ class Model(ABC):
                 mats = [np.asarray(getattr(ss, m)) for m in "ABCD"]
                 if not np.iscomplexobj(mats[0]):
                     break
-                if vals is None:
+                if not vals:
                     vals = [np.real(m) for m in mats]
                 ders.append([np.imag(m) / _CS_STEP for m in mats])
             else:
@@ -291,7 +321,7 @@ class Model(ABC):
         return (*(np.asarray(getattr(ss, m), dtype=float) for m in "ABCD"),
                 *(np.real(j) for j in self._jacobian_at(vec)))
 
-    def _jacobian_at(self, vec: np.ndarray) -> tuple[np.ndarray, ...]:
+    def _jacobian_at(self, vec: np.ndarray) -> _Matrices:
         """d(A,B,C,D)/d theta at one full vector, by complex step (exact) or central differences."""
         idx = self.parameters.free_index
         if idx.size and type(self).assemble_batch is not Model.assemble_batch:
@@ -319,8 +349,8 @@ class Model(ABC):
                             for m in "ABCD"])
         if not out:
             ss = self.assemble(self._values(vec))
-            return tuple(np.zeros((0,) + np.shape(getattr(ss, m))) for m in "ABCD")
-        return tuple(np.stack([o[k] for o in out]) for k in range(4))
+            return _four(np.zeros((0,) + np.shape(getattr(ss, m))) for m in "ABCD")
+        return _four(np.stack([o[k] for o in out]) for k in range(4))
 
     def _linearization(self) -> _Linearization:
         # O(1) check first: the same ParameterSet at the same version (bumped by every edit of a
@@ -347,8 +377,8 @@ class Model(ABC):
             return lin
         vec = self.parameters.full_vector()
         ss0 = self.assemble(self._values(vec))
-        ss0 = StateSpace(*(np.asarray(getattr(ss0, m), dtype=float) for m in "ABCD"),
-                         state_names=ss0.state_names, input_names=ss0.input_names,
+        A0, B0, C0, D0 = (np.asarray(getattr(ss0, m), dtype=float) for m in "ABCD")
+        ss0 = StateSpace(A0, B0, C0, D0, state_names=ss0.state_names, input_names=ss0.input_names,
                          output_names=ss0.output_names, output_units=ss0.output_units,
                          input_units=ss0.input_units)
         jac0 = self._jacobian_at(vec)
@@ -524,4 +554,4 @@ class Model(ABC):
         if batched:
             raise ParameterError("statespace_jacobian() takes one parameter set", field="theta",
                                  fix="call it once per parameter set")
-        return tuple(np.asarray(np.real(j), dtype=float) for j in self._jacobian_at(full[0]))
+        return _four(np.asarray(np.real(j), dtype=float) for j in self._jacobian_at(full[0]))

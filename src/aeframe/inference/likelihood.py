@@ -83,6 +83,10 @@ class Likelihood(ABC):
     noise: str
     data_types: tuple[type, ...] = ()
 
+    def __init__(self, model: Any, data: Any, noise: str = "auto") -> None:
+        # the signature :func:`likelihood_for` builds every registered likelihood with
+        self.model, self.data, self.noise = model, data, noise
+
     @property
     @abstractmethod
     def output_names(self) -> list[str]:
@@ -105,6 +109,12 @@ class Likelihood(ABC):
         """Pointwise log-likelihood terms (``"log_likelihood"``), model predictions
         (``"model"``), replicated data (``"replicate"``) and the noise std per draw and output
         (``"sigma"``) at draws ``theta (n, n_free)``."""
+
+    @property
+    def n_observations(self) -> int:
+        """Number of independent observations per output channel (complex points for frequency
+        data); sets the scale of a sampled noise parameter's starting ball."""
+        raise NotImplementedError(f"{type(self).__name__} does not define n_observations")
 
     @abstractmethod
     def output_rms(self) -> np.ndarray:
@@ -223,9 +233,9 @@ class FrequencyLikelihood(Likelihood):
     Parameters
     ----------
     model
-        An :class:`aeframe.Model`.
+        An :class:`aeframe.core.model.Model`.
     data
-        :class:`~aeframe.data.FrequencyResponseData` whose outputs are among the model's (in any
+        :class:`~aeframe.core.data.FrequencyResponseData` whose outputs are among the model's (in any
         order; use :func:`aeframe_plugins.fdmle.as_frequency_data` to match them).
     noise
         ``"auto"`` (``"known"`` when the data carry an absolute ``noise_std``, else ``"marginal"``),
@@ -309,7 +319,7 @@ class FrequencyLikelihood(Likelihood):
         # (input delays act outside the engine, in Model.frequency_response)
         self._use_plan = (getattr(type(model), "frequency_response", None)
                           is Model.frequency_response and not model.delay_parameters())
-        self._plan = None
+        self._plan: tuple[Any, Any] | None = None
         #: complex points per output (frequencies x inputs)
         self.n_points = self.z.shape[0] * self.z.shape[2]
 
@@ -336,6 +346,10 @@ class FrequencyLikelihood(Likelihood):
     @property
     def n_outputs(self) -> int:
         return self.z.shape[1]
+
+    @property
+    def n_observations(self) -> int:
+        return int(self.n_points)
 
     def output_rms(self) -> np.ndarray:
         return np.sqrt(np.mean(np.abs(self.z) ** 2, axis=(0, 2)))
@@ -365,7 +379,7 @@ class FrequencyLikelihood(Likelihood):
 
     def _plan_sumsq(self, theta: np.ndarray) -> np.ndarray | None:
         """``_sumsq(residuals(theta))`` from the engine's residual plan
-        (:meth:`~aeframe.statespace.SchurFrequencyResponse.residual_plan`), or ``None`` where it
+        (:meth:`~aeframe.lti.engine.SchurFrequencyResponse.residual_plan`), or ``None`` where it
         does not apply (another model, a non-affine or ``p != 2`` route, a non-finite result)."""
         if not self._use_plan:
             return None
@@ -427,6 +441,7 @@ class FrequencyLikelihood(Likelihood):
         sampled one, or a draw from the conditional posterior ``InvGamma(N_j, S_j)``."""
         p = 1.0 if self.profile is None else self.profile
         if self.noise == "known":
+            assert self.variance is not None   # set whenever noise == "known" (see __init__)
             return self.variance
         if self.noise == "sampled":
             return np.exp(2.0 * np.asarray(log_sigma, dtype=float))[..., None, :, None] * p

@@ -17,9 +17,12 @@ import multiprocessing
 import os
 from abc import ABC, abstractmethod
 from collections.abc import Callable, Iterator, Sequence
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from ..core.errors import AeframeError, InputError, PluginError
+
+if TYPE_CHECKING:
+    from concurrent.futures import ProcessPoolExecutor
 
 EXECUTORS = ("local", "dask", "serial")
 
@@ -55,7 +58,7 @@ class SerialExecutor(Executor):
     """Every job in the calling process, one after the other.
 
     Useful for debugging (a debugger or a profiler sees the job) and for plugins registered at run
-    time with :func:`aeframe.register`, which worker processes started afresh do not see.
+    time with :func:`aeframe.core.registry.register`, which worker processes started afresh do not see.
     """
 
     kind = "serial"
@@ -110,7 +113,7 @@ class LocalExecutor(Executor):
         #: extra modules a forkserver imports before forking workers (the study runner names
         #: the heavy ones its jobs need)
         self.preload: list[str] = []
-        self._pool = None
+        self._pool: ProcessPoolExecutor | None = None
 
     def _choose_start_method(self) -> str:
         import threading
@@ -218,8 +221,8 @@ class DaskExecutor(Executor):
         self.workers = workers or _default_workers()
         self.processes = processes
         self.window = max(1, int(window))
-        self._client = None
-        self._cluster = None
+        self._client: Any = None       # distributed.Client (optional dependency)
+        self._cluster: Any = None
 
     def _ensure_client(self):
         if self._client is None:

@@ -429,15 +429,15 @@ def fit_report(outcome: FitOutcome) -> str:
 
 def _plots(check: RecordCheck | FrequencyCheck, fcheck: FrequencyCheck | None, out: Path,
            label: str, coherence: Any = None) -> list[Path]:
-    from ..inference import plotting
+    from ..inference import fitplots
     written = []
     if isinstance(check, RecordCheck):
-        figs = [("time_fit.png", plotting.plot_time_fit(check, title=label)[0]),
-                ("residuals.png", plotting.plot_residuals(check, title=label)[0])]
+        figs = [("time_fit.png", fitplots.plot_time_fit(check, title=label)[0]),
+                ("residuals.png", fitplots.plot_residuals(check, title=label)[0])]
     else:
-        figs = [("bode_fit.png", plotting.plot_frequency_fit(check, title=label)[0])]
+        figs = [("bode_fit.png", fitplots.plot_frequency_fit(check, title=label)[0])]
     if fcheck is not None:
-        figs.append(("bode_fit.png", plotting.plot_frequency_fit(
+        figs.append(("bode_fit.png", fitplots.plot_frequency_fit(
             fcheck, title=f"{label}: model vs the record's Fourier transform",
             coherence=coherence)[0]))
     import matplotlib.pyplot as plt

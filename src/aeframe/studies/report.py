@@ -30,15 +30,26 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
-from statistics import NormalDist
 from typing import Any
 
 import numpy as np
 
-CONDITION_KEYS = ("aircraft", "scale", "data", "noise", "model", "estimator")
+from .figures import (
+    CONDITION_KEYS,
+    _case_label,
+    _cases,
+    _params,
+    _varying,
+    plot_bias_vs_flexibility,
+    plot_coverage,
+    plot_study_forest,
+)
+
 TIDY_COLUMNS = ("job_id", *CONDITION_KEYS, "replicate", "F_max", "parameter", "true", "estimate",
                 "std", "error", "rel_error", "lower", "upper", "covered", "interval_method",
                 "eq4", "eq4_applies", "converged")
+
+
 SUMMARY_COLUMNS = (*CONDITION_KEYS, "F_max", "parameter", "n", "n_converged", "true", "mean",
                    "bias", "rel_bias", "bias_se", "rmse", "mean_sigma", "empirical_sigma",
                    "sigma_ratio", "bias_over_sigma", "coverage", "coverage_se", "interval",
@@ -59,9 +70,6 @@ class Report:
     summary: list[dict[str, Any]] = field(default_factory=list, repr=False)
 
 
-# ---------------------------------------------------------------------------------------------
-# collecting and tabulating
-# ---------------------------------------------------------------------------------------------
 def collect(out_dir: str | Path, jobs: Sequence[Any]) -> tuple[list[dict], list[dict], list[Any]]:
     """Records of ``jobs`` found in ``out_dir/jobs``: ``(ok records, error records, missing jobs)``,
     each in job order. Files of jobs no longer in the spec are ignored."""
@@ -167,7 +175,50 @@ def write_csv(path: Path, rows: Sequence[dict[str, Any]], columns: Sequence[str]
     w.writerow(columns)
     for r in rows:
         w.writerow([_cell(r.get(c)) for c in columns])
+    if "parameter" in columns:
+        write_units_sidecar(path, rows, columns)
     return atomic_write_text(path, buf.getvalue())
+
+
+#: units of the study-table columns; "parameter" means: the unit of the row's parameter
+COLUMN_UNITS: dict[str, str] = {
+    **dict.fromkeys(("true", "estimate", "std", "error", "lower", "upper", "eq4", "mean", "bias",
+                     "bias_se", "rmse", "mean_sigma", "empirical_sigma"), "parameter"),
+    **dict.fromkeys(("rel_error", "rel_bias", "eq4_rel", "sigma_ratio", "bias_over_sigma",
+                     "coverage", "coverage_se", "interval", "scale", "F_max"), "1"),
+    **dict.fromkeys(("replicate", "n", "n_converged"), "count"),
+    **dict.fromkeys(("covered", "converged", "eq4_applies"), "bool"),
+}
+
+
+def units_sidecar_path(csv_path: str | Path) -> Path:
+    """``results.csv`` -> ``results.units.json``."""
+    p = Path(csv_path)
+    return p.with_name(p.stem + ".units.json")
+
+
+def write_units_sidecar(csv_path: str | Path, rows: Sequence[dict[str, Any]],
+                        columns: Sequence[str]) -> Path:
+    """Write the units of a study table beside it (``<name>.units.json``), atomically.
+
+    ``{"columns": {column: unit}, "parameters": {parameter: unit}}``: a column whose unit is
+    ``"parameter"`` carries the unit of its row's ``parameter`` (the rigid derivatives are per
+    radian; modal frequencies rad/s); ``"1"`` is dimensionless, ``""`` text. The CSV itself stays
+    a plain table that ``pandas.read_csv`` reads as is.
+    """
+    from ..core.io import atomic_write_json
+    from ..core.registry import get_model
+    params: dict[str, str] = {}
+    for ac in dict.fromkeys(str(r.get("aircraft")) for r in rows if r.get("aircraft")):
+        try:
+            known = get_model("full", ac).parameters.units
+        except Exception:        # an aircraft file moved since the study ran: units unknown
+            continue
+        params.update({k: v for k, v in known.items() if k not in params})
+    used = dict.fromkeys(str(r["parameter"]) for r in rows if r.get("parameter"))
+    doc = {"columns": {c: COLUMN_UNITS.get(c, "") for c in columns},
+           "parameters": {n: params.get(n, "") for n in used}}
+    return atomic_write_json(units_sidecar_path(csv_path), doc)
 
 
 def _cell(v: Any) -> str:
@@ -186,194 +237,6 @@ def read_csv(path: str | Path) -> list[dict[str, str]]:
         return list(csv.DictReader(fh))
 
 
-# ---------------------------------------------------------------------------------------------
-# plots
-# ---------------------------------------------------------------------------------------------
-def _case_label(s: dict[str, Any], vary: Sequence[str]) -> str:
-    parts = []
-    for k in vary:
-        v = s[k]
-        if k == "scale":
-            parts.append(f"x{v:g}")
-        elif k == "noise":
-            parts.append(f"noise {v:g}" if v is not None and v != "" else "noise default")
-        else:
-            parts.append(str(v))
-    return " / ".join(parts) or "all"
-
-
-def _varying(summary: Sequence[dict], keys: Sequence[str]) -> list[str]:
-    return [k for k in keys if len({str(s[k]) for s in summary}) > 1]
-
-
-def _cases(summary: Sequence[dict]) -> list[tuple]:
-    seen: dict[tuple, None] = {}
-    for s in summary:
-        seen.setdefault(tuple(s[k] for k in CONDITION_KEYS), None)
-    return list(seen)
-
-
-def _params(summary: Sequence[dict]) -> list[str]:
-    seen: dict[str, None] = {}
-    for s in summary:
-        seen.setdefault(s["parameter"], None)
-    return list(seen)
-
-
-def plot_forest(summary: Sequence[dict], rows: Sequence[dict], path: Path,
-                interval: float = 0.9) -> Path:
-    """Relative error of the mean estimate per case, one panel per parameter.
-
-    Thick bar: the mean reported ``interval`` (±z·mean sigma); thin whisker: the empirical
-    5-95 % range of the estimates over replicates; ``x``: the Eq. (4) prediction, drawn for
-    models that drop every mode (the prediction applies to them).
-    """
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    z = NormalDist().inv_cdf((1 + interval) / 2)
-    cases = _cases(summary)
-    params = _params(summary)
-    vary = _varying(summary, CONDITION_KEYS)
-    by = {(tuple(s[k] for k in CONDITION_KEYS), s["parameter"]): s for s in summary}
-    spread: dict[tuple, list[float]] = {}
-    for r in rows:
-        spread.setdefault((tuple(r[k] for k in CONDITION_KEYS), r["parameter"]), []).append(
-            r["rel_error"])
-    ncol = min(3, len(params))
-    nrow = math.ceil(len(params) / ncol)
-    fig, axes = plt.subplots(nrow, ncol, figsize=(4.2 * ncol, 0.9 + 0.32 * len(cases) * nrow),
-                             sharey=True, squeeze=False)
-    ys = np.arange(len(cases))[::-1]
-    labels = [_case_label(dict(zip(CONDITION_KEYS, c, strict=True)), vary) for c in cases]
-    for ax, p in zip(axes.flat, params, strict=False):
-        for y, c in zip(ys, cases, strict=True):
-            s = by.get((c, p))
-            if s is None or not s["true"]:
-                continue
-            scale = 100.0 / abs(s["true"])
-            sp = spread.get((c, p), [])
-            if len(sp) > 1:
-                lo, hi = np.percentile(np.asarray(sp) * 100, [5, 95])
-                ax.plot([lo, hi], [y, y], color="0.6", lw=1)
-            half = z * s["mean_sigma"] * scale
-            ax.plot([s["rel_bias"] * 100 - half, s["rel_bias"] * 100 + half], [y, y],
-                    color="C0", lw=4, solid_capstyle="butt")
-            ax.plot(s["rel_bias"] * 100, y, "o", color="C3", ms=4, zorder=3)
-            if s["eq4_applies"] and np.isfinite(s["eq4_rel"]):
-                ax.plot(s["eq4_rel"] * 100, y, "x", color="k", ms=6, zorder=4)
-        ax.axvline(0.0, color="k", lw=0.8)
-        ax.set_title(p)
-        ax.set_xlabel("error of mean estimate [% of true]")
-        ax.grid(axis="x", alpha=0.3)
-    for ax in axes.flat[len(params):]:
-        ax.set_visible(False)
-    for ax in axes[:, 0]:
-        ax.set_yticks(ys, labels, fontsize=8)
-    fig.suptitle(f"Estimates across cases: mean error (dot), mean reported {interval:.0%} interval "
-                 "(bar), empirical 5-95 % (line), Eq. (4) (x)", fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
-
-
-def plot_coverage(summary: Sequence[dict], path: Path, interval: float = 0.9) -> Path:
-    """Coverage of the reported interval per case and parameter, with binomial 95 % error bars."""
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    cases = _cases(summary)
-    params = _params(summary)
-    vary = _varying(summary, CONDITION_KEYS)
-    by = {(tuple(s[k] for k in CONDITION_KEYS), s["parameter"]): s for s in summary}
-    width = 0.8 / max(len(cases), 1)
-    fig, ax = plt.subplots(figsize=(max(6.0, 1.2 * len(params) + 0.15 * len(cases) * len(params)),
-                                    3.8))
-    x = np.arange(len(params))
-    for j, c in enumerate(cases):
-        vals = [by.get((c, p), {}).get("coverage", math.nan) for p in params]
-        err = [1.96 * by.get((c, p), {}).get("coverage_se", math.nan) for p in params]
-        ax.bar(x + (j - (len(cases) - 1) / 2) * width, vals, width, yerr=err, capsize=2,
-               label=_case_label(dict(zip(CONDITION_KEYS, c, strict=True)), vary))
-    ax.axhline(interval, color="k", ls="--", lw=1, label=f"nominal {interval:.0%}")
-    ax.set_xticks(x, params)
-    ax.set_ylim(0, 1.05)
-    ax.set_ylabel(f"coverage of the {interval:.0%} interval")
-    ax.legend(fontsize=7, ncol=2, loc="lower left")
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
-
-
-def sweep_series(summary: Sequence[dict]) -> dict[tuple, list[dict]]:
-    """Summary rows grouped by everything but the frequency scale, sorted by flexibility;
-    only series with more than one scale."""
-    series: dict[tuple, list[dict]] = {}
-    for s in summary:
-        key = tuple(s[k] for k in CONDITION_KEYS if k != "scale") + (s["parameter"],)
-        series.setdefault(key, []).append(s)
-    return {k: sorted(v, key=lambda s: s["F_max"]) for k, v in series.items() if len(v) > 1}
-
-
-def plot_bias_vs_flexibility(summary: Sequence[dict], path: Path, interval: float = 0.9
-                             ) -> Path | None:
-    """Relative bias against the largest flexibility index max_i F_i, one panel per parameter,
-    one line per case, with the band ±z·mean reported sigma; dashed: the Eq. (4) prediction."""
-    series = sweep_series(summary)
-    if not series:
-        return None
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    z = NormalDist().inv_cdf((1 + interval) / 2)
-    params = _params(summary)
-    keys = [k for k in CONDITION_KEYS if k != "scale"]
-    vary = _varying(summary, keys)
-    ncol = min(3, len(params))
-    nrow = math.ceil(len(params) / ncol)
-    fig, axes = plt.subplots(nrow, ncol, figsize=(4.3 * ncol, 3.3 * nrow), squeeze=False)
-    colors: dict[tuple, str] = {}
-    eq4_drawn: set[tuple] = set()
-    for key, ss in series.items():
-        p = key[-1]
-        if p not in params:
-            continue
-        ax = axes.flat[params.index(p)]
-        case = key[:-1]
-        color = colors.setdefault(case, f"C{len(colors) % 10}")
-        F = np.array([s["F_max"] for s in ss])
-        t = np.array([abs(s["true"]) for s in ss])
-        b = np.array([s["bias"] for s in ss]) / t * 100
-        band = z * np.array([s["mean_sigma"] for s in ss]) / t * 100
-        label = _case_label(dict(zip(keys, case, strict=True)), vary)
-        ax.plot(F, b, "o-", color=color, ms=3, label=label)
-        ax.fill_between(F, b - band, b + band, color=color, alpha=0.2, lw=0)
-        ac_key = (case[0], p)
-        if ss[0]["eq4_applies"] and ac_key not in eq4_drawn:
-            eq4_drawn.add(ac_key)
-            ax.plot(F, [s["eq4_rel"] * 100 for s in ss], "k--", lw=1, label=f"Eq. (4), {case[0]}")
-    for ax, p in zip(axes.flat, params, strict=False):
-        ax.axhline(0, color="k", lw=0.6)
-        ax.set_title(p)
-        ax.set_xlabel("flexibility max_i F_i")
-        ax.set_ylabel("bias [% of true]")
-        ax.grid(alpha=0.3)
-    for ax in axes.flat[len(params):]:
-        ax.set_visible(False)
-    axes.flat[0].legend(fontsize=7)
-    fig.suptitle(f"Bias against flexibility; bands: ±mean reported {interval:.0%} half-width",
-                 fontsize=9)
-    fig.tight_layout()
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
-
-
-# ---------------------------------------------------------------------------------------------
-# HTML
-# ---------------------------------------------------------------------------------------------
 def _fmt(v: Any, digits: int = 4) -> str:
     if isinstance(v, bool):
         return "yes" if v else "no"
@@ -515,10 +378,10 @@ def write_report(out_dir: str | Path, jobs: Sequence[Any], spec: Any = None, *,
     out_dir
         The study directory.
     jobs
-        The study's jobs (:func:`aeframe.study.expand_jobs`): they fix which results belong to
+        The study's jobs (:func:`aeframe.studies.jobs.expand_jobs`): they fix which results belong to
         the study and the row order.
     spec
-        The :class:`~aeframe.study.StudySpec`, for the title, description and interval.
+        The :class:`~aeframe.studies.spec.StudySpec`, for the title, description and interval.
     figures
         Draw the plots (``False``: tables and an HTML page without figures, much quicker).
     """
@@ -545,7 +408,7 @@ def write_report(out_dir: str | Path, jobs: Sequence[Any], spec: Any = None, *,
                  notes=notes, rows=rows, summary=summary)
     figs: dict[str, Path | None] = {}
     if summary and figures:
-        figs["forest"] = plot_forest(summary, rows, out / "forest.png", interval)
+        figs["forest"] = plot_study_forest(summary, rows, out / "forest.png", interval)
         figs["coverage"] = plot_coverage(summary, out / "coverage.png", interval)
         figs["bias_vs_flexibility"] = plot_bias_vs_flexibility(summary,
                                                                out / "bias_vs_flexibility.png",
@@ -557,3 +420,4 @@ def write_report(out_dir: str | Path, jobs: Sequence[Any], spec: Any = None, *,
                                             figs, notes, interval,
                                             spec.text if spec is not None else ""))
     return rep
+
