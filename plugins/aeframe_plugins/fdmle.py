@@ -3,23 +3,31 @@
 from __future__ import annotations
 
 import warnings
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 
 from aeframe.core.data import FrequencyResponseData
 from aeframe.core.errors import DataError, EstimationWarning, InputError
-from aeframe.core.estimator import Estimator
+from aeframe.core.estimator import Estimator, require_model
 from aeframe.core.model import Model
 from aeframe.core.result import EstimationResult
 from aeframe.inference.likelihood import complex_gaussian_loglik
 
 
-def as_frequency_data(data: Any, model: Model) -> FrequencyResponseData:
+def as_frequency_data(data: Any, model: Model, outputs: Sequence[str] | None = None
+                      ) -> FrequencyResponseData:
     """Frequency-response data for ``model``: outputs matched by name, in the model's order.
 
     Objects that are not :class:`FrequencyResponseData` are converted through their
     ``to_frequency_data()`` method when they have one (time-domain records, for instance).
+
+    Every data channel must be a model output: a channel whose name the model does not know
+    (``az_re`` read as ``az``, ``n_z`` for ``a_z``) is an error rather than silently left out,
+    because the dropped channel may be the one that sees the elastic modes. ``outputs`` names
+    the channels to use explicitly (each in both the data and the model); the others are then
+    left out on purpose. Model outputs the data lack are fine (a record without ``a_z``).
     """
     if not isinstance(data, FrequencyResponseData):
         conv = getattr(data, "to_frequency_data", None)
@@ -27,14 +35,39 @@ def as_frequency_data(data: Any, model: Model) -> FrequencyResponseData:
             raise DataError(f"got {type(data).__name__}; this estimator needs frequency-response "
                             "data", field="data", fix="load data with a frequency data source")
         data = conv()
-    outs = [n for n in model.output_names if n in data.output_names]
+    src = str(data.metadata.get("source", "data"))
+    if outputs is not None:
+        if isinstance(outputs, str) or not all(isinstance(o, str) for o in outputs) or \
+                not list(outputs):
+            raise InputError(f"outputs must be a non-empty list of channel names, got {outputs!r}",
+                             field="outputs", fix=f"e.g. outputs={list(model.output_names)}")
+        for o in outputs:
+            where = [w for w, names in (("data", data.output_names),
+                                        ("model", model.output_names)) if o not in names]
+            if where:
+                raise DataError(f"output '{o}' is not in the {' and the '.join(where)} (data: "
+                                f"{data.output_names}, model: {model.output_names})", source=src,
+                                field="outputs", fix="list channels both have")
+        outs = [n for n in model.output_names if n in outputs]
+    elif any(n in model.output_names for n in data.output_names):
+        unmatched = [n for n in data.output_names if n not in model.output_names]
+        if unmatched:
+            raise DataError(
+                f"data channel(s) {unmatched} are not outputs of the model {model.output_names}",
+                source=src, field="output_names",
+                fix=f"rename the channel(s) to the model's names ({', '.join(model.output_names)}"
+                    f"), or pass outputs={[n for n in data.output_names if n in model.output_names]}"
+                    " to fit only the shared channels on purpose")
+        outs = [n for n in model.output_names if n in data.output_names]
+    else:
+        outs = []
     if not outs:
         raise DataError(f"the data's outputs {data.output_names} share none with the model's "
-                        f"{model.output_names}", source=str(data.metadata.get("source", "data")),
+                        f"{model.output_names}", source=src,
                         field="output_names", fix="name the channels alpha, q and/or a_z")
     if list(data.input_names) != list(model.input_names):
         raise DataError(f"data inputs {data.input_names} differ from model inputs "
-                        f"{model.input_names}", source=str(data.metadata.get("source", "data")),
+                        f"{model.input_names}", source=src,
                         field="input_names", fix="name the input channel(s) as the model does")
     return data.select_outputs(outs)
 
@@ -70,25 +103,46 @@ class FrequencyDomainMLE(Estimator):
         Relative floor on the residual variance of each output.
     correlation_limit
         Warn when an estimated pair of parameters is more correlated than this.
+    outputs
+        Output channels to fit (default: every channel of the data, each of which must be a
+        model output; see :func:`as_frequency_data`).
     """
 
     accepts = ("FrequencyResponseData", "objects with to_frequency_data()")
 
     def __init__(self, noise: str = "estimate", max_iter: int = 100, tol: float = 1e-10,
-                 floor: float = 1e-12, correlation_limit: float = 0.98) -> None:
+                 floor: float = 1e-12, correlation_limit: float = 0.98,
+                 outputs: Sequence[str] | None = None) -> None:
         self.noise = noise
         self.max_iter = max_iter
         self.tol = tol
         self.floor = floor
         self.correlation_limit = correlation_limit
+        self.outputs = outputs
 
-    def _validate(self, data: FrequencyResponseData) -> str:
-        if self.noise not in ("estimate", "known", "auto"):
+    def check_settings(self) -> None:
+        if not isinstance(self.noise, str) or self.noise not in ("estimate", "known", "auto"):
             raise InputError(f"unknown noise mode {self.noise!r}", field="fd-mle.noise",
                              fix="use 'estimate', 'known' or 'auto'")
-        if not (isinstance(self.max_iter, int) and self.max_iter > 0):
+        if isinstance(self.max_iter, bool) or not (isinstance(self.max_iter, int)
+                                                   and self.max_iter > 0):
             raise InputError(f"max_iter must be a positive integer, got {self.max_iter!r}",
                              field="fd-mle.max_iter", fix="e.g. max_iter=100")
+        for name, lo, hi in (("tol", 0.0, np.inf), ("floor", 0.0, 1.0),
+                             ("correlation_limit", 0.0, 1.0)):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int | float) or not lo <= v <= hi:
+                raise InputError(f"{name} must be a number in [{lo:g}, {hi:g}], got {v!r}",
+                                 field=f"fd-mle.{name}", fix="use the default or a small "
+                                 "positive number")
+        if self.outputs is not None and (isinstance(self.outputs, str) or not all(
+                isinstance(o, str) for o in self.outputs) or not list(self.outputs)):
+            raise InputError(f"outputs must be a non-empty list of channel names, got "
+                             f"{self.outputs!r}", field="fd-mle.outputs",
+                             fix="e.g. outputs=['alpha', 'q']")
+
+    def _validate(self, data: FrequencyResponseData) -> str:
+        self.check_settings()
         mode = self.noise
         relative = bool(data.metadata.get("noise_std_relative", False))
         if mode == "auto":
@@ -104,7 +158,9 @@ class FrequencyDomainMLE(Estimator):
 
     def fit(self, model: Model, data: Any) -> EstimationResult:
         """Estimate ``model``'s free parameters from frequency responses ``data``."""
-        data = as_frequency_data(data, model)
+        model = require_model(model, "fd-mle")
+        self.check_settings()
+        data = as_frequency_data(data, model, self.outputs)
         mode = self._validate(data)
         out_idx = [model.output_names.index(n) for n in data.output_names]
         z, w = data.response, data.omega

@@ -46,7 +46,7 @@ import scipy.linalg
 
 from aeframe.core.data import TimeSeriesData, values_by_name
 from aeframe.core.errors import DataError, EstimationWarning, InputError
-from aeframe.core.estimator import Estimator
+from aeframe.core.estimator import Estimator, require_model
 from aeframe.core.model import Model
 from aeframe.core.priors import LogNormal, Normal, Uniform
 from aeframe.core.result import EstimationResult
@@ -71,6 +71,12 @@ def as_time_data(data: Any, model: Model) -> tuple[TimeSeriesData, list[int]]:
         raise DataError(f"the data's outputs {data.output_names} share none with the model's "
                         f"{model.output_names}", source=src, field="output_names",
                         fix="name the channels alpha, q and/or a_z")
+    unmatched = [n for n in data.output_names if n not in model.output_names]
+    if unmatched:     # never drop a channel silently (it may be the one seeing the modes)
+        raise DataError(f"data channel(s) {unmatched} are not outputs of the model "
+                        f"{model.output_names}", source=src, field="output_names",
+                        fix="rename them to the model's names, or select the shared channels on "
+                            "purpose with data.select_outputs([...])")
     if list(data.input_names) != list(model.input_names):
         raise DataError(f"data inputs {data.input_names} differ from model inputs "
                         f"{model.input_names}", source=src, field="input_names",
@@ -520,6 +526,9 @@ class _AugmentedKalman(Estimator):
                 "n_clipped": n_clipped, "diverged": diverged, "n_done": n_done}
 
     # -- setup -----------------------------------------------------------------------------------
+    def check_settings(self) -> None:
+        self._check()
+
     def _check(self) -> None:
         if self.propagation not in PROPAGATIONS:
             raise InputError(f"unknown propagation {self.propagation!r}",
@@ -533,6 +542,7 @@ class _AugmentedKalman(Estimator):
     def fit(self, model: Model, data: Any) -> EstimationResult:
         """Filter the record through the parameter-augmented model; the final filtered parameters
         and their covariance are the estimate."""
+        model = require_model(model, self.name or "kalman")
         self._check()
         data, out_idx = as_time_data(data, model)
         hold = str(data.metadata.get("input_hold", "none"))

@@ -7,14 +7,14 @@ import math
 import sys
 import time
 import warnings
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any
 
 import numpy as np
 from emcee.ensemble import walkers_independent as emcee_walkers_independent
 
 from aeframe.core.errors import EstimationWarning, InputError, ParameterError
-from aeframe.core.estimator import Estimator
+from aeframe.core.estimator import Estimator, require_model
 from aeframe.core.model import Model
 from aeframe.core.priors import Normal, Prior, Uniform, prior_from_dict
 from aeframe.core.result import EstimationResult
@@ -175,6 +175,9 @@ class EmceeSampler(Estimator):
     predictive
         Compute the pointwise log-likelihood and posterior-predictive groups of the InferenceData
         (needed for PSIS-LOO and Bode bands; switch off for speed in large studies).
+    outputs
+        Output channels to use (default: every channel of the data, each of which must be a
+        model output; see :func:`aeframe_plugins.fdmle.as_frequency_data`).
     """
 
     accepts = ("FrequencyResponseData", "objects with to_frequency_data()")
@@ -188,7 +191,7 @@ class EmceeSampler(Estimator):
                  backend: str | None = None, resume: bool = True,
                  fdmle: Mapping[str, Any] | None = None, rhat_max: float = diagnostics.RHAT_MAX,
                  ess_min: float = diagnostics.ESS_MIN, hdi_prob: float = 0.94,
-                 predictive: bool = True) -> None:
+                 predictive: bool = True, outputs: Sequence[str] | None = None) -> None:
         self.nwalkers = nwalkers
         self.noise = noise
         self.priors = priors
@@ -212,6 +215,7 @@ class EmceeSampler(Estimator):
         self.ess_min = ess_min
         self.hdi_prob = hdi_prob
         self.predictive = predictive
+        self.outputs = outputs
 
     # -- validation -------------------------------------------------------------------------------
     def _validate(self) -> None:
@@ -239,9 +243,21 @@ class EmceeSampler(Estimator):
         if not (isinstance(self.burn_tau, int | float) and self.burn_tau >= 0):
             raise InputError(f"burn_tau must be >= 0, got {self.burn_tau!r}", field="mcmc.burn_tau",
                              fix="e.g. burn_tau=3")
-        if not 0 < self.hdi_prob < 1:
+        if isinstance(self.hdi_prob, bool) or not isinstance(self.hdi_prob, int | float) or \
+                not 0 < self.hdi_prob < 1:
             raise InputError(f"hdi_prob must be in (0, 1), got {self.hdi_prob!r}",
                              field="mcmc.hdi_prob", fix="e.g. hdi_prob=0.94")
+        if self.nwalkers is not None:
+            # the type first: 12.5 walkers is not "too few", it is not a count
+            positive_int("nwalkers", self.nwalkers, 2)
+        if self.outputs is not None and (isinstance(self.outputs, str) or not all(
+                isinstance(o, str) for o in self.outputs) or not list(self.outputs)):
+            raise InputError(f"outputs must be a non-empty list of channel names, got "
+                             f"{self.outputs!r}", field="mcmc.outputs",
+                             fix="e.g. outputs=['alpha', 'q']")
+
+    def check_settings(self) -> None:
+        self._validate()
 
     # -- the log-probability ------------------------------------------------------------------
     def log_probability(self, model: Model, data: Any):
@@ -261,7 +277,8 @@ class EmceeSampler(Estimator):
             return data
         cls = likelihood_class(data)
         if cls is None or cls is FrequencyLikelihood:
-            return FrequencyLikelihood(model, as_frequency_data(data, model), self.noise)
+            return FrequencyLikelihood(model, as_frequency_data(data, model, self.outputs),
+                                       self.noise)
         return cls(model, data, self.noise)
 
     def _noise_priors(self, like: Likelihood) -> list[Prior]:
@@ -296,6 +313,7 @@ class EmceeSampler(Estimator):
         import emcee
 
         t0 = time.perf_counter()
+        model = require_model(model, "mcmc")
         prob, names = self.log_probability(model, data)
         like = prob.like
         data = like.data

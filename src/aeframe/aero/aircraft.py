@@ -15,6 +15,7 @@ the mode-mode coupling matrices (coefficient of mode *j* in mode *i*'s generaliz
 from __future__ import annotations
 
 import math
+import os
 import tomllib
 from dataclasses import dataclass, field, replace
 from importlib import resources
@@ -229,15 +230,28 @@ def load_aircraft(name_or_path: str | Path) -> Aircraft:
     """
     if isinstance(name_or_path, Aircraft):
         return name_or_path
+    if not isinstance(name_or_path, str | Path):
+        raise AircraftError(f"expected an aircraft name or TOML path, got "
+                            f"{type(name_or_path).__name__} {name_or_path!r}", source="aircraft",
+                            fix=f"give one of {', '.join(BUILTIN_AIRCRAFT)} or a .toml path")
     key = str(name_or_path)
-    if key.lower() in BUILTIN_AIRCRAFT and not Path(key).exists():
+    if not key.strip():
+        raise AircraftError("empty aircraft name", source="aircraft",
+                            fix=f"give one of {', '.join(BUILTIN_AIRCRAFT)} or a .toml path")
+    # a built-in name wins unless the argument looks like a path (a folder 'c2' in the working
+    # directory must not hide the built-in aircraft); './c2' or 'c2.toml' reads the file
+    looks_like_path = isinstance(name_or_path, Path) or any(
+        sep in key for sep in ("/", os.sep)) or key.lower().endswith(".toml")
+    if key.lower() in BUILTIN_AIRCRAFT and not looks_like_path:
         text = resources.files("aeframe").joinpath("data", f"{key.lower()}.toml").read_text("utf-8")
         return parse_aircraft(text, source=f"built-in aircraft '{key.lower()}'")
     path = Path(key)
     if not path.exists():
         raise AircraftError(f"no such file or built-in aircraft '{key}'", source=key,
                             fix=f"give a TOML path or one of {', '.join(BUILTIN_AIRCRAFT)}")
-    return parse_aircraft(path.read_text("utf-8"), source=str(path))
+    from ..core.io import read_text
+    return parse_aircraft(read_text(path, "aircraft TOML file", error=AircraftError),
+                          source=str(path))
 
 
 def parse_aircraft(text: str, source: str = "<string>") -> Aircraft:

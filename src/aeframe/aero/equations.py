@@ -39,7 +39,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..lti.statespace import StateSpace
-from .aircraft import Aircraft
+from .aircraft import Aircraft, load_aircraft
 
 OUTPUT_NAMES = ("alpha", "q", "a_z")
 
@@ -239,7 +239,7 @@ def modal_system(aircraft: Aircraft, values: Mapping[str, complex] | None = None
     )
 
 
-def equivalent_derivatives(aircraft: Aircraft, residualize: Sequence[int] | None = None
+def equivalent_derivatives(aircraft: Aircraft | str, residualize: Sequence[int] | None = None
                            ) -> dict[str, float]:
     """Equivalent rigid derivatives with modes folded in quasi-statically (Eqs. 3-4, any modes).
 
@@ -256,7 +256,15 @@ def equivalent_derivatives(aircraft: Aircraft, residualize: Sequence[int] | None
     dict
         ``{"Cz_alpha": ..., ..., "Cm_delta": ...}``: the note's :math:`C'_{z_x}, C'_{m_x}`.
     """
+    aircraft = load_aircraft(aircraft)      # a built-in name or TOML path works too
     sys = modal_system(aircraft)
+    if residualize is not None:
+        bad = [i for i in residualize if isinstance(i, bool) or not isinstance(i, int | np.integer)
+               or not 1 <= i <= sys.n_modes]
+        if bad:
+            from ..core.errors import InputError
+            raise InputError(f"mode number(s) {bad} not among the aircraft's modes 1..{sys.n_modes}",
+                             field="residualize", fix="give 1-based mode numbers")
     res = list(range(sys.n_modes)) if residualize is None else [i - 1 for i in residualize]
     sub = sys.subset(res)
     g = equivalent_coefficients(sub.gamma, sub.stiffness, range(sub.n_modes)) if res else sub.gamma

@@ -54,6 +54,33 @@ class Estimator(_Configurable, ABC):
     def fit(self, model: Model, data: Any) -> EstimationResult:
         """Estimate the model's free parameters from ``data``."""
 
+    def check_settings(self) -> None:  # noqa: B027 - optional hook, settings-only estimators
+        """Validate the settings without data or model (raise :class:`~aeframe.core.errors.InputError`).
+
+        Called by study ``--check`` right after construction, so a bad setting fails before any
+        job runs; :meth:`fit` validates again (with the data and model known)."""
+
+    @classmethod
+    def accepts_type(cls, data_type: type) -> bool:
+        """Whether :meth:`fit` takes data of ``data_type`` (from :attr:`accepts`: a class name, or
+        ``"objects with to_frequency_data()"``)."""
+        names = {k.__name__ for k in data_type.__mro__}
+        return any(a in names for a in cls.accepts) or (
+            "objects with to_frequency_data()" in cls.accepts
+            and callable(getattr(data_type, "to_frequency_data", None)))
+
+
+def require_model(model: Any, estimator: str) -> Model:
+    """``model`` itself if it is a :class:`Model`; a named error otherwise (e.g. ``fit("full",
+    data)`` with a plugin name instead of a model object)."""
+    if isinstance(model, Model):
+        return model
+    hint = (f"build it first: aeframe.get_model({model!r}, 'c2')" if isinstance(model, str)
+            else "pass an aeframe Model (aeframe.get_model(name, aircraft))")
+    from .errors import InputError
+    raise InputError(f"{estimator}.fit needs a model object, got {type(model).__name__} {model!r}",
+                     field="model", fix=hint)
+
 
 class DataSource(_Configurable, ABC):
     """Abstract data source: configured by keyword arguments, produces data via :meth:`load`."""

@@ -1,4 +1,8 @@
-"""Atomic file writing: a result is either completely on disk or not at all."""
+"""File I/O shared by every layer.
+
+Atomic writing (a result is either completely on disk or not at all, and survives a power loss
+once the call returns) and text reading that turns undecodable bytes and folders into named
+:class:`~aeframe.core.errors.InputError` s instead of ``UnicodeDecodeError`` tracebacks."""
 
 from __future__ import annotations
 
@@ -12,8 +16,26 @@ from typing import Any
 import numpy as np
 
 
+def _fsync_path(path: Path, directory: bool = False) -> None:
+    """Flush ``path`` (a file, or a folder's entries) to the disk; a no-op where unsupported."""
+    flags = os.O_RDONLY | (getattr(os, "O_DIRECTORY", 0) if directory else 0)
+    try:
+        fd = os.open(path, flags)
+    except OSError:          # pragma: no cover - e.g. folders cannot be opened on Windows
+        return
+    try:
+        os.fsync(fd)
+    except OSError:          # pragma: no cover - file systems without fsync (some FUSE mounts)
+        pass
+    finally:
+        os.close(fd)
+
+
 def atomic_write(path: str | Path, writer: Callable[[Path], None]) -> Path:
-    """Call ``writer(tmp_path)`` then rename onto ``path`` (same directory, so the rename is atomic)."""
+    """Call ``writer(tmp_path)`` then rename onto ``path`` (same directory, so the rename is atomic).
+
+    The temporary file is fsynced before the rename and the folder after it, so after a power
+    loss ``path`` holds either the old or the new content, never a torn or empty file."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
@@ -25,7 +47,9 @@ def atomic_write(path: str | Path, writer: Callable[[Path], None]) -> Path:
     os.chmod(tmp_path, 0o666 & ~umask)
     try:
         writer(tmp_path)
+        _fsync_path(tmp_path)
         os.replace(tmp_path, path)
+        _fsync_path(path.parent, directory=True)
     finally:
         if tmp_path.exists():
             tmp_path.unlink()
@@ -40,6 +64,32 @@ def atomic_write_text(path: str | Path, text: str) -> Path:
 def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
     """Write ``data`` to ``path`` atomically; returns the path."""
     return atomic_write(path, lambda p: p.write_bytes(data))
+
+
+def read_text(path: str | Path, what: str = "file", fix: str | None = None,
+              error: type | None = None) -> str:
+    """The UTF-8 text of ``path``; an :class:`InputError` (or the subclass ``error``) naming the
+    file if it is missing, a folder, unreadable or not UTF-8 (with the offset of the first bad
+    byte)."""
+    from .errors import InputError
+    InputError = error or InputError  # noqa: N806 - the error class the caller wants
+    p = Path(path)
+    if p.is_dir():
+        raise InputError(f"is a folder, not a {what}", source=str(p),
+                         fix=fix or f"give the path of the {what} itself")
+    try:
+        data = p.read_bytes()
+    except FileNotFoundError:
+        raise InputError(f"no such {what}", source=str(p), fix=fix or "check the path") from None
+    except OSError as exc:
+        raise InputError(f"cannot read the {what} ({exc.strerror or exc})", source=str(p),
+                         fix=fix or "check the path and its permissions") from None
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise InputError(f"is not UTF-8 text (undecodable byte 0x{data[exc.start]:02x} at offset "
+                         f"{exc.start})", source=str(p),
+                         fix="save the file as UTF-8 (e.g. iconv -f latin1 -t utf-8)") from None
 
 
 def _jsonable(obj: Any) -> Any:

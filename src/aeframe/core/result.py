@@ -99,6 +99,9 @@ class EstimationResult:
                      + (f" ({self.message})" if self.message else ""))
         if np.isfinite(self.log_likelihood):
             lines.append(f"log-likelihood: {self.log_likelihood:.6g}")
+        channels = (self.info or {}).get("output_names")
+        if channels:    # which measurements the estimate rests on (a missing a_z changes a lot)
+            lines.append(f"channels used: {', '.join(str(c) for c in channels)}")
         for w in self.warnings:
             lines.append(f"warning: {w}")
         return "\n".join(lines)

@@ -448,10 +448,23 @@ def parse_spec(doc: Mapping[str, Any], *, source: str = "<spec>", base_dir: str 
         cls = _plugin(REGISTRY, "estimator", e.name, f"{where}.name", err)
         e.label = e.label or e.name
         try:
-            _instantiate(REGISTRY, "estimator", e.name, e.settings)
+            est = _instantiate(REGISTRY, "estimator", e.name, e.settings)
+            check = getattr(est, "check_settings", None)
+            if callable(check):      # settings checked now, not in every job (nwalkers = -2)
+                check()
         except AeframeError as exc:
             raise err(f"estimator '{e.name}': {exc}", f"{where}.settings",
                       f"valid settings are {sorted(_init_params(cls) or [])}") from None
+        accepts = getattr(cls, "accepts_type", None)
+        for d in parsed["data"]:
+            if e.data and d.label not in e.data:
+                continue
+            produced = _data_type(REGISTRY.get("datasource", d.source))
+            if callable(accepts) and produced is not None and not accepts(produced):
+                raise err(f"estimator '{e.name}' cannot fit {produced.__name__} (data "
+                          f"'{d.label}' from '{d.source}'); it accepts {list(cls.accepts)}",
+                          f"{where}.data", f"restrict it with data = [...] to sources it accepts, "
+                          "or use an estimator for that data type")
         for key, labels, pool in (("models", e.models, model_labels),
                                   ("data", e.data, data_labels)):
             for lab in labels:
@@ -491,6 +504,15 @@ def _plugin(registry, kind: str, name: str, fld: str, err) -> type:
             from None
 
 
+
+
+def _data_type(cls: type) -> type | None:
+    """The class a data source's ``load()`` is annotated to return (``None``: not declared)."""
+    try:
+        hint = typing.get_type_hints(cls.load).get("return")
+    except Exception:    # noqa: BLE001 - an unresolvable annotation only disables the check
+        return None
+    return hint if isinstance(hint, type) else None
 
 
 def _instantiate(registry, kind: str, name: str, options: Mapping[str, Any]) -> Any:
