@@ -157,7 +157,11 @@ class ParameterSet:
     def set_values(self, values: dict[str, float]) -> None:
         for n, v in values.items():
             p = self[n]
-            v = float(v)
+            try:
+                v = float(v)
+            except (TypeError, ValueError):
+                raise ParameterError(f"value {v!r} is not a number", field=n,
+                                     fix="give a plain number") from None
             if not p.lower <= v <= p.upper:
                 raise ParameterError(f"value {v} outside bounds [{p.lower}, {p.upper}]", field=n,
                                      fix="choose a value inside the bounds")

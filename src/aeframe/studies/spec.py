@@ -532,7 +532,8 @@ def _build_model(name: str, aircraft: Any, options: Mapping[str, Any]) -> Any:
         opts["priors"] = {k: (prior_from_dict(v, where=f"priors.{k}") if isinstance(v, dict) else v)
                           for k, v in pri.items()}
     if "bounds" in opts and isinstance(opts["bounds"], dict):
-        opts["bounds"] = {k: tuple(v) for k, v in opts["bounds"].items()}
+        opts["bounds"] = {k: tuple(v) if isinstance(v, list) else v
+                          for k, v in opts["bounds"].items()}
     return get_model(name, aircraft, **opts)
 
 
