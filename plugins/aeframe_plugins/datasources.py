@@ -23,7 +23,7 @@ from aeframe.core.data import (  # noqa: F401,E402
 )
 from aeframe.core.errors import DataError, InputError
 from aeframe.core.estimator import DataSource
-from aeframe.core.io import atomic_write
+from aeframe.core.io import atomic_write, read_text
 from aeframe.core.registry import get_model
 
 
@@ -152,21 +152,31 @@ def read_frequency_file(path: str | Path, outputs: Sequence[str] | None = None,
     if suffix not in (".csv", ".txt"):
         raise DataError(f"unknown file type '{suffix}'", source=src,
                         fix="use a .csv or .npz file (see aeframe's frequency-file format)")
-    with path.open(newline="", encoding="utf-8") as fh:
-        rows = [r for r in csv.reader(line for line in fh if not line.lstrip().startswith("#"))
-                if r]
-    if len(rows) < 3:
+    text = read_text(path, "frequency-response file", error=DataError)
+    # (file line number, fields): the numbers are the file's own, comments and blanks counted
+    try:
+        numbered = [(i, r) for i, line in enumerate(text.splitlines(), start=1)
+                    if line.strip() and not line.lstrip().startswith("#")
+                    for r in csv.reader([line]) if r]
+    except csv.Error as exc:
+        raise DataError(f"not a readable CSV ({exc})", source=src,
+                        fix="write plain comma-separated numbers") from None
+    if len(numbered) < 3:
         raise DataError("needs a header and at least two data rows", source=src,
                         fix=CSV_FORMAT_DOC)
-    header = [h.strip() for h in rows[0]]
+    header = [h.strip() for h in numbered[0][1]]
+    dupes = sorted({h for h in header if header.count(h) > 1})
+    if dupes:
+        raise DataError(f"column(s) {dupes} appear more than once in the header", source=src,
+                        field=dupes[0], fix="name every column once")
+    for i, r in numbered[1:]:
+        if len(r) != len(header):
+            raise DataError(f"line {i} has {len(r)} fields, the header has {len(header)}",
+                            source=src, field=f"line {i}", fix="give every row all columns")
     cols: dict[str, np.ndarray] = {}
-    body = rows[1:]
     for j, h in enumerate(header):
         vals = []
-        for i, r in enumerate(body, start=2):
-            if len(r) != len(header):
-                raise DataError(f"line {i} has {len(r)} fields, the header has {len(header)}",
-                                source=src, field=f"line {i}", fix="give every row all columns")
+        for i, r in numbered[1:]:
             try:
                 vals.append(float(r[j]))
             except ValueError:
@@ -227,8 +237,15 @@ def _read_npz(path: Path, outputs: Sequence[str] | None) -> FrequencyResponseDat
             raise DataError("missing array", source=src, field=key,
                             fix="save arrays omega (n,), response (n, n_out, n_in) complex, "
                                 "output_names (n_out,) and optionally input_names, noise_std")
-    names = [str(x) for x in z["output_names"]]
+    names = [str(x) for x in np.atleast_1d(z["output_names"])]
     H = np.asarray(z["response"])
+    if H.dtype.kind != "c":
+        # a real array is most likely magnitudes (or real parts alone): casting it to complex
+        # would fit a response with zero phase and give confidently wrong derivatives
+        raise DataError(f"'response' is real-valued ({H.dtype}); a frequency response is complex",
+                        source=src, field="response",
+                        fix="save the complex responses (re + 1j*im), e.g. numpy.savez(..., "
+                            "response=H.astype(complex))")
     if H.ndim == 2:
         H = H[:, :, None]
     inputs = [str(x) for x in z["input_names"]] if "input_names" in z else ["delta"]

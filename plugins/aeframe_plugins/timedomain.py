@@ -29,6 +29,7 @@ from aeframe.aero.equations import INPUT_NAMES, OUTPUT_NAMES
 from aeframe.core.data import TimeSeriesData
 from aeframe.core.errors import DataError, InputError
 from aeframe.core.estimator import DataSource
+from aeframe.core.io import read_text
 from aeframe.core.units import G0, UNITS
 from aeframe_plugins.datasources import simulation_model
 
@@ -221,11 +222,11 @@ def parse_channel_map(spec: Mapping[str, Any] | str | Path | None, src: str
         spec["_optional"] = True
     elif isinstance(spec, str | Path):
         where = str(spec)
-        try:
-            doc = tomllib.loads(Path(spec).read_text("utf-8"))
-        except FileNotFoundError:
+        if not Path(spec).exists():
             raise DataError("channel-map file not found", source=where,
-                            fix="give the path of a TOML file with a [channels] table") from None
+                            fix="give the path of a TOML file with a [channels] table")
+        try:
+            doc = tomllib.loads(read_text(spec, "channel-map TOML file", error=DataError))
         except tomllib.TOMLDecodeError as exc:
             raise DataError(f"invalid TOML ({exc})", source=where, fix="fix the syntax") from None
         if "channels" not in doc:
@@ -254,9 +255,27 @@ def parse_channel_map(spec: Mapping[str, Any] | str | Path | None, src: str
             raise DataError(f"column {col!r} of channel '{ch}' is neither a 1-based number nor a "
                             "name", source=where, field=f"channels.{ch}.column", fix=CHANNEL_MAP_DOC)
         entry.setdefault("unit", CHANNELS[ch][1])
-        entry["scale"] = float(entry.get("scale", 1.0))
+        if not isinstance(entry["unit"], str):
+            raise DataError(f"unit {entry['unit']!r} of channel '{ch}' is not a string",
+                            source=where, field=f"channels.{ch}.unit", fix=CHANNEL_MAP_DOC)
+        sc = entry.get("scale", 1.0)
+        if isinstance(sc, bool) or not isinstance(sc, int | float) or not np.isfinite(sc) \
+                or sc == 0:
+            raise DataError(f"scale {sc!r} of channel '{ch}' is not a finite non-zero number",
+                            source=where, field=f"channels.{ch}.scale", fix=CHANNEL_MAP_DOC)
+        entry["scale"] = float(sc)
         entry["optional"] = optional
         out[ch] = entry
+    if not optional:
+        # one column feeding two channels is a copy-paste slip, never a measurement
+        seen: dict[Any, str] = {}
+        for ch, e in out.items():
+            col = e["column"]
+            if col in seen:
+                raise DataError(f"column {col!r} is mapped to both '{seen[col]}' and '{ch}'",
+                                source=where, field=f"channels.{ch}.column",
+                                fix="map every channel to its own column")
+            seen[col] = ch
     return out
 
 
@@ -393,7 +412,8 @@ def read_flight_file(path: str | Path, channels: Mapping[str, Any] | str | Path 
                      sample_rate: float | None = None, variable: str | None = None,
                      delimiter: str | None = None, gravity: float = G0,
                      start: float | None = None, stop: float | None = None,
-                     noise_std: Mapping[str, float] | None = None) -> TimeSeriesData:
+                     noise_std: Mapping[str, float] | None = None,
+                     check_ranges: bool = True) -> TimeSeriesData:
     """Read a recorded flight-test file into aeframe channels (no trim removal).
 
     Parameters
@@ -414,6 +434,11 @@ def read_flight_file(path: str | Path, channels: Mapping[str, Any] | str | Path 
         Keep samples with ``start <= t <= stop`` (s, the file's time).
     noise_std
         Known sensor noise per output channel, in aeframe units.
+    check_ranges
+        Refuse values no aircraft flies with after the unit conversion (``|alpha|``,
+        ``|delta| > 1.5 rad``, ``|q| > pi rad/s``, ``|a_z| > 15 g`` or a median ``|a_z| > 5 g``):
+        almost always a unit declared wrongly (degrees as rad, m/s^2 as g). Off for records
+        that really are that wild.
     """
     path = Path(path)
     src = str(path)
@@ -456,6 +481,11 @@ def read_flight_file(path: str | Path, channels: Mapping[str, Any] | str | Path 
         raise DataError(f"channel lengths differ: {lengths}", source=src, field=f"channels.{bad[0]}",
                         fix="give every channel the same number of samples")
     n = next(iter(lengths.values()))
+    if sample_rate is not None and (isinstance(sample_rate, bool) or not isinstance(
+            sample_rate, int | float | np.number) or not np.isfinite(sample_rate)
+            or sample_rate <= 0):
+        raise DataError(f"sample_rate must be a positive number of Hz, got {sample_rate!r}",
+                        source=src, field="sample_rate", fix="e.g. sample_rate=50.0 (Hz)")
     if "time" in sig:
         t = sig["time"]
     elif sample_rate:
@@ -473,9 +503,18 @@ def read_flight_file(path: str | Path, channels: Mapping[str, Any] | str | Path 
                             field="start", fix="choose a window inside the record")
         t = t[sel]
         sig = {c: v[sel] for c, v in sig.items()}
+    if check_ranges:
+        _check_plausible(sig, cmap, src)
     std = None
     if noise_std is not None:
-        std = np.array([float(noise_std.get(c, np.nan)) for c in outs])
+        if not isinstance(noise_std, Mapping):
+            raise DataError(f"noise_std must be a mapping output -> std, got {noise_std!r}",
+                            source=src, field="noise_std", fix="e.g. noise_std={'alpha': 1e-3}")
+        try:
+            std = np.array([float(noise_std.get(c, np.nan)) for c in outs])
+        except (TypeError, ValueError):
+            raise DataError(f"noise_std values must be numbers, got {noise_std!r}", source=src,
+                            field="noise_std", fix="give std in aeframe units") from None
         if np.any(~np.isfinite(std)) or np.any(std <= 0):
             raise DataError(f"noise_std must give a positive value for every output {outs}",
                             source=src, field="noise_std", fix="give std in aeframe units")
@@ -485,6 +524,43 @@ def read_flight_file(path: str | Path, channels: Mapping[str, Any] | str | Path 
     return TimeSeriesData(t, sig["delta"][:, None], np.column_stack([sig[c] for c in outs]),
                           ["delta"], outs, ["rad"], [CHANNELS[c][1] for c in outs],
                           noise_std=std, metadata=meta)
+
+
+#: channel -> (largest plausible |value| in aeframe units, the unit (as a channel map names it)
+#: that a record exceeding it was most likely in)
+PLAUSIBLE_LIMITS: dict[str, tuple[float, str]] = {
+    "alpha": (1.5, "deg"), "delta": (1.5, "deg"), "q": (np.pi, "deg/s"), "a_z": (15.0, "m/s^2"),
+}
+
+
+def _check_plausible(sig: Mapping[str, np.ndarray], cmap: Mapping[str, Mapping[str, Any]],
+                     src: str) -> None:
+    """A named error for a channel whose values no aircraft reaches, or an a_z whose steady
+    level is several g: a unit declared wrongly (degrees as rad, m/s^2 as g)."""
+    for ch, (limit, likely) in PLAUSIBLE_LIMITS.items():
+        v = sig.get(ch)
+        if v is None or not np.any(np.isfinite(v)):
+            continue
+        peak = float(np.nanmax(np.abs(v)))
+        declared = cmap[ch]["unit"] if ch in cmap else CHANNELS[ch][1]
+        if peak > limit:
+            raise DataError(
+                f"channel '{ch}' reaches {peak:.4g} {CHANNELS[ch][1]} (declared unit "
+                f"'{declared}'), beyond the plausible {limit:g} {CHANNELS[ch][1]}: the record is "
+                f"most likely in {likely}", source=src, field=f"channels.{ch}.unit",
+                fix=f"declare unit = \"{likely}\" for '{ch}' in the channel map (or pass "
+                    "check_ranges=False if the values really are that large)")
+    az = sig.get("a_z")
+    if az is not None and np.any(np.isfinite(az)):
+        level = float(np.nanmedian(np.abs(az)))
+        if level > 5.0:     # 1 g of trim recorded in m/s^2 reads as ~9.8 "g"
+            declared = cmap["a_z"]["unit"] if "a_z" in cmap else "g"
+            raise DataError(
+                f"a_z stays near {level:.3g} g throughout (declared unit '{declared}'): a steady "
+                "load factor that high is not a flight-test manoeuvre; the record is most likely "
+                "in m/s^2", source=src, field="channels.a_z.unit",
+                fix="declare unit = \"m/s^2\" for a_z in the channel map (or pass "
+                    "check_ranges=False if the values are right)")
 
 
 class FlightFile(DataSource):
@@ -499,7 +575,7 @@ class FlightFile(DataSource):
     aircraft
         Aircraft (TOML path, built-in name or object) the record belongs to: its gravity converts
         ``a_z`` to g; its name and flight condition go into the metadata.
-    sample_rate, variable, delimiter, start, stop, noise_std
+    sample_rate, variable, delimiter, start, stop, noise_std, check_ranges
         See :func:`read_flight_file`.
     trim
         ``"initial"`` (default: subtract each channel's mean over the first ``trim_duration``
@@ -518,7 +594,8 @@ class FlightFile(DataSource):
                  start: float | None = None, stop: float | None = None,
                  trim: str | None = "initial", trim_duration: float = 1.0,
                  band: tuple[float, float] | None = None,
-                 noise_std: Mapping[str, float] | None = None) -> None:
+                 noise_std: Mapping[str, float] | None = None,
+                 check_ranges: bool = True) -> None:
         self.path = path
         self.channels = channels
         self.aircraft = aircraft
@@ -531,17 +608,23 @@ class FlightFile(DataSource):
         self.trim_duration = trim_duration
         self.band = band
         self.noise_std = noise_std
+        self.check_ranges = check_ranges
 
     def load(self) -> TimeSeriesData:
         ac = load_aircraft(self.aircraft) if self.aircraft is not None else None
         data = read_flight_file(self.path, self.channels, sample_rate=self.sample_rate,
                                 variable=self.variable, delimiter=self.delimiter,
                                 gravity=ac.gravity if ac is not None else G0, start=self.start,
-                                stop=self.stop, noise_std=self.noise_std)
+                                stop=self.stop, noise_std=self.noise_std,
+                                check_ranges=self.check_ranges)
         if ac is not None:
             data.metadata.update({"aircraft": ac.name, "airspeed": ac.airspeed})
         if self.band is not None:
-            lo, hi = (float(b) for b in self.band)
+            try:
+                lo, hi = (float(b) for b in self.band)
+            except (TypeError, ValueError):
+                raise InputError(f"band must be (low, high) rad/s, got {self.band!r}",
+                                 field="band", fix="e.g. band=(0.6, 10.0)") from None
             if not 0 <= lo < hi:
                 raise InputError(f"band must be (low, high) rad/s with 0 <= low < high, got "
                                  f"{self.band}", field="band", fix="e.g. band=(0.6, 10.0)")

@@ -346,6 +346,12 @@ def time_to_frequency(data: Any, omega=None, *, band: tuple[float, float] | None
             # keep the systematic error of the quadrature small: aliasing of a held input is
             # O((w dt)^2 / 24) (w dt <= 0.25: < 0.3 %), the cubic rule's is O((w dt)^4)
             cap = 0.25 / dt if hold != "none" else 0.5 * np.pi / dt
+            if float(band[0]) >= cap:
+                raise DataError(
+                    f"band {float(band[0]):g}-{float(band[1]):g} rad/s starts above the highest "
+                    f"usable frequency {cap:.4g} rad/s of this record (Nyquist pi/dt = "
+                    f"{np.pi / dt:.4g} rad/s at dt = {dt:g} s)", source=src, field="band",
+                    fix=f"choose a band below {cap:.4g} rad/s, or record at a higher sample rate")
             band = (float(band[0]), min(float(band[1]), cap))
         w = bin_frequencies(T, band)
     else:
