@@ -13,12 +13,12 @@ from typing import Any
 import numpy as np
 from emcee.ensemble import walkers_independent as emcee_walkers_independent
 
+from aeframe import inference
 from aeframe.core.errors import EstimationWarning, InputError, ParameterError
 from aeframe.core.estimator import Estimator, require_model
 from aeframe.core.model import Model
 from aeframe.core.priors import Normal, Prior, Uniform, prior_from_dict
 from aeframe.core.result import EstimationResult
-from aeframe import inference
 from aeframe.inference import diagnostics
 from aeframe.inference.likelihood import NOISE_MODES, FrequencyLikelihood, Likelihood, likelihood_class
 

@@ -58,6 +58,9 @@ __all__ = [
 
 def __getattr__(name: str):
     """``aeframe.statespace`` etc. as attributes, as before 0.2 (deprecated, see :mod:`aeframe._compat`)."""
+    if name == "testing":    # the conformance suite, as the README uses it after `import aeframe`
+        import importlib
+        return importlib.import_module(f"{__name__}.testing")
     if name in _compat.MOVED:
         import importlib
         return importlib.import_module(f"{__name__}.{name}")

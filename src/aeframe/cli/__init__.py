@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 import warnings
 
@@ -59,7 +60,18 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with warnings.catch_warnings():
             warnings.filterwarnings("ignore", message=".*ArviZ is undergoing.*")
-            return int(args._run(args) or 0)
+            rc = int(args._run(args) or 0)
+            sys.stdout.flush()      # a closed pipe shows up here, inside the handler below
+            return rc
+    except BrokenPipeError:
+        # `aeframe ... | head -1`: the reader has gone; stop quietly as a C tool would on SIGPIPE.
+        # stdout is pointed at devnull so the interpreter's final flush does not fail again.
+        try:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+        except (OSError, ValueError):   # pragma: no cover - no real stdout
+            pass
+        return 141
     except AeframeError as exc:
         print(f"aeframe {args.command}: error: {exc}", file=sys.stderr)
         return 1

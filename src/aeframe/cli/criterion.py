@@ -30,8 +30,11 @@ def add_arguments_criterion(p: argparse.ArgumentParser) -> None:
 
 
 def run_criterion(args: argparse.Namespace) -> int:
+    from ..core.io import ensure_output_dir
     from ..studies.executors import make_executor
-    ex = make_executor("local", workers=args.workers) if args.workers else None
+    if args.out:
+        ensure_output_dir(args.out)
+    ex = make_executor("local", workers=args.workers) if args.workers is not None else None
     res = flexibility_criterion(
         args.aircraft, noise=args.noise, scales=args.scales, replicates=args.replicates,
         model=args.model, model_options={"keep": args.keep} if args.keep else None,
@@ -45,7 +48,6 @@ def run_criterion(args: argparse.Namespace) -> int:
     if args.out:
         from ..core.io import atomic_write_json, atomic_write_text
         out = Path(args.out)
-        out.mkdir(parents=True, exist_ok=True)
         atomic_write_json(out / "criterion.json", res.to_dict())
         atomic_write_text(out / "criterion.txt", text + "\n")
         res.plot(out / "criterion.png")

@@ -30,6 +30,8 @@ def add_arguments_study(p: argparse.ArgumentParser) -> None:
                    help="validate the spec and list the job counts, run nothing")
     p.add_argument("--report-only", action="store_true",
                    help="rebuild tables, plots and report.html from the results in --out")
+    p.add_argument("--force", action="store_true",
+                   help="start over: delete the results of the study already in --out")
 
 
 def run_study(args: argparse.Namespace) -> int:
@@ -42,6 +44,11 @@ def run_study(args: argparse.Namespace) -> int:
         raise InputError("no output directory", field="--out", fix="add --out DIR")
     if args.report_only:
         from ..studies.report import write_report
+        from ..studies.store import is_study_folder
+        if not is_study_folder(Path(args.out)):
+            raise InputError(f"'{args.out}' is not a study folder (no jobs.json)", field="--out",
+                             fix="give the --out of a study run with this spec, or run the study "
+                                 "first (without --report-only)")
         rep = write_report(Path(args.out), jobs, spec)
         print("\n".join([f"report: {rep.html}", *rep.notes]))
         return 0
@@ -49,7 +56,7 @@ def run_study(args: argparse.Namespace) -> int:
     ex = make_executor(args.executor, workers=args.workers, scheduler=args.scheduler)
     try:
         res = run(spec, args.out, ex, resume=args.resume, max_jobs=args.max_jobs,
-                  progress=not args.no_progress)
+                  progress=not args.no_progress, force=args.force)
     except KeyboardInterrupt:
         print(f"\ninterrupted; finished jobs are saved. Continue with: aeframe study {args.spec} "
               f"--out {args.out} --resume", file=sys.stderr)

@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 import argparse
-from pathlib import Path
 
-from ..core.io import atomic_write_text
+from ..core.io import atomic_write_text, ensure_output_dir
 from ..core.parameters import RIGID_DERIVATIVES
 from ..studies.table1 import CASES, N_FREQ, OMEGA_MAX, OMEGA_MIN, compute_table1
 
@@ -17,7 +16,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    out = Path(args.out)
+    out = ensure_output_dir(args.out)      # before minutes of estimation, not after
     tab = compute_table1()
     print("Table 1 recomputed by aeframe: estimate (% error vs true) [the note's value]")
     print(f"fd-mle on noise-free full-model responses, {N_FREQ} frequencies "

@@ -37,6 +37,12 @@ class InputError(AeframeError, ValueError):
         if field:
             parts.append(f"field '{field}'")
         where = ": ".join(parts)
+        # a message that wraps another error's text already carries that error's (more specific)
+        # fix: keep one "Fix:" so the user reads one instruction, not "Fix: ... Fix: ..."
+        message, sep, inner_fix = str(message).partition(" Fix: ")
+        if sep:
+            fix = inner_fix.strip() if not fix else f"{inner_fix.strip().rstrip('.')}; {fix}"
+            self.fix = fix
         text = f"{where}: {message}" if where else message
         if fix:
             text += f" Fix: {fix}"

@@ -92,6 +92,25 @@ def read_text(path: str | Path, what: str = "file", fix: str | None = None,
                          fix="save the file as UTF-8 (e.g. iconv -f latin1 -t utf-8)") from None
 
 
+def ensure_output_dir(path: str | Path, field: str = "--out") -> Path:
+    """Create output folder ``path`` (and parents) now, before any work is done; an
+    :class:`InputError` if it is a file, cannot be created or is not writable."""
+    from .errors import InputError
+    p = Path(path)
+    if p.exists() and not p.is_dir():
+        raise InputError(f"'{p}' is a file, not a folder", field=field,
+                         fix="give a folder for the outputs (it is created if missing)")
+    try:
+        p.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise InputError(f"cannot create the output folder '{p}' ({exc.strerror or exc})",
+                         field=field, fix="choose a folder you can write to") from None
+    if not os.access(p, os.W_OK | os.X_OK):
+        raise InputError(f"the output folder '{p}' is not writable", field=field,
+                         fix="choose a folder you can write to") from None
+    return p
+
+
 def _jsonable(obj: Any) -> Any:
     if isinstance(obj, dict):
         return {str(k): _jsonable(v) for k, v in obj.items()}

@@ -357,7 +357,14 @@ def plot_forest(results: Any, var_names: Sequence[str] | None = None, hdi_prob: 
     entry_labels = list(dict.fromkeys(r["label"] for r in rows))
     params = list(dict.fromkeys(r["parameter"] for r in rows))
     if var_names is not None:
+        unknown = [p for p in var_names if p not in params]
         params = [p for p in var_names if p in params]
+        if not params:       # nothing to draw: say which names exist instead of dividing by 0
+            from ..core.errors import ParameterError
+            known = sorted({r["parameter"] for r in forest_rows(results, None, hdi_prob, labels,
+                                                                  None, None)})
+            raise ParameterError(f"no result has parameter(s) {unknown}", field="var_names",
+                                 fix=f"choose among {known}")
     n_e = len(entry_labels)
     ncols = ncols or min(3, len(params))
     nrows = int(np.ceil(len(params) / ncols))

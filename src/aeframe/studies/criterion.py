@@ -365,7 +365,7 @@ def flexibility_criterion(aircraft: Any, *, noise: float = 0.05, scales: Sequenc
         "models": [{"name": model, "options": dict(model_options or {})}],
         "estimators": [{"name": estimator, "settings": dict(settings or {})}],
     }
-    spec = parse_spec(doc, source="aeframe criterion", aircraft_objects={"<criterion>": ac},
+    spec = parse_spec(doc, source="criterion options", aircraft_objects={"<criterion>": ac},
                       default_name="criterion")
     jobs = expand_jobs(spec)
     outcomes = execute(jobs, executor)

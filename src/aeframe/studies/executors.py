@@ -68,6 +68,49 @@ class SerialExecutor(Executor):
                 yield i, exc
 
 
+def _exit_with_parent(parent_pid: int, interval: float = 0.5) -> None:
+    """Worker initializer: end this worker when the study's process dies.
+
+    A ProcessPoolExecutor worker blocks on its call queue forever once its parent is SIGKILLed
+    (hundreds of MB each, never freed). On Linux ``PR_SET_PDEATHSIG`` has the kernel send
+    SIGKILL when the parent goes; the daemon thread is the portable fallback (and covers
+    forkserver workers, whose parent is the fork server): it polls ``parent_pid``.
+    """
+    import signal
+    import sys
+    import threading
+    import time
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)      # 1 = PR_SET_PDEATHSIG
+        except (OSError, AttributeError):    # pragma: no cover - no libc prctl
+            pass
+
+    ppid = os.getppid()
+
+    def alive() -> bool:
+        if os.getppid() != ppid:             # re-parented (to init or a subreaper): parent gone
+            return False
+        try:
+            os.kill(parent_pid, 0)
+        except ProcessLookupError:
+            return False
+        except PermissionError:              # pragma: no cover - pid reused by another user
+            return False
+        return True
+
+    def watch() -> None:
+        while alive():
+            time.sleep(interval)
+        os._exit(1)
+
+    if not alive():                          # the parent died before this worker started
+        os._exit(1)
+    threading.Thread(target=watch, name="aeframe-parent-watch", daemon=True).start()
+
+
 def _default_workers() -> int:
     try:
         return max(1, len(os.sched_getaffinity(0)))
@@ -127,7 +170,9 @@ class LocalExecutor(Executor):
             if self.start_method == "forkserver":
                 # workers fork from a server that has numpy, scipy and aeframe imported already
                 ctx.set_forkserver_preload(["aeframe.studies.runner"])
-            self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx)
+            self._pool = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx,
+                                             initializer=_exit_with_parent,
+                                             initargs=(os.getpid(),))
         return self._pool
 
     def imap_unordered(self, fn, items):

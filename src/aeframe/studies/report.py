@@ -65,12 +65,13 @@ class Report:
 def collect(out_dir: str | Path, jobs: Sequence[Any]) -> tuple[list[dict], list[dict], list[Any]]:
     """Records of ``jobs`` found in ``out_dir/jobs``: ``(ok records, error records, missing jobs)``,
     each in job order. Files of jobs no longer in the spec are ignored."""
-    from .store import job_paths
+    from .store import job_paths, record_problem
     ok, errors, missing = [], [], []
     for job in jobs:
         p = job_paths(Path(out_dir), job.id)
         rec = _read(p["json"])
-        if rec is not None and rec.get("status") == "ok":
+        # a record that does not have the schema is not a result (resume reruns it)
+        if rec is not None and record_problem(rec, job) is None:
             ok.append(rec)
             continue
         err = _read(p["error"])

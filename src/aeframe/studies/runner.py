@@ -16,7 +16,17 @@ from typing import Any
 from ..core.errors import InputError
 from .jobs import Job, _init_params, _sha, derive_seed, expand_jobs
 from .spec import SPEC_VERSION, DataSection, StudySpec, _build_model, _data_options
-from .store import _log, _now, _write_outcome, is_complete
+from .store import (
+    StudyLock,
+    _log,
+    _now,
+    _write_outcome,
+    job_paths,
+    job_problem,
+    manifest_hash,
+    read_manifest,
+    study_hash,
+)
 
 _AIRCRAFT_CACHE: dict[str, Any] = {}
 
@@ -165,7 +175,7 @@ class StudyRun:
 
 def run(spec: StudySpec, out_dir: str | Path, executor: Any = None, *, resume: bool = False,
         max_jobs: int | None = None, progress: bool = True, report: bool = True,
-        figures: bool = True) -> StudyRun:
+        figures: bool = True, force: bool = False) -> StudyRun:
     """Run (or resume) a study and write its results and report under ``out_dir``.
 
     Parameters
@@ -181,7 +191,14 @@ def run(spec: StudySpec, out_dir: str | Path, executor: Any = None, *, resume: b
         return.
     resume
         Continue a study in ``out_dir``: jobs whose results are complete are skipped; failed and
-        missing jobs run. Without it, ``out_dir`` must not hold results yet.
+        missing jobs run, and so do damaged ones (unreadable or incomplete record, netCDF not
+        matching the checksum in its record), which are named in the notes. Refused when
+        ``out_dir`` holds a different study (its spec hash, :func:`~aeframe.studies.store.
+        study_hash`, differs). Without it, ``out_dir`` must not hold results yet.
+    force
+        Start over: delete the results of whatever study ``out_dir`` holds (stated in the notes).
+        A run holds an exclusive lock on ``out_dir`` (:class:`~aeframe.studies.store.StudyLock`)
+        until it returns.
     max_jobs
         Run at most this many of the pending jobs (the rest stay pending for a later ``resume``).
     progress
@@ -191,20 +208,92 @@ def run(spec: StudySpec, out_dir: str | Path, executor: Any = None, *, resume: b
     figures
         Include the plots in the report.
     """
-    from ..core.io import atomic_write_json, atomic_write_text
-    from .executors import LocalExecutor
-
     out = Path(out_dir)
     jobs = expand_jobs(spec)
-    jobs_dir = out / "jobs"
-    if jobs_dir.exists() and any(jobs_dir.iterdir()) and not resume:
-        raise InputError(f"{out} already holds study results", field="--out",
-                         fix="pass --resume to continue that study, or choose a new directory")
     if max_jobs is not None and (isinstance(max_jobs, bool) or not isinstance(max_jobs, int)
                                  or max_jobs < 0):
         raise InputError(f"max_jobs must be a non-negative integer, got {max_jobs!r}",
                          field="--max-jobs", fix="e.g. --max-jobs 100")
-    done = {j.id for j in jobs if is_complete(out, j)} if resume else set()
+    if out.exists() and not out.is_dir():
+        raise InputError(f"'{out}' is a file, not a folder", field="--out",
+                         fix="give a folder for the study (it is created if missing)")
+    lock = StudyLock(out).acquire()      # before reading what is there: no second writer
+    try:
+        return _run_locked(spec, out, jobs, lock, executor, resume=resume, force=force,
+                           max_jobs=max_jobs, progress=progress, report=report, figures=figures)
+    finally:
+        lock.release()
+
+
+def _previous_study(out: Path, jobs: list[Job], resume: bool, force: bool) -> list[str]:
+    """Refuse to mix two studies in one folder; with ``force`` clear the old one. Returns notes."""
+    import shutil
+    jobs_dir = out / "jobs"
+    has_results = jobs_dir.is_dir() and any(jobs_dir.iterdir())
+    manifest = read_manifest(out)
+    old_hash = manifest_hash(manifest) if manifest else None
+    new_hash = study_hash(jobs)
+    same = old_hash == new_hash if manifest else None
+    if not has_results and not manifest:
+        return []
+    if not force:
+        if not resume and has_results:
+            raise InputError(f"{out} already holds study results", field="--out",
+                             fix="pass --resume to continue that study, --force to start over, "
+                                 "or choose a new directory")
+        if same is False:
+            old_name = manifest.get("study", "?")
+            raise InputError(
+                f"{out} holds a different study ('{old_name}', {len(manifest.get('jobs') or [])} "
+                f"jobs, spec hash {str(old_hash)[:12]}) than this spec ({len(jobs)} jobs, spec "
+                f"hash {new_hash[:12]}); resuming would mix or overwrite its results",
+                field="--resume", fix="resume with the spec.toml stored in that folder, choose a "
+                "new --out, or pass --force to replace the old study")
+        return []
+    n_ok = len(list(jobs_dir.glob("*.json"))) - len(list(jobs_dir.glob("*.error.json"))) \
+        if jobs_dir.is_dir() else 0
+    n_err = len(list(jobs_dir.glob("*.error.json"))) if jobs_dir.is_dir() else 0
+    what = ("--force: replaced the previous study"
+            + (f" '{manifest.get('study')}' (spec hash {str(old_hash)[:12]})" if manifest else "")
+            + f" in {out}: deleted jobs/ ({n_ok} finished and {n_err} failed job record(s) with "
+              "their netCDF files), jobs.json, spec.toml and run_log.jsonl; the report files are "
+              "rewritten")
+    if jobs_dir.is_dir():
+        shutil.rmtree(jobs_dir)
+    for name in ("jobs.json", "spec.toml", "run_log.jsonl"):
+        (out / name).unlink(missing_ok=True)
+    return [what]
+
+
+def _run_locked(spec: StudySpec, out: Path, jobs: list[Job], lock: StudyLock, executor: Any, *,
+                resume: bool, force: bool, max_jobs: int | None, progress: bool, report: bool,
+                figures: bool) -> StudyRun:
+    from ..core.io import atomic_write_json, atomic_write_text
+    from .executors import LocalExecutor
+
+    jobs_dir = out / "jobs"
+    notes: list[str] = []
+    if lock.stale:
+        notes.append(f"a lock left by a run that died ({lock.stale}; that process is no longer "
+                     "running) was found and taken over")
+    notes += _previous_study(out, jobs, resume, force)
+    done: set[str] = set()
+    damaged: dict[str, str] = {}
+    if resume:
+        for j in jobs:
+            problem = job_problem(out, j)
+            if problem is None:
+                done.add(j.id)
+            elif problem != "missing":
+                damaged[j.id] = problem
+    for jid in damaged:          # a damaged record must not be read as a result while it reruns
+        paths = job_paths(out, jid)
+        paths["json"].unlink(missing_ok=True)
+        paths["nc"].unlink(missing_ok=True)
+    if damaged:
+        notes.append(f"{len(damaged)} damaged job(s) found and rerun: "
+                     + "; ".join(f"{k}: {v}" for k, v in list(damaged.items())[:10])
+                     + (" ..." if len(damaged) > 10 else ""))
     pending = [j for j in jobs if j.id not in done]
     todo = pending if max_jobs is None else pending[:max_jobs]
     ex = executor if executor is not None else LocalExecutor()
@@ -220,11 +309,12 @@ def run(spec: StudySpec, out_dir: str | Path, executor: Any = None, *, resume: b
     if spec.text:
         atomic_write_text(out / "spec.toml", spec.text)
     atomic_write_json(out / "jobs.json", {"study": spec.study.name, "source": spec.source,
-                                          "version": SPEC_VERSION,
+                                          "version": SPEC_VERSION, "spec_hash": study_hash(jobs),
                                           "jobs": [j.record() for j in jobs]})
     run_id = _sha(f"{_now()}-{os.getpid()}")[:8]
     _log(out, {"event": "start", "run": run_id, "jobs": len(jobs), "done": len(done),
-               "to_run": len(todo), "executor": ex.describe()})
+               "to_run": len(todo), "executor": ex.describe(), "damaged": damaged,
+               "notes": notes})
     t0 = time.perf_counter()
     n_ok = n_failed = 0
     bar = None
@@ -258,7 +348,7 @@ def run(spec: StudySpec, out_dir: str | Path, executor: Any = None, *, resume: b
                "remaining": remaining, "elapsed": elapsed})
     res = StudyRun(out_dir=out, n_jobs=len(jobs), n_done_before=len(done), n_run=len(todo),
                    n_ok=n_ok, n_failed=n_failed, n_remaining=remaining, executor=ex.describe(),
-                   elapsed=elapsed)
+                   elapsed=elapsed, notes=notes)
     if report:
         from .report import write_report
         rep = write_report(out, jobs, spec, figures=figures)

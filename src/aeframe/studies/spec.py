@@ -275,7 +275,8 @@ def load_spec(path: str | Path) -> StudySpec:
     if not p.is_file():
         raise InputError("no such study spec", source=str(path),
                          fix="give the path of a study TOML file (see docs/studies.md)")
-    text = p.read_text("utf-8")
+    from ..core.io import read_text
+    text = read_text(p, "study spec", fix="save the spec as UTF-8 text (see docs/studies.md)")
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -463,7 +464,7 @@ def parse_spec(doc: Mapping[str, Any], *, source: str = "<spec>", base_dir: str 
             if callable(accepts) and produced is not None and not accepts(produced):
                 raise err(f"estimator '{e.name}' cannot fit {produced.__name__} (data "
                           f"'{d.label}' from '{d.source}'); it accepts {list(cls.accepts)}",
-                          f"{where}.data", f"restrict it with data = [...] to sources it accepts, "
+                          f"{where}.data", "restrict it with data = [...] to sources it accepts, "
                           "or use an estimator for that data type")
         for key, labels, pool in (("models", e.models, model_labels),
                                   ("data", e.data, data_labels)):
