@@ -8,6 +8,7 @@ from typing import Any
 
 from aeframe.aero.aircraft import Aircraft, load_aircraft
 from aeframe.aero.modal import ModalModel
+from aeframe.core.errors import ParameterError
 
 
 class FullModel(ModalModel):
@@ -25,7 +26,7 @@ class TruncatedModel(ModalModel):
     """
 
     def __init__(self, aircraft: Aircraft | str, keep: Iterable[int] = (), **options: Any) -> None:
-        self.keep = list(keep)
+        self.keep = _keep_list(keep)
         super().__init__(aircraft, dynamic=self.keep, **options)
 
 
@@ -36,7 +37,7 @@ class ResidualizedModel(ModalModel):
 
     def __init__(self, aircraft: Aircraft | str, keep: Iterable[int] = (), **options: Any) -> None:
         ac = load_aircraft(aircraft)
-        self.keep = list(keep)
+        self.keep = _keep_list(keep)
         super().__init__(ac, dynamic=self.keep,
                          residualized=[k for k in range(1, ac.n_modes + 1)
                                        if k not in _as_ints(self.keep)], **options)
@@ -47,6 +48,17 @@ class RigidModel(ModalModel):
 
     def __init__(self, aircraft: Aircraft | str, **options: Any) -> None:
         super().__init__(aircraft, **options)
+
+
+def _keep_list(keep: Any) -> list[Any]:
+    """``keep`` as a list (one mode number may be given bare); ModalModel checks the entries."""
+    if isinstance(keep, int | str) and not isinstance(keep, bool):
+        return [keep]
+    try:
+        return list(keep)
+    except TypeError:
+        raise ParameterError(f"keep must be a list of 1-based mode numbers, got {keep!r}",
+                             field="keep", fix="e.g. keep=[1, 2]") from None
 
 
 def _as_ints(modes: Iterable[Any]) -> set[int]:

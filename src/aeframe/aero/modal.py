@@ -105,6 +105,9 @@ class ModalModel(Model):
             lo, hi = _bound_pair(name, b)
             p = self.parameters[name]
             p.lower, p.upper = lo, hi
+        if values is not None and not isinstance(values, Mapping):
+            raise ParameterError(f"values must be a mapping name -> number, got {values!r}",
+                                 field="values", fix="e.g. values={'Cz_alpha': -3.0}")
         if values:    # after the bounds: a start value may be given inside new, tighter bounds
             self.parameters.set_values(dict(values))
         for name in bounds or {}:

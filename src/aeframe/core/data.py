@@ -6,6 +6,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+import math
+
 import numpy as np
 
 from . import extensions
@@ -64,6 +66,36 @@ def values_by_name(spec: Any, names: Sequence[str], default: float | Sequence[fl
     return arr
 
 
+def _numeric(a: Any, dtype: type, src: str, field: str) -> np.ndarray:
+    """``a`` as a numeric array; a named error for text, ragged lists or objects."""
+    try:
+        return np.asarray(a, dtype=dtype)
+    except (TypeError, ValueError) as exc:
+        raise DataError(f"'{field}' is not numeric ({exc})", source=src, field=field,
+                        fix="give plain numbers") from None
+
+
+def _names(names: Any, src: str, field: str) -> list[str]:
+    """Channel names as a list of strings (a single name, or a 0-d array of one, is one name)."""
+    if isinstance(names, str):
+        return [names]
+    arr = np.asarray(names, dtype=object) if not isinstance(names, list) else None
+    if arr is not None and arr.ndim == 0:
+        return [str(arr.item())]
+    try:
+        out = [str(n) if isinstance(n, np.str_) else n for n in names]
+    except TypeError:
+        raise DataError(f"'{field}' must be a list of names, got {names!r}", source=src,
+                        field=field, fix="e.g. ['alpha', 'q', 'a_z']") from None
+    if not all(isinstance(n, str) for n in out):
+        raise DataError(f"'{field}' must hold strings, got {out!r}", source=src, field=field,
+                        fix="e.g. ['alpha', 'q', 'a_z']")
+    if len(set(out)) != len(out):
+        raise DataError(f"'{field}' names a channel twice: {out}", source=src, field=field,
+                        fix="give every channel its own name")
+    return out
+
+
 @dataclass
 class FrequencyResponseData:
     """Measured or simulated frequency responses.
@@ -95,10 +127,10 @@ class FrequencyResponseData:
 
     def __post_init__(self) -> None:
         src = str(self.metadata.get("source", "frequency-response data"))
-        self.omega = np.asarray(self.omega, dtype=float)
-        self.response = np.asarray(self.response, dtype=complex)
-        self.output_names = list(self.output_names)
-        self.input_names = list(self.input_names)
+        self.omega = _numeric(self.omega, float, src, "omega")
+        self.response = _numeric(self.response, complex, src, "response")
+        self.output_names = _names(self.output_names, src, "output_names")
+        self.input_names = _names(self.input_names, src, "input_names")
         w, H = self.omega, self.response
         if w.ndim != 1 or w.size < 2:
             raise DataError(f"needs a 1-D frequency axis with at least 2 points, got shape "
@@ -185,9 +217,9 @@ class TimeSeriesData:
 
     def __post_init__(self) -> None:
         src = str(self.metadata.get("source", "time-series data"))
-        self.t = np.asarray(self.t, dtype=float)
-        self.inputs = np.asarray(self.inputs, dtype=float)
-        self.outputs = np.asarray(self.outputs, dtype=float)
+        self.t = _numeric(self.t, float, src, "t")
+        self.inputs = _numeric(self.inputs, float, src, "inputs")
+        self.outputs = _numeric(self.outputs, float, src, "outputs")
         if self.inputs.ndim == 1:
             self.inputs = self.inputs[:, None]
         if self.outputs.ndim == 1:
@@ -218,8 +250,8 @@ class TimeSeriesData:
         if np.max(np.abs(dt - dt.mean())) > 1e-3 * dt.mean():
             raise DataError(f"irregular sampling (dt from {dt.min():g} to {dt.max():g} s)",
                             source=src, field="t", fix="resample to a uniform rate first")
-        self.input_names = list(self.input_names)
-        self.output_names = list(self.output_names)
+        self.input_names = _names(self.input_names, src, "input_names")
+        self.output_names = _names(self.output_names, src, "output_names")
 
     @property
     def dt(self) -> float:
@@ -299,14 +331,18 @@ class TimeSeriesData:
 DEFAULT_OMEGA = (0.1, 100.0, 200)
 
 
+#: more frequencies than any identification needs (and than memory holds for every model)
+MAX_FREQ = 1_000_000
+
+
 def _check_grid(omega_min: float, omega_max: float, n_freq: int) -> int:
     """The number of grid points, after checking the grid's bounds (InputError if bad)."""
     try:
-        ok = 0 < float(omega_min) < float(omega_max) and int(n_freq) >= 2
-    except (TypeError, ValueError):
+        ok = 0 < float(omega_min) < float(omega_max) < math.inf and 2 <= int(n_freq) <= MAX_FREQ
+    except (TypeError, ValueError, OverflowError):
         ok = False
     if not ok:
-        raise InputError(f"need 0 < omega_min < omega_max and n_freq >= 2, got "
+        raise InputError(f"need 0 < omega_min < omega_max < inf and 2 <= n_freq <= {MAX_FREQ}, got "
                          f"{omega_min}, {omega_max}, {n_freq}", field="omega",
                          fix="e.g. omega_min=0.1, omega_max=100, n_freq=200")
     return int(n_freq)

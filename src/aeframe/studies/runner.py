@@ -25,6 +25,7 @@ from .store import (
     job_problem,
     manifest_hash,
     read_manifest,
+    read_run_log,
     study_hash,
 )
 
@@ -312,6 +313,14 @@ def _run_locked(spec: StudySpec, out: Path, jobs: list[Job], lock: StudyLock, ex
                                           "version": SPEC_VERSION, "spec_hash": study_hash(jobs),
                                           "jobs": [j.record() for j in jobs]})
     run_id = _sha(f"{_now()}-{os.getpid()}")[:8]
+    if done:
+        # a run killed between writing a job's record and logging it: the job is complete on
+        # disk, so log it now (once), marked as recovered, and the log lists every finished job
+        logged = {e.get("id") for e in read_run_log(out) if e.get("event") == "job"}
+        for j in jobs:
+            if j.id in done and j.id not in logged:
+                _log(out, {"event": "job", "run": run_id, "id": j.id, "status": "ok",
+                           "recovered": True})
     _log(out, {"event": "start", "run": run_id, "jobs": len(jobs), "done": len(done),
                "to_run": len(todo), "executor": ex.describe(), "damaged": damaged,
                "notes": notes})

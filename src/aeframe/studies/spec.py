@@ -40,6 +40,8 @@ from ..core.errors import AeframeError, InputError, PluginError
 from .jobs import _init_params, expand_jobs
 
 SPEC_VERSION = 1
+#: largest study a spec may define (a typo like replicates = 1e9 fails at --check, not at expansion)
+MAX_JOBS = 10_000_000
 
 
 def _key(default: Any = MISSING, doc: str = "") -> Any:
@@ -474,6 +476,12 @@ def parse_spec(doc: Mapping[str, Any], *, source: str = "<spec>", base_dir: str 
                               f"use labels of [[{key}]]: {pool}")
     _unique_labels([e.label for e in parsed["estimators"]], "estimators", err)
 
+    n_upper = (sum(len(a.frequency_scale) for a in parsed["aircraft"])
+               * sum(max(1, len(d.noise)) * (d.replicates or st.replicates) for d in parsed["data"])
+               * len(parsed["models"]) * len(parsed["estimators"]))
+    if n_upper > MAX_JOBS:      # before expanding: 10**20 replicates must not hang the check
+        raise err(f"the spec defines up to {n_upper:.3g} jobs, more than {MAX_JOBS:,}", "study",
+                  "split the study, or lower replicates / noise levels / scales")
     spec = StudySpec(study=st, aircraft=parsed["aircraft"], data=parsed["data"],
                      models=parsed["models"], estimators=parsed["estimators"], source=source,
                      text=text, resolved_aircraft=resolved)

@@ -127,16 +127,29 @@ def _now() -> str:
 
 
 def _log(out_dir: Path, entry: dict[str, Any]) -> None:
-    with (Path(out_dir) / "run_log.jsonl").open("a", encoding="utf-8") as fh:
-        fh.write(json.dumps({"time": _now(), **entry}) + "\n")
+    with (Path(out_dir) / "run_log.jsonl").open("a+b") as fh:
+        lead = b""
+        if fh.tell() > 0:            # a run killed mid-line left no newline: start a fresh line
+            fh.seek(-1, os.SEEK_END)
+            lead = b"" if fh.read(1) == b"\n" else b"\n"
+        fh.write(lead + (json.dumps({"time": _now(), **entry}) + "\n").encode("utf-8"))
 
 
 def read_run_log(out_dir: str | Path) -> list[dict[str, Any]]:
-    """Entries of ``DIR/run_log.jsonl`` (one per run start, finished job and run end)."""
+    """Entries of ``DIR/run_log.jsonl`` (one per run start, finished job and run end); a line
+    torn by a killed run is skipped."""
     p = Path(out_dir) / "run_log.jsonl"
     if not p.exists():
         return []
-    return [json.loads(line) for line in p.read_text("utf-8").splitlines() if line.strip()]
+    out = []
+    for line in p.read_text("utf-8", errors="replace").splitlines():
+        try:
+            entry = json.loads(line)
+        except ValueError:
+            continue
+        if isinstance(entry, dict):
+            out.append(entry)
+    return out
 
 
 
