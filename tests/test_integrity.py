@@ -254,6 +254,12 @@ def test_report_only_on_a_folder_that_is_not_a_study(tmp_path, capsys):
     assert main(["study", str(spec), "--out", str(tmp_path / "nothing"), "--report-only"]) == 1
     assert "not a study folder" in capsys.readouterr().err
     assert not (tmp_path / "nothing").exists()
+    out = tmp_path / "out"
+    _run(spec, out)
+    assert main(["study", str(spec), "--out", str(out), "--report-only"]) == 0
+    other = _spec(tmp_path, name="other", reps=3, file="other.toml")
+    assert main(["study", str(other), "--out", str(out), "--report-only"]) == 1
+    assert "different study ('s')" in capsys.readouterr().err
 
 
 def test_atomic_writes_fsync_file_and_folder(tmp_path, monkeypatch):
@@ -334,6 +340,9 @@ def test_workers_exit_when_the_parent_is_killed(tmp_path):
     for w in alive:                     # leave nothing behind even if the test fails
         os.kill(w, signal.SIGKILL)
     assert not alive, f"workers {alive} outlived their killed parent"
+    # the killed run's lock: released by the kernel, its text names the dead holder
+    res = _run(spec, out, resume=True, max_jobs=0, report=False)
+    assert any(f"pid {proc.pid} on" in n and "no longer running" in n for n in res.notes)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -385,6 +394,8 @@ def test_a_folder_named_c2_does_not_hide_the_builtin(tmp_path, monkeypatch, c2):
     assert aeframe.load_aircraft("c2").derivatives == c2.derivatives
     with pytest.raises(AircraftError, match="folder"):
         aeframe.load_aircraft("./c2")
+    spec = study.load_spec(_spec(tmp_path))            # source = "c2" next to a folder c2/
+    assert spec.resolved_aircraft["C2"].derivatives == c2.derivatives
 
 
 def test_sigpipe_is_quiet(tmp_path):

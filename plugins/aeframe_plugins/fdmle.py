@@ -16,6 +16,11 @@ from aeframe.core.result import EstimationResult
 from aeframe.inference.likelihood import complex_gaussian_loglik
 
 
+def _is_name_list(v: Any) -> bool:
+    """Whether ``v`` is a non-empty list/tuple of channel names."""
+    return isinstance(v, list | tuple) and bool(v) and all(isinstance(o, str) for o in v)
+
+
 def as_frequency_data(data: Any, model: Model, outputs: Sequence[str] | None = None
                       ) -> FrequencyResponseData:
     """Frequency-response data for ``model``: outputs matched by name, in the model's order.
@@ -37,8 +42,7 @@ def as_frequency_data(data: Any, model: Model, outputs: Sequence[str] | None = N
         data = conv()
     src = str(data.metadata.get("source", "data"))
     if outputs is not None:
-        if isinstance(outputs, str) or not all(isinstance(o, str) for o in outputs) or \
-                not list(outputs):
+        if not _is_name_list(outputs):
             raise InputError(f"outputs must be a non-empty list of channel names, got {outputs!r}",
                              field="outputs", fix=f"e.g. outputs={list(model.output_names)}")
         for o in outputs:
@@ -135,8 +139,7 @@ class FrequencyDomainMLE(Estimator):
                 raise InputError(f"{name} must be a number in [{lo:g}, {hi:g}], got {v!r}",
                                  field=f"fd-mle.{name}", fix="use the default or a small "
                                  "positive number")
-        if self.outputs is not None and (isinstance(self.outputs, str) or not all(
-                isinstance(o, str) for o in self.outputs) or not list(self.outputs)):
+        if self.outputs is not None and not _is_name_list(self.outputs):
             raise InputError(f"outputs must be a non-empty list of channel names, got "
                              f"{self.outputs!r}", field="fd-mle.outputs",
                              fix="e.g. outputs=['alpha', 'q']")

@@ -22,7 +22,7 @@ from aeframe.core.result import EstimationResult
 from aeframe.inference import diagnostics
 from aeframe.inference.likelihood import NOISE_MODES, FrequencyLikelihood, Likelihood, likelihood_class
 
-from .fdmle import FrequencyDomainMLE, as_frequency_data
+from .fdmle import FrequencyDomainMLE, _is_name_list, as_frequency_data
 
 _START = ("fd-mle", "prior")
 
@@ -236,7 +236,7 @@ class EmceeSampler(Estimator):
             positive_int("thin", self.thin, 1)
         for name in ("n_tau", "ball_scale"):
             v = getattr(self, name)
-            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0):
+            if isinstance(v, bool) or not (isinstance(v, int | float) and 0 < v < 1e300):
                 raise InputError(f"{name} must be a positive number, got {v!r}",
                                  field=f"mcmc.{name}", fix=f"e.g. {name}=50" if name == "n_tau"
                                  else f"e.g. {name}=1.0")
@@ -250,8 +250,7 @@ class EmceeSampler(Estimator):
         if self.nwalkers is not None:
             # the type first: 12.5 walkers is not "too few", it is not a count
             positive_int("nwalkers", self.nwalkers, 2)
-        if self.outputs is not None and (isinstance(self.outputs, str) or not all(
-                isinstance(o, str) for o in self.outputs) or not list(self.outputs)):
+        if self.outputs is not None and not _is_name_list(self.outputs):
             raise InputError(f"outputs must be a non-empty list of channel names, got "
                              f"{self.outputs!r}", field="mcmc.outputs",
                              fix="e.g. outputs=['alpha', 'q']")

@@ -214,6 +214,13 @@ def _tq(s: str) -> str:
 # ---------------------------------------------------------------------------------------------
 # loading and validation
 # ---------------------------------------------------------------------------------------------
+def looks_like_path(name: str) -> bool:
+    """Whether an aircraft argument means a file rather than a built-in name: it has a path
+    separator or ends in ``.toml``. A built-in name wins otherwise, so a folder or file ``c2`` in
+    the working directory does not hide the built-in aircraft (``./c2`` reads it)."""
+    return any(sep in name for sep in ("/", os.sep)) or name.lower().endswith(".toml")
+
+
 def load_aircraft(name_or_path: str | Path) -> Aircraft:
     """Load a built-in aircraft (``"c2"``, ``"c3"``) or an aircraft TOML file.
 
@@ -238,11 +245,8 @@ def load_aircraft(name_or_path: str | Path) -> Aircraft:
     if not key.strip():
         raise AircraftError("empty aircraft name", source="aircraft",
                             fix=f"give one of {', '.join(BUILTIN_AIRCRAFT)} or a .toml path")
-    # a built-in name wins unless the argument looks like a path (a folder 'c2' in the working
-    # directory must not hide the built-in aircraft); './c2' or 'c2.toml' reads the file
-    looks_like_path = isinstance(name_or_path, Path) or any(
-        sep in key for sep in ("/", os.sep)) or key.lower().endswith(".toml")
-    if key.lower() in BUILTIN_AIRCRAFT and not looks_like_path:
+    if key.lower() in BUILTIN_AIRCRAFT and not (isinstance(name_or_path, Path)
+                                                or looks_like_path(key)):
         text = resources.files("aeframe").joinpath("data", f"{key.lower()}.toml").read_text("utf-8")
         return parse_aircraft(text, source=f"built-in aircraft '{key.lower()}'")
     path = Path(key)
@@ -363,9 +367,15 @@ def parse_aircraft(text: str, source: str = "<string>") -> Aircraft:
 def _number(v: Any, fld: str, err) -> float:
     if isinstance(v, bool) or not isinstance(v, int | float):
         raise err(f"must be a number, got {type(v).__name__} {v!r}", fld, "give a plain number")
-    if not math.isfinite(v):
-        raise err(f"must be finite, got {v}", fld, "give a finite number")
-    return float(v)
+    try:
+        x = float(v)
+    except OverflowError:             # an integer beyond any float (10**400)
+        x = math.inf
+    if not math.isfinite(x):
+        raise err(f"must be finite, got {v:.6g}" if isinstance(v, float) else
+                  "must be finite, got a number too large for a float", fld,
+                  "give a finite number")
+    return x
 
 
 def _quantity(v: Any, dim: str, positive: bool, fld: str, err) -> float:

@@ -44,11 +44,16 @@ def run_study(args: argparse.Namespace) -> int:
         raise InputError("no output directory", field="--out", fix="add --out DIR")
     if args.report_only:
         from ..studies.report import write_report
-        from ..studies.store import is_study_folder
-        if not is_study_folder(Path(args.out)):
+        from ..studies.store import manifest_hash, read_manifest, study_hash
+        manifest = read_manifest(Path(args.out))
+        if manifest is None:
             raise InputError(f"'{args.out}' is not a study folder (no jobs.json)", field="--out",
                              fix="give the --out of a study run with this spec, or run the study "
                                  "first (without --report-only)")
+        if manifest_hash(manifest) != study_hash(jobs):
+            raise InputError(f"'{args.out}' holds a different study ('{manifest.get('study')}') "
+                             "than this spec", field="--report-only",
+                             fix=f"report it with its own spec: {Path(args.out) / 'spec.toml'}")
         rep = write_report(Path(args.out), jobs, spec)
         print("\n".join([f"report: {rep.html}", *rep.notes]))
         return 0

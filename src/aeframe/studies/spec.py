@@ -171,9 +171,15 @@ def _coerce(value: Any, tp: Any, err: Callable[[str, str], InputError]) -> Any:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise err(f"must be a number, got {type(value).__name__} {value!r}",
                       "give a number without quotes")
-        if not math.isfinite(value):
-            raise err(f"must be finite, got {value}", "give a finite number")
-        return float(value)
+        try:
+            x = float(value)
+        except OverflowError:         # an integer beyond any float
+            x = math.inf
+        if not math.isfinite(x):
+            raise err("must be finite, got " + (f"{value}" if isinstance(value, float)
+                                                else "a number too large for a float"),
+                      "give a finite number")
+        return x
     if tp is str:
         if not isinstance(value, str):
             raise err(f"must be a string, got {type(value).__name__} {value!r}", "quote it")
@@ -341,7 +347,7 @@ def parse_spec(doc: Mapping[str, Any], *, source: str = "<spec>", base_dir: str 
         parsed["data"] = [DataSection()]
 
     # -- aircraft -----------------------------------------------------------------------------
-    from ..aero.aircraft import load_aircraft
+    from ..aero.aircraft import BUILTIN_AIRCRAFT, load_aircraft, looks_like_path
     resolved: dict[str, Any] = {}
     for i, a in enumerate(parsed["aircraft"], start=1):
         where = f"aircraft[{i}]"
@@ -350,7 +356,9 @@ def parse_spec(doc: Mapping[str, Any], *, source: str = "<spec>", base_dir: str 
         else:
             src = a.source
             cand = base / src
-            if not Path(src).is_absolute() and cand.exists():
+            builtin = isinstance(src, str) and src.lower() in BUILTIN_AIRCRAFT \
+                and not looks_like_path(src)
+            if not builtin and not Path(src).is_absolute() and cand.exists():
                 src = str(cand)
             try:
                 ac = load_aircraft(src)
