@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import atexit
 import contextlib
+import copy
 import io
 import json
 import math
@@ -134,11 +135,12 @@ def mutated(draw, base: dict, extra_keys: list[str]) -> dict:
         if action == "delete":
             del parent[path[-1]]
         elif action == "replace":
-            parent[path[-1]] = draw(ODD)
+            parent[path[-1]] = copy.deepcopy(draw(ODD))    # st.just([]) is one shared object
         else:
             target = parent[path[-1]] if isinstance(parent[path[-1]], dict) else parent
             if isinstance(target, dict):
-                target[draw(st.sampled_from(extra_keys + ["zz_extra"]))] = draw(ODD)
+                extra = draw(st.sampled_from([*extra_keys, "zz_extra"]))
+                target[extra] = copy.deepcopy(draw(ODD))
     return doc
 
 

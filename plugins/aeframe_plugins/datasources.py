@@ -248,7 +248,8 @@ def _read_npz(path: Path, outputs: Sequence[str] | None) -> FrequencyResponseDat
                             "response=H.astype(complex))")
     if H.ndim == 2:
         H = H[:, :, None]
-    inputs = [str(x) for x in z["input_names"]] if "input_names" in z else ["delta"]
+    inputs = [str(x) for x in np.atleast_1d(z["input_names"])] if "input_names" in z else \
+        ["delta"]
     data = FrequencyResponseData(z["omega"], H, names, inputs,
                                  noise_std=z["noise_std"] if "noise_std" in z else None,
                                  metadata={"source": src})

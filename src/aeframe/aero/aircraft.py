@@ -338,7 +338,10 @@ def parse_aircraft(text: str, source: str = "<string>") -> Aircraft:
             if len(v) != n:
                 raise err(f"has {len(v)} entries but the aircraft has {n} modes", f"{pre}.{k}",
                           f"give exactly {n} numbers (one per mode, in mode order)")
-            arr = np.array(v, dtype=float)
+            try:
+                arr = np.array(v, dtype=float)
+            except OverflowError:           # an integer beyond any float
+                arr = np.array([np.inf])
             if not np.all(np.isfinite(arr)):
                 raise err("contains a non-finite number", f"{pre}.{k}", "use finite numbers")
             rows[k] = arr

@@ -488,7 +488,7 @@ def parse_spec(doc: Mapping[str, Any], *, source: str = "<spec>", base_dir: str 
                * sum(max(1, len(d.noise)) * (d.replicates or st.replicates) for d in parsed["data"])
                * len(parsed["models"]) * len(parsed["estimators"]))
     if n_upper > MAX_JOBS:      # before expanding: 10**20 replicates must not hang the check
-        raise err(f"the spec defines up to {n_upper:.3g} jobs, more than {MAX_JOBS:,}", "study",
+        raise err(f"the spec defines up to {n_upper:,} jobs, more than {MAX_JOBS:,}", "study",
                   "split the study, or lower replicates / noise levels / scales")
     spec = StudySpec(study=st, aircraft=parsed["aircraft"], data=parsed["data"],
                      models=parsed["models"], estimators=parsed["estimators"], source=source,
