@@ -7,7 +7,10 @@ most one ``error:`` line and never a traceback.
 
 Runs are reproducible (``derandomize=True``, no example database). The normal run uses a modest
 number of examples per entry point (:data:`N_FAST`); the ``slow`` marker repeats each property
-with :data:`N_SLOW`. ``AEFRAME_FUZZ_REPORT=path.json`` writes the examples tried per entry point.
+with :data:`N_SLOW`. For exploration: ``AEFRAME_FUZZ_N`` (examples of the normal run),
+``AEFRAME_FUZZ_RANDOM=1`` (fresh random examples), ``AEFRAME_FUZZ_COLLECT=1`` (record other
+exceptions instead of failing) and ``AEFRAME_FUZZ_REPORT=path.json`` (examples tried per entry
+point and the exceptions collected).
 """
 
 from __future__ import annotations
@@ -58,7 +61,8 @@ SIZES = [pytest.param(N_FAST, id="fast"), pytest.param(N_SLOW, id="slow",
 
 def _fuzz(n: int, strategy: st.SearchStrategy, prop: Callable[[Any], None]) -> None:
     """Run ``prop`` on ``n`` reproducible examples of ``strategy``."""
-    @settings(max_examples=n, deadline=None, derandomize=True, database=None, print_blob=False,
+    @settings(max_examples=n, deadline=None, derandomize=not RANDOM, database=None,
+              print_blob=False,
               suppress_health_check=list(HealthCheck))
     @given(strategy)
     def inner(x):
@@ -69,6 +73,8 @@ def _fuzz(n: int, strategy: st.SearchStrategy, prop: Callable[[Any], None]) -> N
 #: AEFRAME_FUZZ_COLLECT=1: record other exceptions (type, raising line) instead of failing, to
 #: survey a code base; the normal run fails on the first one (and hypothesis shrinks it)
 COLLECT = os.environ.get("AEFRAME_FUZZ_COLLECT") == "1"
+#: AEFRAME_FUZZ_RANDOM=1: fresh random examples (exploration); CI runs derandomized
+RANDOM = os.environ.get("AEFRAME_FUZZ_RANDOM") == "1"
 FOUND: Counter[tuple[str, str, str]] = Counter()
 
 

@@ -279,6 +279,25 @@ def parse_channel_map(spec: Mapping[str, Any] | str | Path | None, src: str
     return out
 
 
+def _option_number(v: Any, name: str, src: str, fix: str, positive: bool = False,
+                   what: str = "a finite number") -> float | None:
+    """An optional numeric setting as a float (``None`` stays ``None``); a named error for text,
+    booleans, NaN/inf, integers beyond a float, or (``positive``) values <= 0."""
+    if v is None:
+        return None
+    ok = not isinstance(v, bool) and isinstance(v, int | float | np.number)
+    if ok:
+        try:
+            x = float(v)
+        except OverflowError:
+            ok = False
+        else:
+            ok = bool(np.isfinite(x)) and (x > 0 or not positive)
+    if not ok:
+        raise DataError(f"{name} must be {what}, got {v!r}", source=src, field=name, fix=fix)
+    return x
+
+
 class _Table:
     """Columns of a file: by 1-based number (a matrix) and/or by name."""
 
@@ -444,6 +463,12 @@ def read_flight_file(path: str | Path, channels: Mapping[str, Any] | str | Path 
     src = str(path)
     if not path.is_file():
         raise DataError("flight-data file not found", source=src, fix="check the path")
+    if delimiter is not None and not (isinstance(delimiter, str) and len(delimiter) == 1):
+        raise DataError(f"delimiter must be one character, got {delimiter!r}", source=src,
+                        field="delimiter", fix="e.g. delimiter=',' (or leave it out)")
+    if variable is not None and not isinstance(variable, str):
+        raise DataError(f"variable must be a name, got {variable!r}", source=src,
+                        field="variable", fix="name the NPZ/MAT data matrix, e.g. 'fdata'")
     suffix = path.suffix.lower()
     if suffix == ".npz":
         table = _read_npz(path, variable)
@@ -481,11 +506,10 @@ def read_flight_file(path: str | Path, channels: Mapping[str, Any] | str | Path 
         raise DataError(f"channel lengths differ: {lengths}", source=src, field=f"channels.{bad[0]}",
                         fix="give every channel the same number of samples")
     n = next(iter(lengths.values()))
-    if sample_rate is not None and (isinstance(sample_rate, bool) or not isinstance(
-            sample_rate, int | float | np.number) or not np.isfinite(sample_rate)
-            or sample_rate <= 0):
-        raise DataError(f"sample_rate must be a positive number of Hz, got {sample_rate!r}",
-                        source=src, field="sample_rate", fix="e.g. sample_rate=50.0 (Hz)")
+    sample_rate = _option_number(sample_rate, "sample_rate", src, "e.g. sample_rate=50.0 (Hz)",
+                                 positive=True, what="a positive number of Hz")
+    start = _option_number(start, "start", src, "a time in s inside the record, e.g. start=2.0")
+    stop = _option_number(stop, "stop", src, "a time in s inside the record, e.g. stop=30.0")
     if "time" in sig:
         t = sig["time"]
     elif sample_rate:
@@ -622,13 +646,19 @@ class FlightFile(DataSource):
         if self.band is not None:
             try:
                 lo, hi = (float(b) for b in self.band)
-            except (TypeError, ValueError):
+            except (TypeError, ValueError, OverflowError):
                 raise InputError(f"band must be (low, high) rad/s, got {self.band!r}",
                                  field="band", fix="e.g. band=(0.6, 10.0)") from None
-            if not 0 <= lo < hi:
+            if not 0 <= lo < hi < np.inf:
                 raise InputError(f"band must be (low, high) rad/s with 0 <= low < high, got "
                                  f"{self.band}", field="band", fix="e.g. band=(0.6, 10.0)")
             data.metadata["band"] = (lo, hi)
         if self.trim is not None:
-            data = data.remove_trim(self.trim, self.trim_duration)
+            if self.trim not in ("initial", "mean"):
+                raise InputError(f"unknown trim {self.trim!r}", field="trim",
+                                 fix="use 'initial', 'mean' or None")
+            duration = _option_number(self.trim_duration, "trim_duration", str(self.path),
+                                      "e.g. trim_duration=1.0 (s)", positive=True,
+                                      what="a positive number of seconds")
+            data = data.remove_trim(self.trim, duration)
         return data
