@@ -37,8 +37,8 @@ from hypothesis import strategies as st
 import aeframe
 from aeframe.core.errors import AeframeError
 
-N_FAST = int(os.environ.get("AEFRAME_FUZZ_N", "25"))
-N_SLOW = 300
+N_FAST = int(os.environ.get("AEFRAME_FUZZ_N", "60"))
+N_SLOW = 500
 
 #: entry point -> examples tried (all runs of this process)
 TRIED: Counter[str] = Counter()
