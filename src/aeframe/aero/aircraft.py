@@ -17,6 +17,7 @@ from __future__ import annotations
 import copy
 import hashlib
 import math
+import os
 import tomllib
 from dataclasses import dataclass, field, replace
 from importlib import resources
@@ -287,6 +288,13 @@ def _tq(s: str) -> str:
 # ---------------------------------------------------------------------------------------------
 # loading and validation
 # ---------------------------------------------------------------------------------------------
+def looks_like_path(name: str) -> bool:
+    """Whether an aircraft argument means a file rather than a built-in name: it has a path
+    separator or ends in ``.toml``. A built-in name wins otherwise, so a folder or file ``c2`` in
+    the working directory does not hide the built-in aircraft (``./c2`` reads it)."""
+    return any(sep in name for sep in ("/", os.sep)) or name.lower().endswith(".toml")
+
+
 def load_aircraft(name_or_path: str | Path | Aircraft) -> Aircraft:
     """Load a built-in aircraft (``"c2"``, ``"c3"``) or an aircraft TOML file.
 
@@ -304,15 +312,25 @@ def load_aircraft(name_or_path: str | Path | Aircraft) -> Aircraft:
     """
     if isinstance(name_or_path, Aircraft):
         return name_or_path
+    if not isinstance(name_or_path, str | Path):
+        raise AircraftError(f"expected an aircraft name or TOML path, got "
+                            f"{type(name_or_path).__name__} {name_or_path!r}", source="aircraft",
+                            fix=f"give one of {', '.join(BUILTIN_AIRCRAFT)} or a .toml path")
     key = str(name_or_path)
-    if key.lower() in BUILTIN_AIRCRAFT and not Path(key).exists():
+    if not key.strip():
+        raise AircraftError("empty aircraft name", source="aircraft",
+                            fix=f"give one of {', '.join(BUILTIN_AIRCRAFT)} or a .toml path")
+    if key.lower() in BUILTIN_AIRCRAFT and not (isinstance(name_or_path, Path)
+                                                or looks_like_path(key)):
         text = resources.files("aeframe").joinpath("data", f"{key.lower()}.toml").read_text("utf-8")
         return parse_aircraft(text, source=f"built-in aircraft '{key.lower()}'")
     path = Path(key)
     if not path.exists():
         raise AircraftError(f"no such file or built-in aircraft '{key}'", source=key,
                             fix=f"give a TOML path or one of {', '.join(BUILTIN_AIRCRAFT)}")
-    return parse_aircraft(path.read_text("utf-8"), source=str(path))
+    from ..core.io import read_text
+    return parse_aircraft(read_text(path, "aircraft TOML file", error=AircraftError),
+                          source=str(path))
 
 
 def parse_aircraft(text: str, source: str = "<string>") -> Aircraft:
@@ -427,7 +445,10 @@ def _parse_aircraft(text: str, source: str) -> Aircraft:
             if len(v) != n:
                 raise err(f"has {len(v)} entries but the aircraft has {n} modes", f"{pre}.{k}",
                           f"give exactly {n} numbers (one per mode, in mode order)")
-            arr = np.array(v, dtype=float)
+            try:
+                arr = np.array(v, dtype=float)
+            except OverflowError:           # an integer beyond any float
+                arr = np.array([np.inf])
             if not np.all(np.isfinite(arr)):
                 raise err("contains a non-finite number", f"{pre}.{k}", "use finite numbers")
             rows[k] = arr
@@ -505,9 +526,15 @@ def _parse_sensors(doc: Any, n: int, err) -> list[Sensor]:
 def _number(v: Any, fld: str, err) -> float:
     if isinstance(v, bool) or not isinstance(v, int | float):
         raise err(f"must be a number, got {type(v).__name__} {v!r}", fld, "give a plain number")
-    if not math.isfinite(v):
-        raise err(f"must be finite, got {v}", fld, "give a finite number")
-    return float(v)
+    try:
+        x = float(v)
+    except OverflowError:             # an integer beyond any float (10**400)
+        x = math.inf
+    if not math.isfinite(x):
+        raise err(f"must be finite, got {v:.6g}" if isinstance(v, float) else
+                  "must be finite, got a number too large for a float", fld,
+                  "give a finite number")
+    return x
 
 
 def _quantity(v: Any, dim: str, positive: bool, fld: str, err) -> float:

@@ -42,6 +42,8 @@ from ..core.errors import AeframeError, InputError, PluginError
 from .jobs import _init_params, expand_jobs
 
 SPEC_VERSION = 1
+#: largest study a spec may define (a typo like replicates = 1e9 fails at --check, not at expansion)
+MAX_JOBS = 10_000_000
 
 
 def _key(default: Any = MISSING, doc: str = "") -> Any:
@@ -171,9 +173,15 @@ def _coerce(value: Any, tp: Any, err: Callable[[str, str], InputError]) -> Any:
         if isinstance(value, bool) or not isinstance(value, int | float):
             raise err(f"must be a number, got {type(value).__name__} {value!r}",
                       "give a number without quotes")
-        if not math.isfinite(value):
-            raise err(f"must be finite, got {value}", "give a finite number")
-        return float(value)
+        try:
+            x = float(value)
+        except OverflowError:         # an integer beyond any float
+            x = math.inf
+        if not math.isfinite(x):
+            raise err("must be finite, got " + (f"{value}" if isinstance(value, float)
+                                                else "a number too large for a float"),
+                      "give a finite number")
+        return x
     if tp is str:
         if not isinstance(value, str):
             raise err(f"must be a string, got {type(value).__name__} {value!r}", "quote it")
@@ -289,7 +297,8 @@ def load_spec(path: str | Path, overrides: Sequence[str] = (), *,
     if not p.is_file():
         raise InputError("no such study spec", source=str(path),
                          fix="give the path of a study TOML file (see docs/studies.md)")
-    text = p.read_text("utf-8")
+    from ..core.io import read_text
+    text = read_text(p, "study spec", fix="save the spec as UTF-8 text (see docs/studies.md)")
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
@@ -415,7 +424,7 @@ def parse_spec(doc: Mapping[str, Any], *, source: str = "<spec>", base_dir: str 
         parsed["data"] = [DataSection()]
 
     # -- aircraft -----------------------------------------------------------------------------
-    from ..aero.aircraft import load_aircraft
+    from ..aero.aircraft import BUILTIN_AIRCRAFT, load_aircraft, looks_like_path
     resolved: dict[str, Any] = {}
     for i, a in enumerate(parsed["aircraft"], start=1):
         where = f"aircraft[{i}]"
@@ -424,7 +433,9 @@ def parse_spec(doc: Mapping[str, Any], *, source: str = "<spec>", base_dir: str 
         else:
             src = a.source
             cand = base / src
-            if not Path(src).is_absolute() and cand.exists():
+            builtin = isinstance(src, str) and src.lower() in BUILTIN_AIRCRAFT \
+                and not looks_like_path(src)
+            if not builtin and not Path(src).is_absolute() and cand.exists():
                 src = str(cand)
             try:
                 ac = load_aircraft(src)
@@ -525,10 +536,23 @@ def parse_spec(doc: Mapping[str, Any], *, source: str = "<spec>", base_dir: str 
         cls = _plugin(REGISTRY, "estimator", e.name, f"{where}.name", err)
         e.label = e.label or e.name
         try:
-            _instantiate(REGISTRY, "estimator", e.name, e.settings)
+            est = _instantiate(REGISTRY, "estimator", e.name, e.settings)
+            check = getattr(est, "check_settings", None)
+            if callable(check):      # settings checked now, not in every job (nwalkers = -2)
+                check()
         except AeframeError as exc:
             raise err(f"estimator '{e.name}': {exc}", f"{where}.settings",
                       f"valid settings are {sorted(_init_params(cls) or [])}") from None
+        accepts = getattr(cls, "accepts_type", None)
+        for d in parsed["data"]:
+            if e.data and d.label not in e.data:
+                continue
+            produced = _data_type(REGISTRY.get("datasource", d.source))
+            if callable(accepts) and produced is not None and not accepts(produced):
+                raise err(f"estimator '{e.name}' cannot fit {produced.__name__} (data "
+                          f"'{d.label}' from '{d.source}'); it accepts {list(cls.accepts)}",
+                          f"{where}.data", "restrict it with data = [...] to sources it accepts, "
+                          "or use an estimator for that data type")
         for key, labels, pool in (("models", e.models, model_labels),
                                   ("data", e.data, data_labels)):
             for lab in labels:
@@ -537,6 +561,12 @@ def parse_spec(doc: Mapping[str, Any], *, source: str = "<spec>", base_dir: str 
                               f"use labels of [[{key}]]: {pool}")
     _unique_labels([e.label for e in parsed["estimators"]], "estimators", err)
 
+    n_upper = (sum(len(a.frequency_scale) for a in parsed["aircraft"])
+               * sum(max(1, len(d.noise)) * (d.replicates or st.replicates) for d in parsed["data"])
+               * len(parsed["models"]) * len(parsed["estimators"]))
+    if n_upper > MAX_JOBS:      # before expanding: 10**20 replicates must not hang the check
+        raise err(f"the spec defines up to {n_upper:,} jobs, more than {MAX_JOBS:,}", "study",
+                  "split the study, or lower replicates / noise levels / scales")
     spec = StudySpec(study=st, aircraft=parsed["aircraft"], data=parsed["data"],
                      models=parsed["models"], estimators=parsed["estimators"], source=source,
                      text=text, resolved_aircraft=resolved)
@@ -570,6 +600,15 @@ def _plugin(registry, kind: str, name: str, fld: str, err) -> type:
 
 
 
+def _data_type(cls: type) -> type | None:
+    """The class a data source's ``load()`` is annotated to return (``None``: not declared)."""
+    try:
+        hint = typing.get_type_hints(cls.load).get("return")
+    except Exception:    # noqa: BLE001 - an unresolvable annotation only disables the check
+        return None
+    return hint if isinstance(hint, type) else None
+
+
 def _instantiate(registry, kind: str, name: str, options: Mapping[str, Any]) -> Any:
     return registry.create(kind, name, **options)
 
@@ -587,7 +626,8 @@ def _build_model(name: str, aircraft: Any, options: Mapping[str, Any]) -> Any:
         opts["priors"] = {k: (prior_from_dict(v, where=f"priors.{k}") if isinstance(v, dict) else v)
                           for k, v in pri.items()}
     if "bounds" in opts and isinstance(opts["bounds"], dict):
-        opts["bounds"] = {k: tuple(v) for k, v in opts["bounds"].items()}
+        opts["bounds"] = {k: tuple(v) if isinstance(v, list) else v
+                          for k, v in opts["bounds"].items()}
     return get_model(name, aircraft, **opts)
 
 
