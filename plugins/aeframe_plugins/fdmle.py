@@ -12,6 +12,7 @@ from aeframe.core.errors import DataError, EstimationWarning, InputError
 from aeframe.core.estimator import Estimator
 from aeframe.core.model import Model
 from aeframe.core.result import EstimationResult
+from aeframe.inference import covariance as robust
 from aeframe.inference.likelihood import complex_gaussian_loglik
 
 
@@ -70,17 +71,38 @@ class FrequencyDomainMLE(Estimator):
         Relative floor on the residual variance of each output.
     correlation_limit
         Warn when an estimated pair of parameters is more correlated than this.
+    covariance
+        What ``result.covariance`` (and ``std``) is: ``"white"`` (the Cramér-Rao bound above),
+        ``"coloured"`` (sandwich with the score covariance estimated across neighbouring
+        frequencies, Bartlett-weighted up to a lag chosen from the residual autocorrelation
+        across frequency: the frequency-domain counterpart of Morelli & Klein's correction),
+        ``"sandwich"`` (White's misspecification-robust sandwich, lag 0) or ``"auto"``
+        (default: ``"white"`` for simulated data with white noise, ``"coloured"`` for recorded
+        data and simulated records with turbulence). Whenever it is not ``"white"`` the white
+        bound is kept as ``result.covariance_crb`` / ``std_crb``. See
+        :mod:`aeframe.inference.covariance` and ``docs/uncertainty.md``.
+    max_lag
+        ``"coloured"``: largest lag examined (default ``ceil(4 (N/100)^(2/9))`` for N
+        frequencies).
+    adequacy
+        Run the model-adequacy checks (:func:`aeframe.inference.diagnostics.adequacy`: residual
+        whiteness across frequency) and add a warning when one fails.
     """
 
     accepts = ("FrequencyResponseData", "objects with to_frequency_data()")
 
     def __init__(self, noise: str = "estimate", max_iter: int = 100, tol: float = 1e-10,
-                 floor: float = 1e-12, correlation_limit: float = 0.98) -> None:
+                 floor: float = 1e-12, correlation_limit: float = 0.98,
+                 covariance: str = "auto", max_lag: int | None = None,
+                 adequacy: bool = True) -> None:
         self.noise = noise
         self.max_iter = max_iter
         self.tol = tol
         self.floor = floor
         self.correlation_limit = correlation_limit
+        self.covariance = covariance
+        self.max_lag = max_lag
+        self.adequacy = adequacy
 
     def _validate(self, data: FrequencyResponseData) -> str:
         if self.noise not in ("estimate", "known", "auto"):
@@ -100,7 +122,18 @@ class FrequencyDomainMLE(Estimator):
             raise InputError("noise='known' but the data's noise_std is only relative (the sensor "
                              "noise level of the record is unknown)", field="fd-mle.noise",
                              fix="use noise='estimate' or give the record's noise_std")
+        if self.covariance not in ("auto", *robust.COVARIANCE_MODES):
+            raise InputError(f"unknown covariance {self.covariance!r}", field="fd-mle.covariance",
+                             fix="use 'auto', 'white', 'coloured' or 'sandwich'")
         return mode
+
+    def _covariance_mode(self, data: FrequencyResponseData) -> str:
+        """``auto``: white only for simulated data whose noise is white by construction."""
+        if self.covariance != "auto":
+            return self.covariance
+        meta = data.metadata
+        simulated = "true_values" in meta
+        return "white" if simulated and not meta.get("turbulence") else "coloured"
 
     def fit(self, model: Model, data: Any) -> EstimationResult:
         """Estimate ``model``'s free parameters from frequency responses ``data``."""
@@ -219,6 +252,16 @@ class FrequencyDomainMLE(Estimator):
             for i in np.flatnonzero(at_bound):
                 notes.append(f"{names[i]} ended on its bound {theta[i]:g}; its Cramér-Rao bound "
                              "does not apply")
+        crb = cov
+        cov_mode = self._covariance_mode(data)
+        cov_info: dict[str, Any] = {"covariance_mode": cov_mode}
+        if k and cov_mode != "white":
+            lag = 0
+            if cov_mode == "coloured":
+                lag = robust.select_lag(e * np.sqrt(W), self.max_lag)
+            meat = robust.score_covariance(robust.frequency_scores(Wd, e), lag)
+            cov = robust.sandwich(fisher, meat)
+            cov_info["max_lag_used"] = lag
         for n in notes:
             warnings.warn(n, EstimationWarning, stacklevel=2)
 
@@ -228,9 +271,11 @@ class FrequencyDomainMLE(Estimator):
             w, H, data.output_names, data.input_names, data.output_units, data.input_units,
             metadata={"source": f"{model.name or type(model).__name__} at fd-mle estimate"})
         units = model.parameters.units
-        return EstimationResult(
+        result = EstimationResult(
             model_name=model.name or type(model).__name__, estimator_name=self.name or "fd-mle",
             parameter_names=names, theta=theta, covariance=cov,
+            covariance_crb=None if cov_mode == "white" else crb,
+            covariance_kind="crb" if cov_mode == "white" else cov_mode,
             units={n: units[n] for n in names}, cost=float(np.sum(W * np.abs(e) ** 2)),
             log_likelihood=loglik, residuals=e, predicted=predicted, converged=converged,
             n_iterations=it, message=message, warnings=notes,
@@ -238,5 +283,9 @@ class FrequencyDomainMLE(Estimator):
                   "noise_variance": (R if R is not None else np.mean(var, axis=(0, 2))).tolist(),
                   "output_names": list(data.output_names), "fisher": fisher.tolist(),
                   "cost_history": history, "settings": self.get_params(),
-                  "n_points": int(z.size)},
+                  "n_points": int(z.size), **cov_info},
         )
+        if self.adequacy:
+            from aeframe.inference.diagnostics import adequacy
+            adequacy(result, weights=W, stacklevel=3)
+        return result

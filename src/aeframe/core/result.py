@@ -26,7 +26,16 @@ class EstimationResult:
     theta
         Point estimate (ML estimate, posterior mean, or final filter state).
     covariance
-        Estimate covariance (Cramér-Rao bound, posterior covariance, or filter covariance).
+        Estimate covariance (Cramér-Rao bound, colour-corrected or sandwich covariance, posterior
+        covariance, or filter covariance); :attr:`covariance_kind` names which. :attr:`std` is
+        its square-rooted diagonal.
+    covariance_crb
+        The white-residual Cramér-Rao bound when ``covariance`` is something else (a colour-
+        corrected or sandwich covariance of a point estimator), else ``None``; :attr:`std_crb`.
+    covariance_kind
+        What ``covariance`` is: ``"crb"`` (white-residual Cramér-Rao bound), ``"coloured"``
+        (corrected for residual correlation), ``"sandwich"`` (misspecification-robust),
+        ``"posterior"`` or ``"filter"``; ``""`` when the estimator did not say.
     units
         Unit of each parameter.
     cost, log_likelihood
@@ -44,6 +53,9 @@ class EstimationResult:
     idata
         An arviz ``InferenceData`` if the estimator produced samples; otherwise built on demand
         from a Gaussian approximation by :meth:`to_inference_data`.
+    adequacy
+        Model-adequacy checks (:func:`aeframe.inference.diagnostics.adequacy`): ``{"checks":
+        [...], "flagged": bool}``; a failed check is also one of ``warnings``.
     """
 
     model_name: str
@@ -62,6 +74,9 @@ class EstimationResult:
     warnings: list[str] = field(default_factory=list)
     info: dict[str, Any] = field(default_factory=dict)
     idata: Any = None
+    covariance_crb: np.ndarray | None = None
+    covariance_kind: str = ""
+    adequacy: dict[str, Any] = field(default_factory=dict)
 
     # -- derived views ---------------------------------------------------------------------------
     @property
@@ -74,6 +89,19 @@ class EstimationResult:
         return {n: float(v) for n, v in zip(self.parameter_names, s, strict=True)}
 
     @property
+    def std_crb(self) -> dict[str, float] | None:
+        """Square-rooted diagonal of :attr:`covariance_crb` (``None`` when there is none)."""
+        if self.covariance_crb is None:
+            return None
+        s = np.sqrt(np.clip(np.diag(self.covariance_crb), 0.0, None))
+        return {n: float(v) for n, v in zip(self.parameter_names, s, strict=True)}
+
+    @property
+    def flagged(self) -> bool:
+        """Whether a model-adequacy check failed (the model misfits these data)."""
+        return bool(self.adequacy.get("flagged", False))
+
+    @property
     def correlation(self) -> np.ndarray:
         s = np.sqrt(np.clip(np.diag(self.covariance), 1e-300, None))
         return self.covariance / np.outer(s, s)
@@ -82,25 +110,39 @@ class EstimationResult:
         """Plain-text table: estimate, std, relative std, and error against ``true_values``."""
         head = f"{self.estimator_name} on {self.model_name}"
         lines = [head, "-" * len(head)]
+        crb = self.std_crb
         cols = f"{'parameter':<14} {'estimate':>12} {'std':>11} {'std %':>7}"
+        if crb is not None:
+            cols += f" {'std_crb':>11}"
         if true_values:
             cols += f" {'true':>11} {'error %':>8} {'|err|/std':>9}"
         lines.append(cols)
         for n in self.parameter_names:
             e, s = self.estimates[n], self.std[n]
             row = f"{n:<14} {e:12.5g} {s:11.3g} {100 * s / abs(e) if e else float('nan'):7.2f}"
+            if crb is not None:
+                row += f" {crb[n]:11.3g}"
             if true_values and n in true_values:
                 t = true_values[n]
                 err = e - t
                 row += (f" {t:11.5g} {100 * err / t if t else float('nan'):8.2f} "
                         f"{abs(err) / s if s > 0 else float('inf'):9.2f}")
             lines.append(row)
+        if self.covariance_kind:
+            lines.append(f"std: {_KIND_TEXT.get(self.covariance_kind, self.covariance_kind)}"
+                         + ("; std_crb: white-residual Cramér-Rao bound" if crb is not None else ""))
+        noise = self.info.get("noise_mode")
+        if noise:
+            lines.append(f"noise: {noise}")
         lines.append(f"converged: {self.converged} after {self.n_iterations} iterations"
                      + (f" ({self.message})" if self.message else ""))
         if np.isfinite(self.log_likelihood):
             lines.append(f"log-likelihood: {self.log_likelihood:.6g}")
         for w in self.warnings:
             lines.append(f"warning: {w}")
+        if self.adequacy:
+            lines.append("model adequacy: " + ("FLAGGED (a check failed; see the warnings)"
+                                               if self.flagged else "no check failed"))
         return "\n".join(lines)
 
     def __str__(self) -> str:
@@ -119,7 +161,11 @@ class EstimationResult:
         return {
             "model": self.model_name, "estimator": self.estimator_name,
             "parameters": self.parameter_names, "estimates": self.estimates, "std": self.std,
-            "covariance": self.covariance.tolist(), "units": self.units, "cost": self.cost,
+            "covariance": self.covariance.tolist(), "covariance_kind": self.covariance_kind,
+            "std_crb": self.std_crb,
+            "covariance_crb": (None if self.covariance_crb is None
+                               else np.asarray(self.covariance_crb).tolist()),
+            "adequacy": self.adequacy, "flagged": self.flagged, "units": self.units, "cost": self.cost,
             "log_likelihood": self.log_likelihood, "converged": self.converged,
             "n_iterations": self.n_iterations, "message": self.message,
             "warnings": self.warnings,
@@ -135,15 +181,27 @@ class EstimationResult:
     def load(cls, path: str | Path) -> EstimationResult:
         """Read a JSON summary written by :meth:`save`."""
         d = json.loads(Path(path).read_text("utf-8"))
+        k = len(d["parameters"])
+        crb = d.get("covariance_crb")
         return cls(model_name=d["model"], estimator_name=d["estimator"],
                    parameter_names=d["parameters"],
                    theta=np.array([d["estimates"][n] for n in d["parameters"]]),
-                   covariance=np.array(d["covariance"], dtype=float).reshape(
-                       len(d["parameters"]), len(d["parameters"])),
+                   covariance=np.array(d["covariance"], dtype=float).reshape(k, k),
+                   covariance_crb=None if crb is None else np.array(crb, float).reshape(k, k),
+                   covariance_kind=d.get("covariance_kind", ""), adequacy=d.get("adequacy", {}),
                    units=d.get("units", {}), cost=_f(d.get("cost")),
                    log_likelihood=_f(d.get("log_likelihood")), converged=d.get("converged", True),
                    n_iterations=d.get("n_iterations", 0), message=d.get("message", ""),
                    warnings=d.get("warnings", []), info=d.get("info", {}))
+
+
+_KIND_TEXT = {
+    "crb": "white-residual Cramér-Rao bound",
+    "coloured": "Cramér-Rao bound corrected for residual correlation (coloured residuals)",
+    "sandwich": "misspecification-robust sandwich covariance",
+    "posterior": "posterior standard deviation",
+    "filter": "filter covariance",
+}
 
 
 def _f(x) -> float:

@@ -201,3 +201,215 @@ def compare_models(candidates: Mapping[str, Any], *, warn: bool = True) -> Model
         for m in msgs:
             warnings.warn(m, EstimationWarning, stacklevel=2)
     return ModelComparison(table, loos, msgs)
+
+
+# -- model adequacy -------------------------------------------------------------------------------
+#: family-wise false-alarm probability of :func:`adequacy` for a correct model (Bonferroni-split
+#: over channels and tests)
+ADEQUACY_ALPHA = 0.01
+#: BIC difference in favour of a richer model above which the simpler one is flagged (Kass &
+#: Raftery's "very strong" evidence)
+BIC_MARGIN = 10.0
+ADEQUACY_PREFIX = "model adequacy: "
+
+
+def ljung_box(x: np.ndarray, max_lag: int | None = None) -> tuple[np.ndarray, np.ndarray, int]:
+    r"""Ljung–Box portmanteau test of whiteness along axis 0, per channel.
+
+    :math:`Q = c\,N(N+2)\sum_{l=1}^{L} |\rho_l|^2/(N-l)` with :math:`\rho` from
+    :func:`aeframe.inference.covariance.autocorrelation`; ``c = 1`` and :math:`\chi^2_L` for real
+    data, ``c = 2`` and :math:`\chi^2_{2L}` for circular complex data (real and imaginary parts of
+    each :math:`\rho_l` are independent with variance :math:`1/(2N)`).
+
+    Returns
+    -------
+    (Q, p, L)
+        Statistic and p-value per channel (remaining axes flattened), and the lag count used.
+    """
+    from scipy.stats import chi2
+
+    from .covariance import autocorrelation, default_max_lag
+    x = np.asarray(x)
+    n = x.shape[0]
+    L = default_max_lag(n) if max_lag is None else int(max(1, min(max_lag, n - 2)))
+    rho = autocorrelation(x, L)
+    c, dof = (2.0, 2 * L) if np.iscomplexobj(x) else (1.0, L)
+    q = c * n * (n + 2.0) * np.sum(np.abs(rho) ** 2 / (n - np.arange(1, L + 1))[:, None], axis=0)
+    return q, chi2.sf(q, dof), L
+
+
+def whiteness(standardized: np.ndarray, max_lag: int | None = None) -> dict[str, np.ndarray]:
+    """Residual whiteness along the ordered axis 0 (time or frequency), per channel.
+
+    Two portmanteau tests on residuals divided by their assumed standard deviation: Ljung–Box on
+    the residuals (correlation between neighbours: model error is smooth across frequency, and
+    coloured noise is correlated in time) and McLeod–Li (Ljung–Box on the centred squared
+    moduli: a residual variance that drifts along the axis, e.g. an error spectrum that is not
+    flat across frequency).
+    """
+    x = np.asarray(standardized)
+    x = x.reshape(x.shape[0], -1)
+    q, p, L = ljung_box(x, max_lag)
+    a2 = np.abs(x) ** 2
+    q2, p2, _ = ljung_box(a2 - a2.mean(axis=0), L)
+    return {"ljung_box": q, "p_ljung_box": p, "mcleod_li": q2, "p_mcleod_li": p2, "lags": L}
+
+
+def posterior_predictive_pvalue(observed: np.ndarray, replicated: np.ndarray) -> np.ndarray:
+    """``P(T(y_rep) >= T(y))`` per trailing channel from per-draw statistics ``(n_draws, ...)``."""
+    obs = np.asarray(observed, dtype=float)
+    rep = np.asarray(replicated, dtype=float)
+    return np.mean(rep >= obs, axis=0)
+
+
+def information_criteria(result: Any) -> dict[str, float]:
+    """AIC and BIC of a result from its log-likelihood, free-parameter count and data points
+    (``info["n_points"]``, complex points counted twice: two real observations each)."""
+    ll = float(getattr(result, "log_likelihood", float("nan")))
+    k = len(result.parameter_names)
+    n = result.info.get("n_points")
+    if n is None and getattr(result, "residuals", None) is not None:
+        n = int(np.asarray(result.residuals).size)
+    n_obs = float(n or 0) * (2.0 if result.residuals is not None and
+                             np.iscomplexobj(result.residuals) else 1.0)
+    aic = 2.0 * k - 2.0 * ll
+    bic = k * np.log(n_obs) - 2.0 * ll if n_obs > 0 else float("nan")
+    return {"aic": float(aic), "bic": float(bic), "k": k, "n_obs": n_obs,
+            "log_likelihood": ll}
+
+
+def _standardized(result: Any, weights: np.ndarray | None) -> np.ndarray | None:
+    e = getattr(result, "residuals", None)
+    if e is None:
+        return None
+    e = np.asarray(e)
+    if weights is not None:
+        return e * np.sqrt(np.broadcast_to(np.asarray(weights, dtype=float), e.shape))
+    axes = tuple(i for i in range(e.ndim) if i != 1) if e.ndim == 3 else (0,)
+    rms = np.sqrt(np.mean(np.abs(e) ** 2, axis=axes, keepdims=True))
+    return e / np.where(rms > 0, rms, 1.0)
+
+
+def _channels(result: Any, e: np.ndarray) -> list[str]:
+    outs = result.info.get("output_names") or [f"output {j}" for j in range(e.shape[1])]
+    if e.ndim == 3 and e.shape[2] > 1:
+        return [f"{o}/input {u}" for o in outs for u in range(e.shape[2])]
+    return list(outs)
+
+
+def adequacy(result: Any, richer: Any = None, *, weights: np.ndarray | None = None,
+             alpha: float = ADEQUACY_ALPHA, max_lag: int | None = None,
+             bic_margin: float = BIC_MARGIN, warn: bool = True,
+             stacklevel: int = 2) -> dict[str, Any]:
+    """Model-adequacy checks of an estimation result; failures become warnings on the result.
+
+    Checks (each only when its ingredients are there):
+
+    ``whiteness``
+        :func:`whiteness` of ``result.residuals`` along axis 0 — across frequency for frequency
+        data ``(n_freq, n_out, n_in)``, in time for ``(n_t, n_out)`` residuals (output error,
+        filter innovations). Residuals are standardized by ``weights`` (inverse variances, e.g.
+        fd-mle's) or each channel's RMS.
+    ``posterior_predictive``
+        ``result.info["ppp"]`` (``mcmc``: posterior-predictive p-value of the Ljung–Box
+        statistic per output): fails below the threshold.
+    ``richer``
+        Against a richer model fitted to the same data: BIC lower by more than ``bic_margin``
+        (AIC reported beside it), and PSIS-LOO (:func:`compare_models`) when both carry
+        pointwise log-likelihoods: fails when the richer model's elpd is higher by more than
+        four standard errors.
+
+    The family-wise false-alarm level ``alpha`` is split (Bonferroni) over channels and tests.
+
+    Returns
+    -------
+    dict
+        ``{"checks": [{"name", "channel", "statistic", "p_value", "threshold", "failed",
+        "message"}, ...], "flagged": bool, "alpha": alpha}``, also stored as
+        ``result.adequacy``; each failed check's message (prefixed ``"model adequacy: "``) is
+        appended to ``result.warnings`` and issued as an :class:`EstimationWarning`.
+    """
+    checks: list[dict[str, Any]] = []
+    x = _standardized(result, weights)
+    if x is not None and x.shape[0] >= 8:
+        w = whiteness(x, max_lag)
+        names = _channels(result, x)
+        thr = alpha / (2 * len(names))
+        axis = "frequency" if np.iscomplexobj(x) else "time"
+        bad = []
+        for j, ch in enumerate(names):
+            for test in ("ljung_box", "mcleod_li"):
+                p = float(w[f"p_{test}"][j])
+                checks.append({"name": f"whiteness:{test}", "channel": ch,
+                               "statistic": float(w[test][j]), "p_value": p, "threshold": thr,
+                               "failed": bool(p < thr), "lags": int(w["lags"]), "message": ""})
+                if p < thr:
+                    bad.append(f"{ch} {'Ljung-Box' if test == 'ljung_box' else 'McLeod-Li'} "
+                               f"p = {p:.2g}")
+        if bad:
+            # one message for the whiteness family (the per-channel detail is in the checks)
+            checks[-1]["message"] = (
+                f"{ADEQUACY_PREFIX}residuals are not white across {axis} ({'; '.join(bad)}; "
+                f"threshold {thr:.2g}, {w['lags']} lags): the model misfits these data and its "
+                "reported uncertainty is optimistic")
+            for c in checks:
+                if c["name"].startswith("whiteness") and not c["message"]:
+                    c["message"] = checks[-1]["message"]
+    ppp = (getattr(result, "info", None) or {}).get("ppp")
+    if ppp:
+        thr = alpha / len(ppp)
+        for ch, p in ppp.items():
+            p = float(p)
+            failed = bool(p < thr)
+            checks.append({
+                "name": "posterior_predictive", "channel": ch, "statistic": float("nan"),
+                "p_value": p, "threshold": thr, "failed": failed,
+                "message": (f"{ADEQUACY_PREFIX}posterior-predictive p-value of the {ch} residual "
+                            f"whiteness is {p:.3g} < {thr:.2g}: replicated data never look like "
+                            "the observed ones; the model misfits these data")})
+    if richer is not None:
+        checks += _richer_checks(result, richer, bic_margin)
+    failed = [c for c in checks if c["failed"]]
+    out = {"checks": checks, "flagged": bool(failed), "alpha": alpha}
+    result.adequacy = out
+    for msg in dict.fromkeys(c["message"] for c in failed):
+        if msg not in result.warnings:
+            result.warnings.append(msg)
+        if warn:
+            warnings.warn(msg, EstimationWarning, stacklevel=stacklevel)
+    return out
+
+
+def _richer_checks(result: Any, richer: Any, margin: float) -> list[dict[str, Any]]:
+    a, b = information_criteria(result), information_criteria(richer)
+    checks = []
+    if a["n_obs"] != b["n_obs"]:
+        raise InputError(f"the richer model was fitted to {b['n_obs']:g} observations, this one to "
+                         f"{a['n_obs']:g}", field="richer", fix="fit both models to the same data")
+    if np.isfinite(a["bic"]) and np.isfinite(b["bic"]):
+        d_bic, d_aic = a["bic"] - b["bic"], a["aic"] - b["aic"]
+        failed = bool(d_bic > margin)
+        checks.append({
+            "name": "richer:bic", "channel": richer.model_name, "statistic": float(d_bic),
+            "p_value": float("nan"), "threshold": margin, "failed": failed, "delta_aic": d_aic,
+            "message": (f"{ADEQUACY_PREFIX}the richer model {richer.model_name!r} fits the same "
+                        f"data far better (BIC lower by {d_bic:.3g} > {margin:g}, AIC by "
+                        f"{d_aic:.3g}); {result.model_name!r} is inadequate for them")})
+    ia, ib = getattr(result, "idata", None), getattr(richer, "idata", None)
+    if ia is not None and ib is not None:
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                cmp = compare_models({"simpler": ia, "richer": ib}, warn=False)
+            row = cmp.table.loc["simpler"]
+            diff, dse = float(row["elpd_diff"]), float(row["dse"])
+            failed = bool(cmp.best == "richer" and diff > 4.0 * max(dse, 1e-12))
+            checks.append({
+                "name": "richer:loo", "channel": richer.model_name, "statistic": diff,
+                "p_value": float("nan"), "threshold": 4.0 * dse, "failed": failed,
+                "message": (f"{ADEQUACY_PREFIX}PSIS-LOO prefers the richer model "
+                            f"{richer.model_name!r} by {diff:.3g} (> 4 standard errors "
+                            f"{dse:.2g})")})
+        except (DataError, InputError, KeyError, ValueError):
+            pass        # no pointwise log-likelihood in one of them: BIC above is the check
+    return checks

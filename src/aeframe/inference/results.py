@@ -109,6 +109,7 @@ def result_to_inference_data(result: Any, model: Any = None, data: Any = None, *
         "point_estimate": json.dumps(dict(zip(names, theta.tolist(), strict=True))),
         "converged": bool(result.converged), "log_likelihood_at_estimate": result.log_likelihood,
         "warnings": list(result.warnings),
+        **uncertainty_attrs(result),
     }
     from ..core.version import __version__
     attrs["aeframe_version"] = __version__
@@ -158,4 +159,20 @@ def result_to_inference_data(result: Any, model: Any = None, data: Any = None, *
                                 attrs=attrs)
 
 
-__all__ = ["model_context", "result_to_inference_data"]
+def uncertainty_attrs(result: Any) -> dict[str, Any]:
+    """The attrs recording what a result's uncertainty is: ``covariance_kind``, the
+    white-residual ``std_crb`` (when the reported std is corrected), and the model-adequacy
+    verdict ``adequacy_flagged`` with the failed checks in ``adequacy_warnings``."""
+    out: dict[str, Any] = {"covariance_kind": getattr(result, "covariance_kind", "") or ""}
+    crb = getattr(result, "std_crb", None)
+    if crb is not None:
+        out["std_crb"] = json.dumps(crb)
+    adequacy = getattr(result, "adequacy", None) or {}
+    if adequacy:
+        out["adequacy_flagged"] = bool(adequacy.get("flagged", False))
+        out["adequacy_warnings"] = [c["message"] for c in adequacy.get("checks", [])
+                                    if c.get("failed")]
+    return out
+
+
+__all__ = ["model_context", "result_to_inference_data", "uncertainty_attrs"]

@@ -1,0 +1,200 @@
+r"""Estimate covariances that do not assume white residuals: sandwich and colour-corrected forms.
+
+An output-error estimate :math:`\hat\theta` maximizes a weighted least-squares likelihood. Its
+white-residual Cramér-Rao bound is the inverse of the *bread* :math:`A = \sum_i S_i^H W_i S_i`
+(the Fisher information when the weights are the true inverse noise covariance). When the
+residuals are not white (turbulence, model error, sensor dynamics) or their variance is not the
+assumed one, the estimate's covariance is the sandwich
+
+.. math::
+
+    \mathrm{Cov}(\hat\theta) \approx A^{-1} B A^{-1}, \qquad
+    B = \mathrm{Cov}\Big(\sum_i g_i\Big) = \sum_i \sum_j \mathrm{E}[g_i g_j^T],
+
+with :math:`g_i` the contribution of observation *i* (a time sample or a frequency bin) to the
+score. Two estimators of the *meat* :math:`B` are provided, for the two kinds of ordered data:
+
+:func:`score_covariance` (products, kernel-weighted, for either domain)
+    :math:`\hat B = \sum_{|l| \le L} w_l \sum_i g_i g_{i+l}^T` with Bartlett weights
+    :math:`w_l = 1 - |l|/(L+1)` (Newey & West 1987; positive semi-definite). ``max_lag = 0`` is
+    White's heteroskedasticity-robust sandwich. It needs no stationarity: in the frequency domain
+    the residual variance follows the error spectrum, which varies with frequency, and the
+    products estimate it bin by bin. Products must be truncated (:math:`L \ll N`): summed over
+    all lags they give :math:`(\sum_i g_i)(\sum_i g_i)^T`, zero at the optimum.
+:func:`stationary_score_covariance` (Morelli & Klein, time domain)
+    :math:`\hat B = \sum_i\sum_j G_i^T \hat R_{vv}(i-j) G_j` with :math:`G_i = R^{-1} S_i` and the
+    residuals' sample autocorrelation :math:`\hat R_{vv}(k) = N^{-1}\sum_i v_i v_{i+k}^T` up to
+    ``max_lag`` — SIDPAC's correction for stationary coloured residuals.
+
+:func:`frequency_scores` forms the :math:`g_i` of the complex frequency-domain likelihood
+(:math:`g_i = 2\,\mathrm{Re}\sum_{y,u} \overline{(WS)}_{iyu} e_{iyu}`, for which the white meat
+equals the Fisher information :math:`2\,\mathrm{Re}\sum S^H W S`), :func:`autocorrelation` the
+residual autocorrelation across the ordered axis, and :func:`select_lag` a data-driven
+truncation lag. :func:`sandwich` combines bread and meat.
+
+All functions are plain numpy and vectorized over observations; a loop runs over lags only.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ..core.errors import InputError
+
+#: covariance kinds a point estimator can report (``EstimationResult.covariance_kind``)
+COVARIANCE_MODES = ("white", "coloured", "sandwich")
+
+
+def sandwich(bread: np.ndarray, meat: np.ndarray, *, rcond: float = 1e-12) -> np.ndarray:
+    """``A^-1 B A^-1``, computed on the diagonally scaled problem (pseudo-inverse when ``A`` is
+    near singular, so unidentifiable directions do not blow up the rest)."""
+    A = np.asarray(bread, dtype=float)
+    B = np.asarray(meat, dtype=float)
+    d = np.sqrt(np.maximum(np.diag(A), 1e-300))
+    An = A / np.outer(d, d)
+    ev = np.linalg.eigvalsh(An)
+    Ai = np.linalg.pinv(An) if ev.min() <= rcond * ev.max() else np.linalg.inv(An)
+    Ai = Ai / np.outer(d, d)
+    C = Ai @ B @ Ai
+    return 0.5 * (C + C.T)
+
+
+def bartlett(max_lag: int) -> np.ndarray:
+    """Bartlett (triangular) lag weights ``w_l = 1 - l / (L + 1)``, ``l = 0..L``."""
+    return 1.0 - np.arange(max_lag + 1) / (max_lag + 1.0)
+
+
+def score_covariance(scores: np.ndarray, max_lag: int = 0) -> np.ndarray:
+    """Kernel (Bartlett) estimate of ``Cov(sum_i g_i)`` from ordered score contributions.
+
+    Parameters
+    ----------
+    scores
+        ``(n_obs, k)`` real score contributions, in the order of the time or frequency axis.
+    max_lag
+        Truncation lag ``L`` (0: White's sandwich, products at lag 0 only).
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(k, k)`` symmetric positive semi-definite meat.
+    """
+    g = np.asarray(scores, dtype=float)
+    if g.ndim != 2:
+        raise InputError(f"scores must be (n_obs, k), got shape {g.shape}", field="scores",
+                         fix="one row per observation")
+    n = g.shape[0]
+    max_lag = int(min(max(max_lag, 0), n - 1))
+    w = bartlett(max_lag)
+    B = g.T @ g
+    for lag in range(1, max_lag + 1):
+        c = g[:-lag].T @ g[lag:]
+        B = B + w[lag] * (c + c.T)
+    return 0.5 * (B + B.T)
+
+
+def stationary_score_covariance(weighted_sensitivities: np.ndarray, residuals: np.ndarray,
+                                max_lag: int) -> np.ndarray:
+    r"""Morelli & Klein's meat :math:`\sum_i\sum_j G_i^T \hat R_{vv}(i-j) G_j` (time domain).
+
+    Parameters
+    ----------
+    weighted_sensitivities
+        :math:`G_i = R^{-1} S_i`, ``(n, n_out, k)``.
+    residuals
+        :math:`v_i`, ``(n, n_out)`` real.
+    max_lag
+        Largest ``|i - j|`` kept (where :math:`\hat R_{vv}` has decayed).
+    """
+    G = np.asarray(weighted_sensitivities, dtype=float)
+    v = np.asarray(residuals, dtype=float)
+    if G.ndim != 3 or v.shape != G.shape[:2]:
+        raise InputError(f"shapes {G.shape} and {v.shape} do not match (need (n, n_out, k) and "
+                         "(n, n_out))", field="residuals", fix="pass R^-1 S and the residuals")
+    n = v.shape[0]
+    max_lag = int(min(max(max_lag, 0), n - 1))
+    B = np.einsum("iyk,yz,izl->kl", G, v.T @ v / n, G)
+    for lag in range(1, max_lag + 1):
+        R = v[:-lag].T @ v[lag:] / n                     # R_vv(lag) = E[v_i v_{i+lag}^T]
+        c = np.einsum("iyk,yz,izl->kl", G[:-lag], R, G[lag:])
+        B = B + c + c.T
+    return 0.5 * (B + B.T)
+
+
+def frequency_scores(weighted_sensitivities: np.ndarray, residuals: np.ndarray) -> np.ndarray:
+    r"""Score contribution of each frequency bin of the complex Gaussian likelihood,
+    :math:`g_i = 2\,\mathrm{Re}\sum_{y,u} \overline{(W S)}_{iyuk}\, e_{iyu}`.
+
+    Parameters
+    ----------
+    weighted_sensitivities
+        :math:`W S`, ``(n_freq, n_out, n_in, k)`` (``W`` the inverse variance per point).
+    residuals
+        ``(n_freq, n_out, n_in)`` complex.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(n_freq, k)``; for circular white residuals of variance :math:`W^{-1}`,
+        :math:`\mathrm{E}\sum_i g_i g_i^T = 2\,\mathrm{Re}\sum S^H W S` (the Fisher information).
+    """
+    return 2.0 * np.real(np.einsum("fyuk,fyu->fk", np.conj(weighted_sensitivities), residuals))
+
+
+def autocorrelation(x: np.ndarray, max_lag: int) -> np.ndarray:
+    r"""Normalized autocorrelation along axis 0, per channel (remaining axes flattened).
+
+    :math:`\rho(l) = \sum_i \bar x_i x_{i+l} / \sum_i |x_i|^2` for ``l = 1..max_lag`` (no mean
+    removal: residuals of a fit have zero mean by model, and Fourier residuals are centred);
+    complex for complex ``x``. Returns ``(max_lag, n_channels)``.
+    """
+    x = np.asarray(x)
+    x = x.reshape(x.shape[0], -1)
+    n = x.shape[0]
+    max_lag = int(min(max(max_lag, 1), n - 1))
+    den = np.sum(np.abs(x) ** 2, axis=0)
+    den = np.where(den > 0, den, 1.0)
+    return np.stack([np.sum(np.conj(x[:-lag]) * x[lag:], axis=0) / den
+                     for lag in range(1, max_lag + 1)])
+
+
+def default_max_lag(n: int) -> int:
+    """Largest lag examined for ``n`` ordered observations: ``ceil(4 (n/100)^(2/9))`` (Newey &
+    West's 1994 rule of thumb), at least 1 and below ``n``."""
+    return int(max(1, min(n - 1, math.ceil(4.0 * (n / 100.0) ** (2.0 / 9.0)))))
+
+
+def select_lag(standardized: np.ndarray, max_lag: int | None = None, z: float = 2.58) -> int:
+    """Truncation lag for :func:`score_covariance`: the largest lag up to ``max_lag`` at which the
+    residual autocorrelation of some channel lies outside the ``±z/sqrt(N)`` band (99 % by
+    default); 0 when the residuals look white, so white data keep White's sandwich.
+
+    Parameters
+    ----------
+    standardized
+        Residuals divided by their assumed standard deviation, ordered along axis 0.
+    max_lag
+        Default :func:`default_max_lag`.
+    z
+        Band half-width in standard errors (complex residuals: each of the real and imaginary
+        parts has standard error ``1/sqrt(2N)``, so the modulus is compared with
+        ``z/sqrt(2N)`` per part, i.e. ``|rho| > z / sqrt(N)`` is conservative).
+    """
+    x = np.asarray(standardized)
+    n = x.shape[0]
+    L = default_max_lag(n) if max_lag is None else int(max_lag)
+    if L < 1 or n < 3:
+        return 0
+    rho = autocorrelation(x, L)
+    se = 1.0 / math.sqrt(n)
+    part = np.maximum(np.abs(rho.real), np.abs(rho.imag)) if np.iscomplexobj(rho) else np.abs(rho)
+    lim = z * se / (math.sqrt(2.0) if np.iscomplexobj(rho) else 1.0)
+    sig = np.flatnonzero((part > lim).any(axis=1))
+    return int(sig[-1] + 1) if sig.size else 0
+
+
+__all__ = ["COVARIANCE_MODES", "autocorrelation", "bartlett", "default_max_lag",
+           "frequency_scores", "sandwich", "score_covariance", "select_lag",
+           "stationary_score_covariance"]
