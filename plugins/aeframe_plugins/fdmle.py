@@ -73,17 +73,18 @@ class FrequencyDomainMLE(Estimator):
         Warn when an estimated pair of parameters is more correlated than this.
     covariance
         What ``result.covariance`` (and ``std``) is: ``"white"`` (the Cramér-Rao bound above),
-        ``"coloured"`` (sandwich with the score covariance estimated across neighbouring
-        frequencies, Bartlett-weighted up to a lag chosen from the residual autocorrelation
-        across frequency: the frequency-domain counterpart of Morelli & Klein's correction),
-        ``"sandwich"`` (White's misspecification-robust sandwich, lag 0) or ``"auto"``
+        ``"coloured"`` (sandwich whose score covariance uses the residual spectrum smoothed over
+        neighbouring frequencies, cross-output terms included: the frequency-domain counterpart
+        of Morelli & Klein's correction, see
+        :func:`aeframe.inference.covariance.smoothed_frequency_meat`), ``"sandwich"`` (White's
+        misspecification-robust sandwich from each bin's score products) or ``"auto"``
         (default: ``"white"`` for simulated data with white noise, ``"coloured"`` for recorded
         data and simulated records with turbulence). Whenever it is not ``"white"`` the white
         bound is kept as ``result.covariance_crb`` / ``std_crb``. See
         :mod:`aeframe.inference.covariance` and ``docs/uncertainty.md``.
-    max_lag
-        ``"coloured"``: largest lag examined (default ``ceil(4 (N/100)^(2/9))`` for N
-        frequencies).
+    half_width
+        ``"coloured"``: neighbouring frequencies on each side over which the residual spectrum
+        is smoothed.
     adequacy
         Run the model-adequacy checks (:func:`aeframe.inference.diagnostics.adequacy`: residual
         whiteness across frequency) and add a warning when one fails.
@@ -93,7 +94,7 @@ class FrequencyDomainMLE(Estimator):
 
     def __init__(self, noise: str = "estimate", max_iter: int = 100, tol: float = 1e-10,
                  floor: float = 1e-12, correlation_limit: float = 0.98,
-                 covariance: str = "auto", max_lag: int | None = None,
+                 covariance: str = "auto", half_width: int = 3,
                  adequacy: bool = True) -> None:
         self.noise = noise
         self.max_iter = max_iter
@@ -101,7 +102,7 @@ class FrequencyDomainMLE(Estimator):
         self.floor = floor
         self.correlation_limit = correlation_limit
         self.covariance = covariance
-        self.max_lag = max_lag
+        self.half_width = half_width
         self.adequacy = adequacy
 
     def _validate(self, data: FrequencyResponseData) -> str:
@@ -256,12 +257,20 @@ class FrequencyDomainMLE(Estimator):
         cov_mode = self._covariance_mode(data)
         cov_info: dict[str, Any] = {"covariance_mode": cov_mode}
         if k and cov_mode != "white":
-            lag = 0
-            if cov_mode == "coloured":
-                lag = robust.select_lag(e * np.sqrt(W), self.max_lag)
-            meat = robust.score_covariance(robust.frequency_scores(Wd, e), lag)
-            cov = robust.sandwich(fisher, meat)
-            cov_info["max_lag_used"] = lag
+            exact = np.sqrt(np.mean(np.abs(e) ** 2, axis=(0, 2))) <= 1e-8 * np.sqrt(
+                np.mean(np.abs(z) ** 2, axis=(0, 2)))
+            if exact.all():
+                # residuals are rounding (noise-free data): nothing to estimate a spectrum from
+                cov_mode = "white"
+                cov_info["covariance_note"] = "exact fit: white bound reported"
+            elif cov_mode == "coloured":
+                sw = np.sqrt(W)
+                meat = robust.smoothed_frequency_meat(sw[..., None] * dH, sw * e, self.half_width)
+                cov = robust.sandwich(fisher, meat)
+            else:
+                cov = robust.sandwich(fisher, robust.score_covariance(
+                    robust.frequency_scores(Wd, e), 0))
+            cov_info["covariance_mode"] = cov_mode
         for n in notes:
             warnings.warn(n, EstimationWarning, stacklevel=2)
 

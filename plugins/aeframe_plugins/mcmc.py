@@ -582,6 +582,8 @@ class EmceeSampler(Estimator):
         # fd-mle start: a ball N(theta_hat, ball_scale^2 * CRB)
         fd_settings = dict(self.fdmle or {})
         fd_settings.setdefault("noise", "known" if prob.like.noise == "known" else "estimate")
+        fd_settings.setdefault("covariance", "white")     # the ball's shape, not an answer
+        fd_settings.setdefault("adequacy", False)
         fd = FrequencyDomainMLE(**fd_settings)
         fd.name = "fd-mle"
         res = fd.fit(model, data)

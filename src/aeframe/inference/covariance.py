@@ -143,6 +143,47 @@ def frequency_scores(weighted_sensitivities: np.ndarray, residuals: np.ndarray) 
     return 2.0 * np.real(np.einsum("fyuk,fyu->fk", np.conj(weighted_sensitivities), residuals))
 
 
+def smoothed_frequency_meat(scaled_sensitivities: np.ndarray, standardized: np.ndarray,
+                            half_width: int = 3) -> np.ndarray:
+    r"""Meat of the colour-corrected frequency-domain sandwich: the score covariance with a
+    smoothed residual spectrum.
+
+    With :math:`X_i = W_i^{1/2} S_i` and standardized residuals :math:`r_i = W_i^{1/2} e_i`, the
+    local error spectrum relative to the assumed one, :math:`\hat\Sigma_i`
+    (``n_out x n_out`` per input, cross-output terms included), is the mean of
+    :math:`r_m r_m^H` over the neighbours :math:`0 < |m - i| \le` ``half_width`` (bin *i* itself
+    left out: its own fitted residual is shrunk by the fit, strongly so at the few bins that carry
+    most of the information), and
+
+    .. math::
+
+        \hat B = 2\,\mathrm{Re}\sum_i \sum_u X_{iu}^H \hat\Sigma_{iu} X_{iu},
+
+    which equals the Fisher information when :math:`\hat\Sigma = I` (white residuals of the
+    assumed variance).
+
+    Parameters
+    ----------
+    scaled_sensitivities
+        :math:`W^{1/2} S`, ``(n_freq, n_out, n_in, k)``.
+    standardized
+        :math:`W^{1/2} e`, ``(n_freq, n_out, n_in)``.
+    half_width
+        Neighbours on each side (bins).
+    """
+    X = np.asarray(scaled_sensitivities)
+    r = np.asarray(standardized)
+    nf = r.shape[0]
+    h = int(max(1, min(half_width, nf - 1)))
+    P = np.einsum("fyu,fzu->fuyz", r, np.conj(r))                 # r_y r_z^*, (nf, nu, ny, ny)
+    c = np.concatenate([np.zeros((1,) + P.shape[1:], P.dtype), np.cumsum(P, axis=0)])
+    i = np.arange(nf)
+    lo, hi = np.maximum(i - h, 0), np.minimum(i + h + 1, nf)
+    cnt = (hi - lo - 1).astype(float)
+    Sig = (c[hi] - c[lo] - P) / cnt[:, None, None, None]
+    return 2.0 * np.real(np.einsum("fyuk,fuyz,fzul->kl", np.conj(X), Sig, X))
+
+
 def autocorrelation(x: np.ndarray, max_lag: int) -> np.ndarray:
     r"""Normalized autocorrelation along axis 0, per channel (remaining axes flattened).
 
@@ -196,5 +237,5 @@ def select_lag(standardized: np.ndarray, max_lag: int | None = None, z: float = 
 
 
 __all__ = ["COVARIANCE_MODES", "autocorrelation", "bartlett", "default_max_lag",
-           "frequency_scores", "sandwich", "score_covariance", "select_lag",
+           "frequency_scores", "smoothed_frequency_meat", "sandwich", "score_covariance", "select_lag",
            "stationary_score_covariance"]

@@ -290,6 +290,20 @@ def _standardized(result: Any, weights: np.ndarray | None) -> np.ndarray | None:
     return e / np.where(rms > 0, rms, 1.0)
 
 
+def _exact_fit(result: Any, rel: float = 1e-8) -> np.ndarray:
+    """Per output: the residual RMS is below ``rel`` times the data's (a noise-free fit whose
+    residuals are rounding, not noise or model error)."""
+    e = getattr(result, "residuals", None)
+    pred = getattr(result, "predicted", None)
+    if e is None or pred is None or np.shape(pred.response) != np.shape(e):
+        return np.zeros(1, bool)
+    e = np.asarray(e)
+    axes = tuple(i for i in range(e.ndim) if i != 1)
+    re = np.sqrt(np.mean(np.abs(e) ** 2, axis=axes))
+    rz = np.sqrt(np.mean(np.abs(np.asarray(pred.response) + e) ** 2, axis=axes))
+    return re <= rel * np.maximum(rz, 1e-300)
+
+
 def _channels(result: Any, e: np.ndarray) -> list[str]:
     outs = result.info.get("output_names") or [f"output {j}" for j in range(e.shape[1])]
     if e.ndim == 3 and e.shape[2] > 1:
@@ -331,13 +345,16 @@ def adequacy(result: Any, richer: Any = None, *, weights: np.ndarray | None = No
     """
     checks: list[dict[str, Any]] = []
     x = _standardized(result, weights)
-    if x is not None and x.shape[0] >= 8:
+    exact = _exact_fit(result)
+    if x is not None and x.shape[0] >= 8 and not exact.all():
         w = whiteness(x, max_lag)
         names = _channels(result, x)
         thr = alpha / (2 * len(names))
         axis = "frequency" if np.iscomplexobj(x) else "time"
         bad = []
         for j, ch in enumerate(names):
+            if exact[j % exact.size]:
+                continue        # residuals at rounding level (noise-free data): nothing to test
             for test in ("ljung_box", "mcleod_li"):
                 p = float(w[f"p_{test}"][j])
                 checks.append({"name": f"whiteness:{test}", "channel": ch,
