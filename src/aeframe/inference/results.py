@@ -170,8 +170,8 @@ def uncertainty_attrs(result: Any) -> dict[str, Any]:
     adequacy = getattr(result, "adequacy", None) or {}
     if adequacy:
         out["adequacy_flagged"] = bool(adequacy.get("flagged", False))
-        out["adequacy_warnings"] = [c["message"] for c in adequacy.get("checks", [])
-                                    if c.get("failed")]
+        out["adequacy_warnings"] = list(dict.fromkeys(
+            c["message"] for c in adequacy.get("checks", []) if c.get("failed")))
     return out
 
 

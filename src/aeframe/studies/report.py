@@ -38,8 +38,9 @@ import numpy as np
 CONDITION_KEYS = ("aircraft", "scale", "data", "noise", "model", "estimator")
 TIDY_COLUMNS = ("job_id", *CONDITION_KEYS, "replicate", "F_max", "parameter", "true", "estimate",
                 "std", "error", "rel_error", "lower", "upper", "covered", "interval_method",
-                "eq4", "eq4_applies", "converged")
-SUMMARY_COLUMNS = (*CONDITION_KEYS, "F_max", "parameter", "n", "n_converged", "true", "mean",
+                "eq4", "eq4_applies", "converged", "noise_mode", "covariance_kind", "flagged")
+SUMMARY_COLUMNS = (*CONDITION_KEYS, "noise_mode", "covariance_kind", "F_max", "parameter", "n",
+                   "n_converged", "flagged", "true", "mean",
                    "bias", "rel_bias", "bias_se", "rmse", "mean_sigma", "empirical_sigma",
                    "sigma_ratio", "bias_over_sigma", "coverage", "coverage_se", "interval",
                    "eq4", "eq4_rel", "eq4_applies")
@@ -116,8 +117,23 @@ def tidy_rows(records: Sequence[dict]) -> list[dict[str, Any]]:
                 "eq4": _num(rec.get("eq4", {}).get(name)),
                 "eq4_applies": bool(rec.get("eq4_applies", False)),
                 "converged": bool(res.get("converged", True)),
+                "noise_mode": str((res.get("info") or {}).get("noise_mode") or ""),
+                "covariance_kind": str(res.get("covariance_kind") or ""),
+                "flagged": job_flagged(res),
             })
     return rows
+
+
+def job_flagged(result: dict[str, Any]) -> bool:
+    """Whether a job's result (its JSON summary) carries a model-adequacy warning."""
+    from ..inference.diagnostics import ADEQUACY_PREFIX
+    if "flagged" in result:
+        return bool(result["flagged"])
+    return any(str(w).startswith(ADEQUACY_PREFIX) for w in result.get("warnings", []))
+
+
+def _modes(g: Sequence[dict[str, Any]], key: str) -> str:
+    return "/".join(sorted({str(r.get(key) or "") for r in g} - {""}))
 
 
 def summarize(rows: Sequence[dict[str, Any]], interval: float = 0.9) -> list[dict[str, Any]]:
@@ -126,7 +142,10 @@ def summarize(rows: Sequence[dict[str, Any]], interval: float = 0.9) -> list[dic
     ``bias`` is the mean error, ``bias_se`` its Monte-Carlo standard error, ``empirical_sigma``
     the sample standard deviation of the estimates (``nan`` with one replicate), ``sigma_ratio``
     empirical over mean reported sigma (1 when the reported uncertainty is right),
-    ``coverage`` the fraction of intervals containing the truth (nominal: ``interval``).
+    ``coverage`` the fraction of intervals containing the truth (nominal: ``interval``),
+    ``flagged`` the fraction of replicates whose result carries a model-adequacy warning,
+    ``noise_mode`` / ``covariance_kind`` what the estimator did with the noise and what its
+    reported sigma is.
     """
     groups: dict[tuple, list[dict]] = {}
     for r in rows:
@@ -145,7 +164,9 @@ def summarize(rows: Sequence[dict[str, Any]], interval: float = 0.9) -> list[dic
         eq4 = g[0]["eq4"]
         out.append({
             **dict(zip((*CONDITION_KEYS, "parameter"), key, strict=True)), "F_max": g[0]["F_max"],
-            "n": n, "n_converged": int(sum(r["converged"] for r in g)), "true": true,
+            "noise_mode": _modes(g, "noise_mode"), "covariance_kind": _modes(g, "covariance_kind"),
+            "n": n, "n_converged": int(sum(r["converged"] for r in g)),
+            "flagged": float(np.mean([bool(r.get("flagged", False)) for r in g])), "true": true,
             "mean": float(np.mean(est)), "bias": bias,
             "rel_bias": bias / abs(true) if true else math.nan,
             "bias_se": emp / math.sqrt(n) if n > 1 else math.nan,
@@ -453,6 +474,31 @@ def _pivot(summary: Sequence[dict], vary: Sequence[str]) -> tuple[list[dict], li
     return rows, cols
 
 
+def convergence_notes(records: Sequence[dict]) -> list[str]:
+    """A note per estimator with jobs that finished without meeting its convergence criteria
+    (their estimates are in the tables, counted in ``n_converged``)."""
+    by: dict[str, list[int]] = {}
+    for rec in records:
+        c = by.setdefault(str(rec["job"]["estimator"]), [0, 0])
+        c[0] += 1
+        c[1] += not bool(rec["result"].get("converged", True))
+    return [f"{est}: {bad} of {n} job(s) did not converge (column n_converged); their estimates are "
+            "included in the statistics but not to be trusted" for est, (n, bad) in by.items() if bad]
+
+
+def condition_table(summary: Sequence[dict], vary: Sequence[str]) -> list[dict]:
+    """One row per condition (the parameters collapsed): noise mode, sigma kind, replicates,
+    converged and flagged counts."""
+    seen: dict[tuple, dict] = {}
+    for s in summary:
+        key = tuple(s[k] for k in CONDITION_KEYS)
+        if key not in seen:
+            seen[key] = {**{k: s[k] for k in CONDITION_KEYS}, "noise_mode": s.get("noise_mode"),
+                         "covariance_kind": s.get("covariance_kind"), "n": s["n"],
+                         "n_converged": s["n_converged"], "flagged": s.get("flagged")}
+    return list(seen.values())
+
+
 def render_html(title: str, description: str, summary: Sequence[dict], errors: Sequence[dict],
                 missing: int, n_jobs: int, figures: dict[str, Path | None], notes: Sequence[str],
                 interval: float, spec_text: str = "") -> str:
@@ -469,6 +515,16 @@ def render_html(title: str, description: str, summary: Sequence[dict], errors: S
     for n in notes:
         parts.append(f"<p class='note'>{html.escape(n)}</p>")
     if summary:
+        parts.append("<h2>Estimators, noise treatment and model adequacy</h2><p>noise: how each "
+                     "estimator treated the noise level (estimate / known / marginal / sampled); "
+                     "σ kind: what its reported σ is; converged: replicates that met the "
+                     "estimator's convergence criteria; flagged: share of replicates whose result "
+                     "failed a model-adequacy check (the model misfits the data, so its reported "
+                     "uncertainty is not to be trusted).</p>")
+        parts.append(_table(condition_table(summary, vary), [
+            (k, k) for k in vary if k not in ("estimator",)] + [
+            ("estimator", "estimator"), ("noise_mode", "noise"), ("covariance_kind", "σ kind"),
+            ("n", "n"), ("n_converged", "converged"), ("flagged", "flagged")]))
         rows, cols = _pivot(summary, vary)
         parts.append("<h2>Estimates</h2><p>Mean estimate over replicates, its bias in % of the true "
                      "value, and the mean reported standard deviation. Eq. (4): the equivalent "
@@ -483,7 +539,9 @@ def render_html(title: str, description: str, summary: Sequence[dict], errors: S
                      "interval</h2>")
         parts.append(_img(figures.get("coverage"), "Coverage of the reported interval"))
         cols_s = [(k, k) for k in vary] + [
-            ("parameter", "parameter"), ("n", "n"), ("true", "true"), ("mean", "mean"),
+            ("noise_mode", "noise"), ("covariance_kind", "σ kind"),
+            ("parameter", "parameter"), ("n", "n"), ("n_converged", "converged"),
+            ("flagged", "flagged"), ("true", "true"), ("mean", "mean"),
             ("bias", "bias"), ("rel_bias", "bias %"), ("bias_se", "bias s.e."),
             ("rmse", "RMSE"), ("mean_sigma", "mean σ"), ("empirical_sigma", "empirical σ"),
             ("sigma_ratio", "emp./rep. σ"), ("bias_over_sigma", "bias/σ"),
@@ -534,6 +592,7 @@ def write_report(out_dir: str | Path, jobs: Sequence[Any], spec: Any = None, *,
         notes.append(f"Some jobs have no netCDF InferenceData file. {why}".strip())
     if missing:
         notes.append(f"{len(missing)} job(s) have not run yet; resume the study to complete it.")
+    notes += convergence_notes(records)
     rep = Report(html=out / "report.html", results_csv=write_csv(out / "results.csv", rows,
                                                                   TIDY_COLUMNS),
                  summary_csv=write_csv(out / "summary.csv", summary, SUMMARY_COLUMNS),
