@@ -13,14 +13,20 @@ from typing import Any
 import numpy as np
 from emcee.ensemble import walkers_independent as emcee_walkers_independent
 
+from aeframe import inference
 from aeframe.core.errors import EstimationWarning, InputError, ParameterError
 from aeframe.core.estimator import Estimator
 from aeframe.core.model import Model
 from aeframe.core.priors import Normal, Prior, Uniform, prior_from_dict
 from aeframe.core.result import EstimationResult
-from aeframe import inference
 from aeframe.inference import diagnostics
-from aeframe.inference.likelihood import NOISE_MODES, FrequencyLikelihood, Likelihood, likelihood_class
+from aeframe.inference.likelihood import (
+    NOISE_MODES,
+    DiscrepancyLikelihood,
+    FrequencyLikelihood,
+    Likelihood,
+    likelihood_class,
+)
 
 from .fdmle import FrequencyDomainMLE, as_frequency_data
 
@@ -175,6 +181,17 @@ class EmceeSampler(Estimator):
     predictive
         Compute the pointwise log-likelihood and posterior-predictive groups of the InferenceData
         (needed for PSIS-LOO and Bode bands; switch off for speed in large studies).
+    adequacy
+        Model-adequacy checks (:func:`aeframe.inference.diagnostics.adequacy`): residual whiteness
+        across frequency at the posterior mean and the posterior-predictive p-value of that
+        whiteness (``info["ppp"]``, 200 draws); a failure is a warning on the result. Not run
+        with ``discrepancy`` (the residuals then contain the modelled discrepancy by design).
+    discrepancy
+        ``True`` or ``{length_scales = [...]}``: sample with a Gaussian-process model discrepancy
+        per output over log-frequency (:class:`~aeframe.inference.likelihood.DiscrepancyLikelihood`;
+        nuisance parameters ``log_delta_<out>`` and, unless the noise is known,
+        ``log_sigma_<out>``). For simplified models whose residuals are not white; needs
+        ``predictive=False``. See ``docs/uncertainty.md``.
     """
 
     accepts = ("FrequencyResponseData", "objects with to_frequency_data()")
@@ -188,7 +205,8 @@ class EmceeSampler(Estimator):
                  backend: str | None = None, resume: bool = True,
                  fdmle: Mapping[str, Any] | None = None, rhat_max: float = diagnostics.RHAT_MAX,
                  ess_min: float = diagnostics.ESS_MIN, hdi_prob: float = 0.94,
-                 predictive: bool = True) -> None:
+                 predictive: bool = True, adequacy: bool = True,
+                 discrepancy: bool | Mapping[str, Any] = False) -> None:
         self.nwalkers = nwalkers
         self.noise = noise
         self.priors = priors
@@ -212,6 +230,8 @@ class EmceeSampler(Estimator):
         self.ess_min = ess_min
         self.hdi_prob = hdi_prob
         self.predictive = predictive
+        self.adequacy = adequacy
+        self.discrepancy = discrepancy
 
     # -- validation -------------------------------------------------------------------------------
     def _validate(self) -> None:
@@ -259,6 +279,14 @@ class EmceeSampler(Estimator):
         Fourier-transformed by :func:`as_frequency_data`)."""
         if isinstance(data, Likelihood):
             return data
+        if self.discrepancy:
+            opts = dict(self.discrepancy) if isinstance(self.discrepancy, Mapping) else {}
+            unknown = set(opts) - {"length_scales"}
+            if unknown:
+                raise InputError(f"unknown discrepancy options {sorted(unknown)}",
+                                 field="mcmc.discrepancy",
+                                 fix="use true or {length_scales = [...]}")
+            return DiscrepancyLikelihood(model, as_frequency_data(data, model), self.noise, **opts)
         cls = likelihood_class(data)
         if cls is None or cls is FrequencyLikelihood:
             return FrequencyLikelihood(model, as_frequency_data(data, model), self.noise)
@@ -267,6 +295,8 @@ class EmceeSampler(Estimator):
     def _noise_priors(self, like: Likelihood) -> list[Prior]:
         if not like.nuisance_names:
             return []
+        if hasattr(like, "nuisance_priors"):      # the likelihood's own nuisance parameters
+            return list(like.nuisance_priors())
         outs = like.output_names
         rms_all = like.output_rms()
         spec = self.noise_prior
@@ -417,6 +447,11 @@ class EmceeSampler(Estimator):
         H = like.response(mean)[0]
         e = data.response - H
         ls_mean = None if log_sigma is None else log_sigma.mean(axis=0)
+        if isinstance(like, DiscrepancyLikelihood):
+            ls_mean = flat[:, k:].mean(axis=0)
+            for i, n in enumerate(like.nuisance_names):
+                if n.startswith("log_delta_"):
+                    posterior[n] = x[:, :, k + i]
         loglik = float(like.from_residuals(e, ls_mean))
         from aeframe.core.data import FrequencyResponseData
         predicted = FrequencyResponseData(
@@ -428,6 +463,8 @@ class EmceeSampler(Estimator):
                    + ("autocorrelation criterion" if stopped_by == "autocorrelation"
                       else f"step cap {self.max_steps}"))
         units = model.parameters.units
+        check = self.adequacy and not isinstance(like, DiscrepancyLikelihood)
+        ppp = self._ppp(like, th_flat, log_sigma, rng_post) if check else None
         info = {
             "posterior": post_summary, "hdi_prob": self.hdi_prob, "noise_mode": like.noise,
             "tau": tau.tolist(), "tau_max": tau_max, "n_tau_reached": float(n_tau_reached),
@@ -439,13 +476,49 @@ class EmceeSampler(Estimator):
             "priors": {n: p.to_dict() for n, p in zip(names, prob.priors, strict=True)},
             "diagnostics": conv.table, "n_log_prob_evals": prob.n_evals,
             "elapsed_s": time.perf_counter() - t0, "settings": settings, **start_info,
+            "n_points": int(data.response.size), **({"ppp": ppp} if ppp else {}),
         }
-        return EstimationResult(
+        result = EstimationResult(
             model_name=attrs["model"], estimator_name=attrs["estimator"],
             parameter_names=list(model.free_names), theta=mean, covariance=cov,
             units={n: units[n] for n in model.free_names}, log_likelihood=loglik, residuals=e,
             predicted=predicted, converged=converged, n_iterations=n_steps, message=message,
-            warnings=notes, info=info, idata=idata)
+            warnings=notes, info=info, idata=idata, covariance_kind="posterior")
+        if isinstance(like, DiscrepancyLikelihood):
+            nz = flat[:, k:]
+            ld = {n: float(np.mean(nz[:, i])) for i, n in enumerate(like.nuisance_names)}
+            result.info["discrepancy"] = {
+                "nuisance_mean": ld, "length_scales": like.length_scales.tolist(),
+                "length_scale_weights": like.length_scale_weights(mean, nz.mean(axis=0)).tolist()}
+            result.info["noise_mode"] = f"{like.noise}+discrepancy"
+        if check:
+            prof = getattr(like, "profile", None)
+            diagnostics.adequacy(result, weights=None if prof is None else 1.0 / prof,
+                                 stacklevel=3)
+            idata.attrs.update(inference.uncertainty_attrs(result))
+        return result
+
+    def _ppp(self, like: Likelihood, th_flat: np.ndarray, log_sigma, rng: np.random.Generator,
+             n: int = 200) -> dict[str, float] | None:
+        """Posterior-predictive p-value per output of the residual-whiteness statistic (Ljung-Box
+        across frequency of the standardized residuals), from ``n`` posterior draws: the share of
+        draws whose replicated data look less white than the observed ones."""
+        if not hasattr(like, "response") or not hasattr(like, "draw_variance"):
+            return None
+        idx = np.linspace(0, th_flat.shape[0] - 1, min(n, th_flat.shape[0])).astype(int)
+        e = like.z - like.response(th_flat[idx])
+        var = np.broadcast_to(like.draw_variance(
+            e, rng, None if log_sigma is None else log_sigma[idx]), e.shape)
+        r_obs = e / np.sqrt(var)
+        r_rep = (rng.standard_normal(e.shape) + 1j * rng.standard_normal(e.shape)) / math.sqrt(2)
+        out = {}
+        for j, o in enumerate(like.output_names):
+            # (n_freq, draws * n_in) channels: one Ljung-Box statistic per draw and input
+            def stat(r, j=j):
+                x = np.moveaxis(r[:, :, j, :], 1, 0).reshape(r.shape[1], -1)
+                return diagnostics.ljung_box(x)[0].reshape(r.shape[0], -1).sum(axis=1)
+            out[o] = float(diagnostics.posterior_predictive_pvalue(stat(r_obs), stat(r_rep)))
+        return out
 
     # -- pieces -----------------------------------------------------------------------------------
     def _burn(self, tau, n_steps: int) -> int:
@@ -597,7 +670,10 @@ class EmceeSampler(Estimator):
             cov[:k, :k] = np.diag((1e-2 * np.maximum(np.abs(res.theta), 1.0)) ** 2)
             warnings.warn("fd-mle gave no finite Cramér-Rao bound; starting from a 1 % ball",
                           EstimationWarning, stacklevel=3)
-        if ndim > k:       # sampled noise: start at fd-mle's residual variance
+        if ndim > k and hasattr(prob.like, "initial_nuisance"):      # e.g. discrepancy
+            center[k:] = prob.like.initial_nuisance(res.info["noise_variance"])
+            cov[k:, k:] = np.diag(np.full(ndim - k, 0.01))
+        elif ndim > k:       # sampled noise: start at fd-mle's residual variance
             r = np.asarray(res.info["noise_variance"], dtype=float)
             center[k:] = 0.5 * np.log(r)
             cov[k:, k:] = np.diag(np.full(ndim - k, 0.25 / prob.like.n_points))
@@ -630,8 +706,7 @@ class _LogProbability:
         self.model = model
         self.like = like
         self.k = len(model.free_names)
-        self.names = list(model.free_names) + [f"log_sigma_{o}" for o in
-                                               (like.output_names if noise_priors else [])]
+        self.names = list(model.free_names) + (list(like.nuisance_names) if noise_priors else [])
         self.priors = list(priors) + list(noise_priors)
         lo, hi = model.parameters.bounds
         self.lower = np.concatenate([lo, np.full(len(noise_priors), -np.inf)])

@@ -16,6 +16,6 @@ from .adapter import (
     __all__,
     _az,  # noqa: F401  (used by the plotting module and tests)
 )
-from .results import model_context, result_to_inference_data  # noqa: F401,E402
+from .results import model_context, result_to_inference_data, uncertainty_attrs  # noqa: F401,E402
 
-__all__ = [*__all__, "model_context", "result_to_inference_data"]
+__all__ = [*__all__, "model_context", "result_to_inference_data", "uncertainty_attrs"]

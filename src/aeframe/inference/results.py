@@ -169,9 +169,10 @@ def uncertainty_attrs(result: Any) -> dict[str, Any]:
         out["std_crb"] = json.dumps(crb)
     adequacy = getattr(result, "adequacy", None) or {}
     if adequacy:
-        out["adequacy_flagged"] = bool(adequacy.get("flagged", False))
-        out["adequacy_warnings"] = list(dict.fromkeys(
-            c["message"] for c in adequacy.get("checks", []) if c.get("failed")))
+        # netCDF attrs hold no booleans or nested lists: an int flag and a JSON list
+        out["adequacy_flagged"] = int(bool(adequacy.get("flagged", False)))
+        out["adequacy_warnings"] = json.dumps(list(dict.fromkeys(
+            c["message"] for c in adequacy.get("checks", []) if c.get("failed"))))
     return out
 
 
