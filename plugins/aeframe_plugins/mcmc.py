@@ -677,6 +677,13 @@ class EmceeSampler(Estimator):
             r = np.asarray(res.info["noise_variance"], dtype=float)
             center[k:] = 0.5 * np.log(r)
             cov[k:, k:] = np.diag(np.full(ndim - k, 0.25 / prob.like.n_points))
+        d = np.sqrt(np.maximum(np.diag(cov), 1e-300))
+        wn = np.linalg.eigvalsh(0.5 * (cov + cov.T) / np.outer(d, d))
+        if wn.min() <= 1e-10 * wn.max():
+            # a (near) singular Fisher information (an unidentifiable direction, e.g. a modal
+            # frequency a quasi-static model barely sees): jitter so the walkers span every
+            # direction; the priors then bound what the data do not
+            cov = cov + np.diag((1e-4 * np.maximum(np.abs(center), 1e-3)) ** 2)
         w, v = np.linalg.eigh(0.5 * (cov + cov.T))
         L = v * np.sqrt(np.clip(w, 0.0, None))
         lp_c = prob(center[None])[0]

@@ -597,8 +597,7 @@ class DiscrepancyLikelihood(FrequencyLikelihood):
             Q, lam, seg = self._basis[j], self._lam[j], self._seg[j]
             ej = et[:, :, j, :]                                    # (b, nf, nu)
             tot = np.sum(_abs2(ej), axis=(1, 2))                   # (b,)
-            proj = np.einsum("fr,bfu->bru", Q, ej)                 # Q real (eigh of real K)
-            p2 = np.sum(_abs2(proj), axis=2)                       # (b, sum r)
+            p2 = self._proj2(ej, Q)                                # (b, sum r)
             c = var_d[:, j, None] * lam[None, :] + var_n[:, j, None]      # (b, sum r)
             quad_in = np.add.reduceat(p2 / c, seg[:-1], axis=1)            # (b, G)
             logdet_in = np.add.reduceat(np.log(c), seg[:-1], axis=1)
@@ -615,6 +614,14 @@ class DiscrepancyLikelihood(FrequencyLikelihood):
             out = out + nf * nu * math.log(math.pi)
         res = out if per_output else out.sum(axis=-1)
         return res[0] if squeeze else res
+
+    @staticmethod
+    def _proj2(ej: np.ndarray, Q: np.ndarray) -> np.ndarray:
+        """``sum_u |Q^T e_u|^2`` for ``ej (b, nf, nu)``, as two real matrix products (BLAS)."""
+        b, nf, nu = ej.shape
+        E = np.ascontiguousarray(np.moveaxis(ej, 2, 1)).reshape(b * nu, nf)
+        pr, pi = E.real @ Q, E.imag @ Q
+        return (pr * pr + pi * pi).reshape(b, nu, -1).sum(axis=1)
 
     def __call__(self, theta: np.ndarray, nuisance: np.ndarray | None = None, *,
                  per_output: bool = False) -> np.ndarray:
@@ -634,7 +641,7 @@ class DiscrepancyLikelihood(FrequencyLikelihood):
             Q, lam, seg = self._basis[j], self._lam[j], self._seg[j]
             ej = et[:, :, j, :]
             tot = np.sum(_abs2(ej), axis=(1, 2))
-            p2 = np.sum(_abs2(np.einsum("fr,bfu->bru", Q, ej)), axis=2)
+            p2 = self._proj2(ej, Q)
             c = var_d[:, j, None] * lam[None, :] + var_n[:, j, None]
             p2_in = np.add.reduceat(p2, seg[:-1], axis=1)
             r = np.diff(seg)[None, :]
