@@ -191,3 +191,100 @@ def test_table1_montecarlo_poor_coverage_is_flagged(tmp_path):
             assert flagged >= 0.9, (ac, model, p, cov, flagged)
         if model == "full":
             assert flagged <= 0.1, (ac, model, p, cov, flagged)
+
+
+# -- generic time-domain adequacy, mcmc, discrepancy likelihood, studies --------------------------
+def test_time_domain_adequacy_flags_coloured_residuals_only():
+    rng = np.random.default_rng(7)
+    n = 2000
+
+    def result(res):
+        return EstimationResult("m", "td", ["a"], np.zeros(1), np.eye(1), residuals=res,
+                                info={"output_names": ["alpha", "q"]})
+    white = rng.standard_normal((n, 2))
+    out = diagnostics.adequacy(result(white), warn=False)
+    assert not out["flagged"]
+    e = rng.standard_normal((n, 2))
+    ar = np.empty_like(e)
+    ar[0] = e[0]
+    for i in range(1, n):
+        ar[i] = 0.3 * ar[i - 1] + e[i]
+    r = result(ar)
+    out = diagnostics.adequacy(r, warn=False)
+    assert out["flagged"] and r.flagged and "across time" in r.warnings[0]
+
+
+def test_discrepancy_likelihood_matches_dense_gaussian_density():
+    import math
+
+    from scipy.special import logsumexp
+
+    from aeframe.inference.likelihood import DiscrepancyLikelihood, FrequencyLikelihood
+    data = aeframe.get_datasource("simulated-frequency", aircraft="c2", noise_relative=0.02,
+                                  seed=3, n_freq=40, omega_min=0.5, omega_max=60.0).load()
+    m = aeframe.get_model("rigid", "c2")
+    th = m.theta0[None]
+    ells = [0.1, 0.5]
+    x = np.log(data.omega)
+    for noise in ("known", "sampled"):
+        like = DiscrepancyLikelihood(m, data, noise, length_scales=ells)
+        nz = np.random.default_rng(0).normal(size=(1, len(like.nuisance_names))) - 5
+        got = like(th, nz, per_output=True)[0]
+        e = like.residuals(th)[0]
+        for j in range(3):
+            if noise == "sampled":
+                sig2, s2, var = np.exp(2 * nz[0, j]), np.exp(2 * nz[0, 3 + j]), np.ones(40)
+            else:
+                sig2, s2, var = 1.0, np.exp(2 * nz[0, j]), data.noise_std[:, j, 0] ** 2
+            lls = []
+            for ell in ells:
+                C = s2 * np.exp(-0.5 * (x[:, None] - x[None, :]) ** 2 / ell**2) \
+                    + sig2 * np.diag(var)
+                ee = e[:, j, 0]
+                lls.append(-np.real(np.conj(ee) @ np.linalg.solve(C, ee))
+                           - np.linalg.slogdet(math.pi * C)[1])
+            assert np.isclose(got[j], logsumexp(lls) - math.log(2), rtol=1e-10)
+    white = FrequencyLikelihood(m, data, "known")
+    like = DiscrepancyLikelihood(m, data, "known")
+    assert np.isclose(like(th, np.full((1, 3), -60.0))[0], white(th)[0], rtol=1e-12)
+
+
+def test_mcmc_posterior_predictive_flags_the_rigid_model_only():
+    data = aeframe.get_datasource("simulated-frequency", aircraft="c2", noise_relative=0.02,
+                                  seed=3, n_freq=100, omega_min=0.5, omega_max=60.0).load()
+    est = dict(noise="marginal", nwalkers=24, n_tau=5, max_steps=300, max_draws=400,
+               predictive=False, progress=False, seed=1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        full = aeframe.get_estimator("mcmc", **est).fit(aeframe.get_model("full", "c2"), data)
+        rigid = aeframe.get_estimator("mcmc", **est).fit(aeframe.get_model("rigid", "c2"), data)
+    assert min(full.info["ppp"].values()) > 0.01 and not full.flagged
+    assert max(rigid.info["ppp"].values()) < 0.01 and rigid.flagged
+    assert rigid.idata.attrs["adequacy_flagged"] == 1
+    assert full.covariance_kind == "posterior"
+
+
+def test_study_summary_has_flagged_noise_mode_and_converged_notes(tmp_path):
+    from aeframe import studies as study
+    from aeframe.studies.executors import SerialExecutor
+    from aeframe.studies.report import read_csv
+    doc = {"study": {"name": "t", "seed": 1, "replicates": 2, "netcdf": False},
+           "aircraft": [{"source": "c2"}],
+           "data": [{"label": "sim", "noise": [0.02],
+                     "options": {"n_freq": 60, "omega_min": 0.5, "omega_max": 60.0}}],
+           "models": [{"name": "full"}, {"name": "rigid"}],
+           "estimators": [{"name": "fd-mle", "settings": {"noise": "estimate", "max_iter": 2}}]}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        run = study.run(study.parse_spec(doc), tmp_path, SerialExecutor(), progress=False,
+                        figures=False)
+    rows = read_csv(tmp_path / "summary.csv")
+    by = {(r["model"], r["parameter"]): r for r in rows}
+    assert by[("rigid", "Cm_alpha")]["flagged"] == "1.0"
+    assert by[("full", "Cm_alpha")]["noise_mode"] == "estimate"
+    assert by[("full", "Cm_alpha")]["covariance_kind"] == "crb"
+    tidy = read_csv(tmp_path / "results.csv")
+    assert {r["flagged"] for r in tidy if r["model"] == "rigid"} == {"true"}
+    page = (tmp_path / "report.html").read_text()
+    assert "did not converge" in page and "flagged" in page
+    assert run.n_failed == 0
