@@ -288,3 +288,15 @@ def test_study_summary_has_flagged_noise_mode_and_converged_notes(tmp_path):
     page = (tmp_path / "report.html").read_text()
     assert "did not converge" in page and "flagged" in page
     assert run.n_failed == 0
+
+
+def test_example_specs_set_the_noise_treatment_of_every_estimator():
+    from pathlib import Path
+
+    from aeframe import studies as study
+    ex = Path(__file__).resolve().parents[1] / "examples" / "studies"
+    for path in sorted(ex.glob("*.toml")):
+        spec = study.load_spec(path)
+        assert study.expand_jobs(spec)
+        for est in spec.estimators:
+            assert est.settings.get("noise") not in (None, "auto"), (path.name, est.name)
