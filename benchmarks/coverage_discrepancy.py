@@ -81,9 +81,10 @@ def main() -> None:
             cov.append([lo[n] <= truth[n] <= hi[n] for n in DERIVS])
             width.append([hi[n] - lo[n] for n in DERIVS])
             conv.append(bool(res.converged))
-            print(name, r, f"{secs[-1]:.0f}s", np.array(cov[-1]).astype(int), flush=True)
-        out["cases"][name] = {"coverage": dict(zip(DERIVS, np.mean(cov, 0).tolist())),
-                              "width": dict(zip(DERIVS, np.mean(width, 0).tolist())),
+            print(name, r, f"{secs[-1]:.0f}s", np.array(cov[-1]).astype(int),
+                  np.round(width[-1], 5).tolist(), bool(res.converged), flush=True)
+        out["cases"][name] = {"coverage": dict(zip(DERIVS, np.mean(cov, 0).tolist(), strict=True)),
+                              "width": dict(zip(DERIVS, np.mean(width, 0).tolist(), strict=True)),
                               "n_converged": int(sum(conv)), "seconds_per_fit": float(np.mean(secs))}
     ref = out["cases"].get("full")
     if ref:

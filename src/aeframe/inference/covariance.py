@@ -12,7 +12,7 @@ assumed one, the estimate's covariance is the sandwich
     B = \mathrm{Cov}\Big(\sum_i g_i\Big) = \sum_i \sum_j \mathrm{E}[g_i g_j^T],
 
 with :math:`g_i` the contribution of observation *i* (a time sample or a frequency bin) to the
-score. Two estimators of the *meat* :math:`B` are provided, for the two kinds of ordered data:
+score. Estimators of the *meat* :math:`B`:
 
 :func:`score_covariance` (products, kernel-weighted, for either domain)
     :math:`\hat B = \sum_{|l| \le L} w_l \sum_i g_i g_{i+l}^T` with Bartlett weights
@@ -26,11 +26,18 @@ score. Two estimators of the *meat* :math:`B` are provided, for the two kinds of
     residuals' sample autocorrelation :math:`\hat R_{vv}(k) = N^{-1}\sum_i v_i v_{i+k}^T` up to
     ``max_lag`` — SIDPAC's correction for stationary coloured residuals.
 
+:func:`smoothed_frequency_meat` (fd-mle's ``covariance="coloured"``)
+    :math:`\hat B = 2\,\mathrm{Re}\sum_i X_i^H \hat\Sigma_i X_i` with the residual spectrum
+    :math:`\hat\Sigma_i` smoothed over neighbouring frequencies: in the frequency domain a
+    stationary coloured error is nearly uncorrelated between bins but its variance follows the
+    error spectrum, so the correction is the heteroskedastic one (validated by Monte Carlo in
+    ``tests/test_uncertainty.py``; see ``docs/uncertainty.md``).
+
 :func:`frequency_scores` forms the :math:`g_i` of the complex frequency-domain likelihood
 (:math:`g_i = 2\,\mathrm{Re}\sum_{y,u} \overline{(WS)}_{iyu} e_{iyu}`, for which the white meat
 equals the Fisher information :math:`2\,\mathrm{Re}\sum S^H W S`), :func:`autocorrelation` the
-residual autocorrelation across the ordered axis, and :func:`select_lag` a data-driven
-truncation lag. :func:`sandwich` combines bread and meat.
+residual autocorrelation along the ordered axis (used by the whiteness tests of
+:mod:`aeframe.inference.diagnostics`). :func:`sandwich` combines bread and meat.
 
 All functions are plain numpy and vectorized over observations; a loop runs over lags only.
 """
@@ -207,35 +214,6 @@ def default_max_lag(n: int) -> int:
     return int(max(1, min(n - 1, math.ceil(4.0 * (n / 100.0) ** (2.0 / 9.0)))))
 
 
-def select_lag(standardized: np.ndarray, max_lag: int | None = None, z: float = 2.58) -> int:
-    """Truncation lag for :func:`score_covariance`: the largest lag up to ``max_lag`` at which the
-    residual autocorrelation of some channel lies outside the ``±z/sqrt(N)`` band (99 % by
-    default); 0 when the residuals look white, so white data keep White's sandwich.
-
-    Parameters
-    ----------
-    standardized
-        Residuals divided by their assumed standard deviation, ordered along axis 0.
-    max_lag
-        Default :func:`default_max_lag`.
-    z
-        Band half-width in standard errors (complex residuals: each of the real and imaginary
-        parts has standard error ``1/sqrt(2N)``, so the modulus is compared with
-        ``z/sqrt(2N)`` per part, i.e. ``|rho| > z / sqrt(N)`` is conservative).
-    """
-    x = np.asarray(standardized)
-    n = x.shape[0]
-    L = default_max_lag(n) if max_lag is None else int(max_lag)
-    if L < 1 or n < 3:
-        return 0
-    rho = autocorrelation(x, L)
-    se = 1.0 / math.sqrt(n)
-    part = np.maximum(np.abs(rho.real), np.abs(rho.imag)) if np.iscomplexobj(rho) else np.abs(rho)
-    lim = z * se / (math.sqrt(2.0) if np.iscomplexobj(rho) else 1.0)
-    sig = np.flatnonzero((part > lim).any(axis=1))
-    return int(sig[-1] + 1) if sig.size else 0
-
-
 __all__ = ["COVARIANCE_MODES", "autocorrelation", "bartlett", "default_max_lag",
-           "frequency_scores", "smoothed_frequency_meat", "sandwich", "score_covariance", "select_lag",
+           "frequency_scores", "smoothed_frequency_meat", "sandwich", "score_covariance",
            "stationary_score_covariance"]

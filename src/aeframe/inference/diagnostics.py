@@ -352,8 +352,9 @@ def adequacy(result: Any, richer: Any = None, *, weights: np.ndarray | None = No
         thr = alpha / (2 * len(names))
         axis = "frequency" if np.iscomplexobj(x) else "time"
         bad = []
+        per_out = max(1, len(names) // exact.size)          # channels per output (inputs)
         for j, ch in enumerate(names):
-            if exact[j % exact.size]:
+            if exact[min(j // per_out, exact.size - 1)]:
                 continue        # residuals at rounding level (noise-free data): nothing to test
             for test in ("ljung_box", "mcleod_li"):
                 p = float(w[f"p_{test}"][j])
