@@ -300,3 +300,14 @@ def test_example_specs_set_the_noise_treatment_of_every_estimator():
         assert study.expand_jobs(spec)
         for est in spec.estimators:
             assert est.settings.get("noise") not in (None, "auto"), (path.name, est.name)
+
+
+def test_bad_covariance_settings_are_input_errors():
+    from aeframe.core.errors import InputError
+    data = aeframe.get_datasource("simulated-frequency", aircraft="c2", noise_relative=0.02,
+                                  seed=1, n_freq=30).load()
+    model = aeframe.get_model("rigid", "c2")
+    with pytest.raises(InputError, match="covariance"):
+        _fit(model, data, covariance="robust")
+    with pytest.raises(InputError, match="half_width"):
+        _fit(model, data, covariance="coloured", half_width=0)

@@ -126,6 +126,10 @@ class FrequencyDomainMLE(Estimator):
         if self.covariance not in ("auto", *robust.COVARIANCE_MODES):
             raise InputError(f"unknown covariance {self.covariance!r}", field="fd-mle.covariance",
                              fix="use 'auto', 'white', 'coloured' or 'sandwich'")
+        if isinstance(self.half_width, bool) or not (isinstance(self.half_width, int)
+                                                     and self.half_width >= 1):
+            raise InputError(f"half_width must be an integer >= 1, got {self.half_width!r}",
+                             field="fd-mle.half_width", fix="e.g. half_width=3")
         return mode
 
     def _covariance_mode(self, data: FrequencyResponseData) -> str:
