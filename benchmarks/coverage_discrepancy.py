@@ -11,7 +11,8 @@ simplified models"). Data: simulated-frequency, C2, every mode, 2 % noise, 100 f
 * ``rigid+gp``, ``residualized+gp``: mcmc with ``discrepancy=True`` (GP over log-frequency);
 * ``residualized+gp+modal``: as above with the four modal frequencies freed under Normal priors
   of 5 % standard deviation about their (FEM) values;
-* ``rigid``, ``residualized``: plain mcmc (noise marginalized), for comparison.
+* ``rigid``, ``residualized``: plain mcmc (noise marginalized), for comparison;
+* any ``[c3:]model[keep]`` (e.g. ``truncated[1,2]``, ``c3:rigid``), optionally ``+gp``.
 
 Reported per case and derivative: the share of replicates whose 90 % equal-tailed posterior
 interval contains the true derivative, and the mean interval width relative to ``full``'s. With
@@ -35,19 +36,30 @@ MCMC = {"nwalkers": 48, "n_tau": 25, "max_steps": 2500, "max_draws": 1500, "pred
         "progress": False, "noise": "marginal"}
 
 
+def parse(name: str) -> tuple[str, str, dict]:
+    """``[c3:]model[keep list]+options`` -> (aircraft, model name, model options)."""
+    acn, _, rest = name.rpartition(":")
+    base = rest.split("+")[0]
+    opts = {}
+    if "[" in base:
+        base, keep = base.split("[")
+        opts["keep"] = [int(k) for k in keep.rstrip("]").split(",")]
+    return acn or "c2", base, opts
+
+
 def case(name: str):
-    ac = aeframe.load_aircraft("c2")
-    if name.startswith("full"):
+    acn, base, opts = parse(name)
+    ac = aeframe.load_aircraft(acn)
+    if base == "full":
         return aeframe.get_model("full", ac), {}
-    base = name.split("+")[0]
     settings = {"discrepancy": True} if "+gp" in name else {}
     if name.endswith("+modal"):
         omegas = {f"omega_{i}": ac.quantities()[f"omega_{i}"][0] for i in range(1, ac.n_modes + 1)}
-        model = aeframe.get_model(base, ac, free=DERIVS + list(omegas))
+        model = aeframe.get_model(base, ac, free=DERIVS + list(omegas), **opts)
         settings["priors"] = {n: {"kind": "normal", "mean": v, "std": 0.05 * v}
                               for n, v in omegas.items()}
         return model, settings
-    return aeframe.get_model(base, ac), settings
+    return aeframe.get_model(base, ac, **opts), settings
 
 
 def main() -> None:
@@ -58,12 +70,14 @@ def main() -> None:
     ap.add_argument("--out", default="benchmarks/results/coverage_discrepancy.json")
     args = ap.parse_args()
     from aeframe.core.priors import prior_from_dict
-    truth = aeframe.load_aircraft("c2").derivatives
+
     out: dict = {"replicates": args.replicates, "settings": MCMC, "cases": {}}
     for name in args.cases.split(","):
         cov, width, conv, secs = [], [], [], []
         for r in range(args.replicates):
-            data = aeframe.get_datasource("simulated-frequency", aircraft="c2", noise_relative=0.02,
+            acn = parse(name)[0]
+            truth = aeframe.load_aircraft(acn).derivatives
+            data = aeframe.get_datasource("simulated-frequency", aircraft=acn, noise_relative=0.02,
                                           seed=7000 + r, n_freq=100, omega_min=0.5,
                                           omega_max=60.0).load()
             model, extra = case(name)
