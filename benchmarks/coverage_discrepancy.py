@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import time
 import warnings
 from pathlib import Path
@@ -72,7 +73,7 @@ def main() -> None:
     from aeframe.core.priors import prior_from_dict
 
     out: dict = {"replicates": args.replicates, "settings": MCMC, "cases": {}}
-    for name in args.cases.split(","):
+    for name in re.split(r",(?![^\[]*\])", args.cases):       # commas inside [...] are keeps
         cov, width, conv, secs = [], [], [], []
         for r in range(args.replicates):
             acn = parse(name)[0]
