@@ -42,10 +42,14 @@ def _model():
 
 
 def _agrees(res):
+    # against the book's white bounds with the estimator's white bound (the colour-corrected
+    # std, the default on recorded data, is larger and would make the check looser)
+    std = res.std_crb or res.std
     for n, (ref, se) in BOOK.items():
-        assert abs(res.estimates[n] - ref) < 2 * np.hypot(se, res.std[n]), \
-            f"{n}: {res.estimates[n]:.4f} +- {res.std[n]:.4f} vs book {ref} +- {se}"
-        assert res.std[n] < 0.1 * abs(ref), n
+        assert abs(res.estimates[n] - ref) < 2 * np.hypot(se, std[n]), \
+            f"{n}: {res.estimates[n]:.4f} +- {std[n]:.4f} vs book {ref} +- {se}"
+        assert std[n] < 0.1 * abs(ref), n
+        assert res.std[n] >= 0.999 * std[n], n     # the correction never shrinks the bound
 
 
 def test_record_reads_all_longitudinal_channels():
@@ -90,6 +94,7 @@ def test_tdmle_longitudinal_matches_the_book_and_fdmle():
         assert td.std[n] < 0.15 * abs(ref), n
     assert any("not white" in w for w in td.warnings)      # and it says its residuals are coloured
     fd = aeframe.get_estimator("fd-mle").fit(_model(), data)
+    assert fd.covariance_kind == "coloured"                 # both report colour-corrected bounds
     for n in BOOK:
         assert abs(td.estimates[n] - fd.estimates[n]) < np.hypot(td.std[n], fd.std[n]), n
 

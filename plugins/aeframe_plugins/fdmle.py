@@ -13,6 +13,7 @@ from aeframe.core.errors import DataError, EstimationWarning, InputError
 from aeframe.core.estimator import Estimator, require_model
 from aeframe.core.model import Model
 from aeframe.core.result import EstimationResult
+from aeframe.inference import covariance as robust
 from aeframe.inference.likelihood import complex_gaussian_loglik
 
 
@@ -187,19 +188,40 @@ class FrequencyDomainMLE(Estimator):
     outputs
         Output channels to fit (default: every channel of the data, each of which must be a
         model output; see :func:`as_frequency_data`).
+    covariance
+        What ``result.covariance`` (and ``std``) is: ``"white"`` (the Cramér-Rao bound above),
+        ``"coloured"`` (sandwich whose score covariance uses the residual spectrum smoothed over
+        neighbouring frequencies, cross-output terms included: the frequency-domain counterpart
+        of Morelli & Klein's correction, see
+        :func:`aeframe.inference.covariance.smoothed_frequency_meat`), ``"sandwich"`` (White's
+        misspecification-robust sandwich from each bin's score products) or ``"auto"``
+        (default: ``"white"`` for simulated data with white noise, ``"coloured"`` for recorded
+        data and simulated records with turbulence). Whenever it is not ``"white"`` the white
+        bound is kept as ``result.covariance_crb`` / ``std_crb``. See
+        :mod:`aeframe.inference.covariance` and ``docs/uncertainty.md``.
+    half_width
+        ``"coloured"``: neighbouring frequencies on each side over which the residual spectrum
+        is smoothed.
+    adequacy
+        Run the model-adequacy checks (:func:`aeframe.inference.diagnostics.adequacy`: residual
+        whiteness across frequency) and add a warning when one fails.
     """
 
     accepts = ("FrequencyResponseData", "objects with to_frequency_data()")
 
     def __init__(self, noise: str = "estimate", max_iter: int = 100, tol: float = 1e-10,
                  floor: float = 1e-12, correlation_limit: float = 0.98,
-                 outputs: Sequence[str] | None = None) -> None:
+                 outputs: Sequence[str] | None = None, covariance: str = "auto",
+                 half_width: int = 3, adequacy: bool = True) -> None:
         self.noise = noise
         self.max_iter = max_iter
         self.tol = tol
         self.floor = floor
         self.correlation_limit = correlation_limit
         self.outputs = outputs
+        self.covariance = covariance
+        self.half_width = half_width
+        self.adequacy = adequacy
 
     def check_settings(self) -> None:
         if not isinstance(self.noise, str) or self.noise not in ("estimate", "known", "auto"):
@@ -234,7 +256,22 @@ class FrequencyDomainMLE(Estimator):
             raise InputError("noise='known' but the data's noise_std is only relative (the sensor "
                              "noise level of the record is unknown)", field="fd-mle.noise",
                              fix="use noise='estimate' or give the record's noise_std")
+        if self.covariance not in ("auto", *robust.COVARIANCE_MODES):
+            raise InputError(f"unknown covariance {self.covariance!r}", field="fd-mle.covariance",
+                             fix="use 'auto', 'white', 'coloured' or 'sandwich'")
+        if isinstance(self.half_width, bool) or not (isinstance(self.half_width, int)
+                                                     and self.half_width >= 1):
+            raise InputError(f"half_width must be an integer >= 1, got {self.half_width!r}",
+                             field="fd-mle.half_width", fix="e.g. half_width=3")
         return mode
+
+    def _covariance_mode(self, data: FrequencyResponseData) -> str:
+        """``auto``: white only for simulated data whose noise is white by construction."""
+        if self.covariance != "auto":
+            return self.covariance
+        meta = data.metadata
+        simulated = "true_values" in meta
+        return "white" if simulated and not meta.get("turbulence") else "coloured"
 
     def fit(self, model: Model, data: Any) -> EstimationResult:
         """Estimate ``model``'s free parameters from frequency responses ``data``."""
@@ -361,6 +398,24 @@ class FrequencyDomainMLE(Estimator):
             for i in np.flatnonzero(at_bound):
                 notes.append(f"{names[i]} ended on its bound {theta[i]:g}; its Cramér-Rao bound "
                              "does not apply")
+        crb = cov
+        cov_mode = self._covariance_mode(data)
+        cov_info: dict[str, Any] = {"covariance_mode": cov_mode}
+        if k and cov_mode != "white":
+            exact = np.sqrt(np.mean(np.abs(e) ** 2, axis=(0, 2))) <= 1e-8 * np.sqrt(
+                np.mean(np.abs(z) ** 2, axis=(0, 2)))
+            if exact.all():
+                # residuals are rounding (noise-free data): nothing to estimate a spectrum from
+                cov_mode = "white"
+                cov_info["covariance_note"] = "exact fit: white bound reported"
+            elif cov_mode == "coloured":
+                sw = np.sqrt(W)
+                meat = robust.smoothed_frequency_meat(sw[..., None] * dH, sw * e, self.half_width)
+                cov = robust.sandwich(fisher, meat)
+            else:
+                cov = robust.sandwich(fisher, robust.score_covariance(
+                    robust.frequency_scores(Wd, e), 0))
+            cov_info["covariance_mode"] = cov_mode
         for n in notes:
             warnings.warn(n, EstimationWarning, stacklevel=2)
 
@@ -370,9 +425,11 @@ class FrequencyDomainMLE(Estimator):
             w, H, data.output_names, data.input_names, data.output_units, data.input_units,
             metadata={"source": f"{model.name or type(model).__name__} at fd-mle estimate"})
         units = model.parameters.units
-        return EstimationResult(
+        result = EstimationResult(
             model_name=model.name or type(model).__name__, estimator_name=self.name or "fd-mle",
             parameter_names=names, theta=theta, covariance=cov,
+            covariance_crb=None if cov_mode == "white" else crb,
+            covariance_kind="crb" if cov_mode == "white" else cov_mode,
             units={n: units[n] for n in names}, cost=float(np.sum(W * np.abs(e) ** 2)),
             log_likelihood=loglik, residuals=e, predicted=predicted, converged=converged,
             n_iterations=it, message=message, warnings=notes,
@@ -380,5 +437,9 @@ class FrequencyDomainMLE(Estimator):
                   "noise_variance": (R if R is not None else np.mean(var, axis=(0, 2))).tolist(),
                   "output_names": list(data.output_names), "fisher": fisher.tolist(),
                   "cost_history": history, "settings": self.get_params(),
-                  "n_points": int(z.size)},
+                  "n_points": int(z.size), **cov_info},
         )
+        if self.adequacy:
+            from aeframe.inference.diagnostics import adequacy
+            adequacy(result, weights=W, stacklevel=3)
+        return result

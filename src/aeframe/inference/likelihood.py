@@ -151,7 +151,9 @@ def likelihood_for(model: Any, data: Any, noise: str = "auto") -> Likelihood:
                         "or register a Likelihood for it with register_likelihood")
     return cls(model, data, noise)
 
+
 NOISE_MODES = ("auto", "known", "sampled", "marginal")
+
 
 _POINT_AXES = (-3, -1)          # frequency and input axes; the output axis is -2
 
@@ -490,3 +492,4 @@ class FrequencyLikelihood(Likelihood):
                 / math.sqrt(2.0)
             sig[a:b] = np.sqrt(np.mean(var, axis=_POINT_AXES))
         return {"log_likelihood": ll, "model": model, "replicate": rep, "sigma": sig}
+
