@@ -1,4 +1,5 @@
 """The HFB-320 recording from raw file to fitted and validated longitudinal model.
+================================================================================
 
 The tutorial of ``docs/aircraft_file.md`` ("Your own recording") as a script: the record
 ``hfb320_1_10.asc`` (../shared/data/flight) is read through ``examples/aircraft/hfb320_channels.toml``
@@ -29,7 +30,8 @@ import numpy as np
 import aeframe
 from aeframe import signals
 
-HERE = Path(__file__).resolve().parent
+# the documentation gallery runs this file without __file__, from the examples folder
+HERE = Path(__file__).resolve().parent if "__file__" in globals() else Path.cwd()
 AIRCRAFT = HERE / "aircraft" / "hfb320.toml"
 CHANNELS = HERE / "aircraft" / "hfb320_channels.toml"
 #: the book's output-error estimates of this record (value, white-noise Cramer-Rao bound)
@@ -128,7 +130,7 @@ def run(data_dir: Path, out: Path | None = None, ekf: bool = True) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(description=(__doc__ or "").partition("\n")[0])
     p.add_argument("--data", type=Path, default=default_data_dir(),
                    help="folder holding hfb320_1_10.asc (default: the shared flight data)")
     p.add_argument("--out", type=Path, default=None, help="directory for the overlay plot")
@@ -142,4 +144,6 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    # exit only on failure: the documentation gallery runs this file in its own process
+    if (status := main()) != 0:
+        sys.exit(status)

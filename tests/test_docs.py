@@ -38,7 +38,7 @@ def test_sphinx_build_is_clean_and_the_gallery_complete(tmp_path):
         html = page.read_text(encoding="utf-8")
         if name == "quickstart":
             continue            # prints tables, writes no figure
-        if name == "recorded_flight" and not FLIGHT.is_dir():
+        if name in ("recorded_flight", "hfb320_longitudinal") and not FLIGHT.is_dir():
             continue            # the recording is not on this machine
         assert re.search(rf"sphx_glr_{name}_\d+\.png", html), f"{name}: no figure on its page"
     for page in ("index", "api", "architecture", "interop", "bayesian", "changelog",
