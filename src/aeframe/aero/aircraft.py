@@ -474,9 +474,9 @@ def _parse_aircraft(text: str, source: str) -> Aircraft:
                   source=source, **values)
     if modes:
         ratio, diag = ac.stiffness_ratios(), ac.aerodynamic_stiffness()
-        bad = np.flatnonzero(ratio - diag <= 0)
-        if bad.size:
-            i = int(bad[0]) + 1
+        diverged = np.flatnonzero(ratio - diag <= 0)
+        if diverged.size:
+            i = int(diverged[0]) + 1
             raise err(f"static aeroelastic divergence: 2 M omega^2/(rho u^2 S c) = {ratio[i - 1]:.4g} "
                       f"does not exceed C_eta[{i}] = {diag[i - 1]:.4g}", f"modes[{i}].omega",
                       "check omega, generalized_mass and the diagonal coupling coefficient")

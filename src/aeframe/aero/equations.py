@@ -39,6 +39,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from ..core.errors import InputError
 from ..lti.statespace import StateSpace
 from .aircraft import Aircraft, load_aircraft
 
@@ -320,6 +321,10 @@ def assemble_structure(sys: ModalSystem) -> StateSpace:
     and their columns of ``A`` and ``C`` become columns of ``B`` and ``D``.
     """
     st = sys.structure
+    if st is None:
+        raise InputError("the modal system has no structure", field="structure",
+                         fix="call assemble(sys) for a system without one, or build it with "
+                             "structure=structure_for(...)")
     base = assemble(sys)
     n = sys.n_modes
     ns = 2 + 2 * n

@@ -11,9 +11,12 @@ import os
 import tempfile
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from .errors import InputError
 
 
 def _fsync_path(path: Path, directory: bool = False) -> None:
@@ -67,27 +70,27 @@ def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
 
 
 def read_text(path: str | Path, what: str = "file", fix: str | None = None,
-              error: type | None = None) -> str:
+              error: type[InputError] | None = None) -> str:
     """The UTF-8 text of ``path``; an :class:`InputError` (or the subclass ``error``) naming the
     file if it is missing, a folder, unreadable or not UTF-8 (with the offset of the first bad
     byte)."""
     from .errors import InputError
-    InputError = error or InputError  # noqa: N806 - the error class the caller wants
+    err = error or InputError  # the error class the caller wants
     p = Path(path)
     if p.is_dir():
-        raise InputError(f"is a folder, not a {what}", source=str(p),
+        raise err(f"is a folder, not a {what}", source=str(p),
                          fix=fix or f"give the path of the {what} itself")
     try:
         data = p.read_bytes()
     except FileNotFoundError:
-        raise InputError(f"no such {what}", source=str(p), fix=fix or "check the path") from None
+        raise err(f"no such {what}", source=str(p), fix=fix or "check the path") from None
     except OSError as exc:
-        raise InputError(f"cannot read the {what} ({exc.strerror or exc})", source=str(p),
+        raise err(f"cannot read the {what} ({exc.strerror or exc})", source=str(p),
                          fix=fix or "check the path and its permissions") from None
     try:
         return data.decode("utf-8")
     except UnicodeDecodeError as exc:
-        raise InputError(f"is not UTF-8 text (undecodable byte 0x{data[exc.start]:02x} at offset "
+        raise err(f"is not UTF-8 text (undecodable byte 0x{data[exc.start]:02x} at offset "
                          f"{exc.start})", source=str(p),
                          fix="save the file as UTF-8 (e.g. iconv -f latin1 -t utf-8)") from None
 

@@ -53,8 +53,8 @@ class _Linearization:
     dD: np.ndarray
     affine: bool        # A(theta) = A0 + sum_k dA_k (theta_k - theta0_k) exactly
     p_index: np.ndarray  # states whose rows/columns vary with the free parameters
-    theta0: np.ndarray | None = None     # free-parameter values at the linearization point
-    p_rows: np.ndarray | None = None     # states whose rows of A or B vary (row-partition engine)
+    theta0: np.ndarray      # free-parameter values at the linearization point
+    p_rows: np.ndarray      # states whose rows of A or B vary (row-partition engine)
     # frequency-response engines of this linearization, by frequency grid (see Model._engine)
     engines: dict = field(default_factory=dict, repr=False)
 
@@ -95,8 +95,8 @@ class Model(ABC):
         sss = [self.assemble({n: c[i] for n, c in cols.items()}) for i in range(b)]
         mats = [np.stack([np.asarray(getattr(s, m)) for s in sss]) for m in "ABCD"]
         ss = sss[0]
-        return StateSpace(*(x.reshape(lead + x.shape[1:]) for x in mats),
-                          state_names=ss.state_names, input_names=ss.input_names,
+        A, B, C, D = (x.reshape(lead + x.shape[1:]) for x in mats)
+        return StateSpace(A, B, C, D, state_names=ss.state_names, input_names=ss.input_names,
                           output_names=ss.output_names, output_units=ss.output_units,
                           input_units=ss.input_units)
 
@@ -331,7 +331,7 @@ class Model(ABC):
             z[np.arange(idx.size), idx] += 1j * _CS_STEP
             ss = self.assemble_batch(self._batch_values(z))
             if np.iscomplexobj(ss.A):
-                return tuple(np.imag(np.asarray(getattr(ss, m))) / _CS_STEP for m in "ABCD")
+                return _four(np.imag(np.asarray(getattr(ss, m))) / _CS_STEP for m in "ABCD")
         out = []
         for i in idx:
             v = vec.astype(complex)

@@ -540,37 +540,40 @@ def sample(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, dt: float
     dt = float(_as_steps(dt, ()))
     tau = np.zeros((b, m)) if delay is None else _bcast(delay, (b, m))
     shift, frac = split_delay(tau, dt)
-    sens = any(x is not None for x in (dA, dB, dC, dD))
-    if sens:
+    # the four parameter derivatives, broadcast to (b, k, ...); None when none were given
+    derivs: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
+    if any(x is not None for x in (dA, dB, dC, dD)):
         k = next(np.shape(x)[-3] for x in (dA, dB, dC, dD) if x is not None)
-        dA = np.zeros((b, k, n, n)) if dA is None else _bcast(dA, (b, k, n, n))
-        dB = np.zeros((b, k, n, m)) if dB is None else _bcast(dB, (b, k, n, m))
-        dC = np.zeros((b, k) + C.shape[-2:]) if dC is None else _bcast(dC, (b, k) + C.shape[-2:])
-        dD = np.zeros((b, k) + D.shape[-2:]) if dD is None else _bcast(dD, (b, k) + D.shape[-2:])
+        derivs = (np.zeros((b, k, n, n)) if dA is None else _bcast(dA, (b, k, n, n)),
+                  np.zeros((b, k, n, m)) if dB is None else _bcast(dB, (b, k, n, m)),
+                  np.zeros((b, k) + C.shape[-2:]) if dC is None
+                  else _bcast(dC, (b, k) + C.shape[-2:]),
+                  np.zeros((b, k) + D.shape[-2:]) if dD is None
+                  else _bcast(dD, (b, k) + D.shape[-2:]))
+    dCo, dDo = (None, None) if derivs is None else (derivs[2], derivs[3])
+    dPhi: np.ndarray | None = None
+    dG0: np.ndarray | None = None
+    dG1: np.ndarray | None = None
     if np.all(frac == 0.5):
         # every input half a sample off (the mid-interval hold): one exponential at dt/2, the
         # full step by squaring: Phi = Phi_h^2, Gamma0 = Gamma_h, Gamma1 = Phi_h Gamma_h
-        if sens:
-            Ph, Gh, dPh, dGh = zoh_sensitivities(A, B, dA, dB, 0.5 * dt)
-        else:
-            Ph, Gh = zoh(A, B, 0.5 * dt)
-        Phi, G0, G1 = Ph @ Ph, Gh, Ph @ Gh
-        if sens:
+        if derivs is not None:
+            Ph, Gh, dPh, dGh = zoh_sensitivities(A, B, derivs[0], derivs[1], 0.5 * dt)
             Ph4, Gh4 = Ph[:, None], Gh[:, None]
             dPhi = dPh @ Ph4 + Ph4 @ dPh
             dG0, dG1 = dGh, dPh @ Gh4 + Ph4 @ dGh
         else:
-            dPhi = dG0 = dG1 = None
+            Ph, Gh = zoh(A, B, 0.5 * dt)
+        Phi, G0, G1 = Ph @ Ph, Gh, Ph @ Gh
         eAh_b = Ph @ B if delay_sensitivity else None
         return SampledSystem(Phi=Phi, Gamma0=G0, Gamma1=G1, C=C, D=D, shift=shift, frac=frac,
-                             dt=dt, dPhi=dPhi, dGamma0=dG0, dGamma1=dG1,
-                             dC=dC if sens else None, dD=dD if sens else None,
+                             dt=dt, dPhi=dPhi, dGamma0=dG0, dGamma1=dG1, dC=dCo, dD=dDo,
                              dGamma0_dtau=None if eAh_b is None else -eAh_b)
-    if sens:
-        Phi, Gam, dPhi, dGam = zoh_sensitivities(A, B, dA, dB, dt)
+    dGam: np.ndarray | None = None
+    if derivs is not None:
+        Phi, Gam, dPhi, dGam = zoh_sensitivities(A, B, derivs[0], derivs[1], dt)
     else:
         Phi, Gam = zoh(A, B, dt)
-        dPhi = dGam = None
     if not np.any(frac > 0):
         G0, G1 = Gam, np.zeros_like(Gam)
         dG0 = dGam
@@ -587,23 +590,21 @@ def sample(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, dt: float
         G1 = Gam - G0
         eAh_b = np.swapaxes(np.einsum("bjik,bkj->bji", E[:, :, :n, :n], B), 1, 2) \
             if delay_sensitivity else None
-        if sens:
-            kk = dA.shape[1]
+        if derivs is not None and dGam is not None:              # both or neither (above)
+            dA_, dB_ = derivs[0], derivs[1]
+            kk = dA_.shape[1]
             Ms = np.zeros((b, kk, m, 2 * n + 1, 2 * n + 1))
             hh = h[:, None, :, None, None]
             Ms[:, :, :, :n, :n] = A[:, None, None] * hh
             Ms[:, :, :, n:2 * n, n:2 * n] = A[:, None, None] * hh
-            Ms[:, :, :, n:2 * n, :n] = dA[:, :, None] * hh
+            Ms[:, :, :, n:2 * n, :n] = dA_[:, :, None] * hh
             Ms[:, :, :, :n, 2 * n] = np.swapaxes(B, 1, 2)[:, None] * h[:, None, :, None]
-            Ms[:, :, :, n:2 * n, 2 * n] = np.swapaxes(dB, 2, 3) * h[:, None, :, None]
+            Ms[:, :, :, n:2 * n, 2 * n] = np.swapaxes(dB_, 2, 3) * h[:, None, :, None]
             Es = expm_batch(Ms)
             dG0 = np.swapaxes(Es[:, :, :, n:2 * n, 2 * n], 2, 3)   # (b, k, n, m)
             dG1 = dGam - dG0
-        else:
-            dG0 = dG1 = None
     return SampledSystem(Phi=Phi, Gamma0=G0, Gamma1=G1, C=C, D=D, shift=shift, frac=frac, dt=dt,
-                         dPhi=dPhi, dGamma0=dG0, dGamma1=dG1,
-                         dC=dC if sens else None, dD=dD if sens else None,
+                         dPhi=dPhi, dGamma0=dG0, dGamma1=dG1, dC=dCo, dD=dDo,
                          dGamma0_dtau=None if eAh_b is None else -eAh_b)
 
 
@@ -759,6 +760,9 @@ def simulate_sensitivities(sys: SampledSystem, u: np.ndarray, x0: np.ndarray | N
     if delay_sensitivity and sys.dGamma0_dtau is None:
         raise InputError("the sampled system carries no delay derivatives", field="sys",
                          fix="call sample(..., delay_sensitivity=True)")
+    # sample() fills the five parameter derivatives together (dPhi checked above)
+    assert sys.dGamma0 is not None and sys.dGamma1 is not None
+    assert sys.dC is not None and sys.dD is not None
     u0, u1, uf = _drive_inputs(sys, u)
     b, n = sys.Phi.shape[0], sys.Phi.shape[-1]
     m = u0.shape[-1]
@@ -776,6 +780,7 @@ def simulate_sensitivities(sys: SampledSystem, u: np.ndarray, x0: np.ndarray | N
             + u1[:, None] @ np.swapaxes(sys.dGamma1, 2, 3)]
     if delay_sensitivity:
         g = sys.dGamma0_dtau                                                  # (b, n, m)
+        assert g is not None                                                  # checked above
         cols.append(np.swapaxes(u0 - u1, 1, 2)[..., None] * np.swapaxes(g, 1, 2)[:, :, None, :])
     p = sys.C.shape[1]
     direct_x0 = x0_sensitivity and p >= n      # else Markov rows C Phi^t: p columns, not n
@@ -811,6 +816,9 @@ def _sensitivities_augmented(sys: SampledSystem, u0, u1, uf, d, x0b, x0_sensitiv
     :math:`[x; x'_1..x'_k]_{n+1} = [[\Phi, 0], [\Phi'_i, \Phi]] [x; x']_n + [d; d'_i]`, with the
     initial-state and delay columns as further columns of the same recursion (their
     sensitivity rows are not used)."""
+    # checked by simulate_sensitivities, the only caller
+    assert sys.dPhi is not None and sys.dGamma0 is not None and sys.dGamma1 is not None
+    assert sys.dC is not None and sys.dD is not None
     b, n = sys.Phi.shape[0], sys.Phi.shape[-1]
     m = u0.shape[-1]
     k = sys.n_parameters
@@ -835,6 +843,7 @@ def _sensitivities_augmented(sys: SampledSystem, u0, u1, uf, d, x0b, x0_sensitiv
         st[:, :, :n] = np.eye(n)
         starts.append(st)
     if delay_sensitivity:
+        assert sys.dGamma0_dtau is not None
         g = np.swapaxes(sys.dGamma0_dtau, 1, 2)                               # (b, m, n)
         dc = np.zeros((b, m, N, na))
         dc[..., :n] = np.swapaxes(u0 - u1, 1, 2)[..., None] * g[:, :, None, :]
