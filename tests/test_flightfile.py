@@ -11,7 +11,7 @@ import pytest
 import scipy.io
 
 import aeframe
-from aeframe.core.errors import DataError
+from aeframe.core.errors import DataError, InputError
 from aeframe.core.units import G0
 from conftest import FLIGHT
 
@@ -128,6 +128,18 @@ def test_channel_map_from_toml_and_scale(tmp_path, signals_si):
     data = aeframe.get_datasource("flight-file", path=tmp_path / "f.csv",
                                   channels=tmp_path / "map.toml", trim=None).load()
     check(data, signals_si)
+
+
+def test_initial_trim_without_a_window_is_a_named_error(tmp_path, signals_si):
+    rec = {f"{k}_rec": v for k, v in recorded(signals_si).items()}
+    write_csv(tmp_path / "f.csv", rec)
+    src = aeframe.get_datasource("flight-file", path=tmp_path / "f.csv", channels=named_map(),
+                                 trim="initial", trim_duration=None)
+    with pytest.raises(InputError, match="trim_duration"):    # was a TypeError traceback
+        src.load()
+    mean = aeframe.get_datasource("flight-file", path=tmp_path / "f.csv", channels=named_map(),
+                                  trim="mean", trim_duration=None).load()
+    np.testing.assert_allclose(mean.outputs.mean(axis=0), 0.0, atol=1e-12)
 
 
 def test_trim_removal_and_window(tmp_path, signals_si):

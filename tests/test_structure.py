@@ -163,6 +163,17 @@ def test_measured_input_needs_longitudinal():
         aeframe.get_model("rigid", "c2", rigid_body="phugoid")
 
 
+def test_name_list_options_get_their_own_fix():
+    # measured_inputs/delays name states and inputs, free/fixed name parameters: each error's
+    # fix shows names of the right kind (a second _names once shadowed the first)
+    with pytest.raises(ParameterError, match="measured_inputs must be a list of names") as exc:
+        aeframe.get_model("rigid", "c2", rigid_body="longitudinal", measured_inputs=3)
+    assert "theta" in exc.value.fix
+    with pytest.raises(ParameterError, match="free must be a parameter name") as exc:
+        aeframe.get_model("rigid", "c2", free=3)
+    assert "Cz_alpha" in exc.value.fix
+
+
 # ---------------------------------------------------------------------------------------------
 # sensors at stations
 # ---------------------------------------------------------------------------------------------

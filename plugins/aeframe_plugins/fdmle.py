@@ -103,9 +103,18 @@ class _InputProjection(Model):
     parameter set; the wrapped model is not modified).
     """
 
+    @property
+    def name(self) -> str:
+        """The wrapped model's registry name (what results record)."""
+        return self.base.name
+
+    @name.setter
+    def name(self, value: str) -> None:
+        # Model.name is writeable (a class variable); this view always shows the base's
+        raise AttributeError("the projection's name is its base model's")
+
     def __init__(self, base: Model, data: FrequencyResponseData, hold: list[str]) -> None:
         self.base = base
-        self.name = base.name
         self.parameters = base.parameters.copy()
         if hold:
             self.parameters.set_free(hold, False)

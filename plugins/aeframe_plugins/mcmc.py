@@ -529,7 +529,8 @@ class EmceeSampler(Estimator):
         """Posterior-predictive p-value per output of the residual-whiteness statistic (Ljung-Box
         across frequency of the standardized residuals), from ``n`` posterior draws: the share of
         draws whose replicated data look less white than the observed ones."""
-        if not hasattr(like, "response") or not hasattr(like, "draw_variance"):
+        if not hasattr(like, "z") or not hasattr(like, "response") \
+                or not hasattr(like, "draw_variance"):
             return None
         idx = np.linspace(0, th_flat.shape[0] - 1, min(n, th_flat.shape[0])).astype(int)
         e = like.z - like.response(th_flat[idx])

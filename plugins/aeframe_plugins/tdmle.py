@@ -523,6 +523,7 @@ class TimeDomainMLE(Estimator):
                 continue
             if pname in names:
                 i = names.index(pname)
+                assert jac0 is not None           # a free parameter: k > 0
                 if any(np.any(d[i] != 0) for d in jac0):
                     continue                      # the model implements this delay itself
                 delay_free[j] = i
@@ -623,10 +624,14 @@ class TimeDomainMLE(Estimator):
                     N, ny = yhat.shape
                     J = np.zeros((N, ny, P))
                     if k:
+                        assert sim.dy_dtheta is not None     # filled by simulate_sensitivities
                         J[:, :, :k] = sim.dy_dtheta[0]
-                        for j, ip in delay_free.items():
-                            J[:, :, ip] += sim.dy_ddelay[0, :, :, j]
+                        if delay_free:
+                            assert sim.dy_ddelay is not None  # delay_sensitivity=True above
+                            for j, ip in delay_free.items():
+                                J[:, :, ip] += sim.dy_ddelay[0, :, :, j]
                     if nx:
+                        assert sim.dy_dx0 is not None        # x0_sensitivity=True above
                         J[:, :, o:o + nx] = sim.dy_dx0[0][:, :, r.x0_free]
                     for c_, jb in enumerate(np.flatnonzero(r.bias_free)):
                         J[:, jb, o + nx + c_] = 1.0
@@ -874,8 +879,8 @@ class TimeDomainMLE(Estimator):
                                  f"(r = {corr[a, b]:+.3f}); their individual estimates are poorly "
                                  "determined")
             span = np.maximum(np.abs(theta), 1.0) * 1e-9
-            for i in np.flatnonzero((theta <= lo_th + span) | (theta >= hi_th - span)):
-                notes.append(f"{names[i]} ended on its bound {theta[i]:g}; its Cramér-Rao bound "
+            for ib in np.flatnonzero((theta <= lo_th + span) | (theta >= hi_th - span)):
+                notes.append(f"{names[ib]} ended on its bound {theta[ib]:g}; its Cramér-Rao bound "
                              "does not apply")
         for msg in notes:
             warnings.warn(msg, EstimationWarning, stacklevel=2)
@@ -887,7 +892,7 @@ class TimeDomainMLE(Estimator):
         for e, c in zip(e_all, chan, strict=True):
             cost += float(np.sum(e**2 / R[c]))
             loglik += -0.5 * float(np.sum(e**2 / R[c]) + e.shape[0] * np.sum(np.log(2 * np.pi * R[c])))
-        nuisance = []
+        nuisance: list[dict[str, Any]] = []
         for r, o in zip(recs, offsets, strict=True):
             nx = int(r.x0_free.sum())
             x0 = r.x0_value.copy()

@@ -232,8 +232,16 @@ CHANNEL_MAP_DOC = (
     "s, ms); scale multiplies after the unit conversion (e.g. -1 to flip a sign)")
 
 
+def _known_channel(ch: str) -> tuple[str, str]:
+    """``(dimension, unit)`` of a channel the channel map has already been checked to hold."""
+    spec = _channel_spec(ch)
+    if spec is None:
+        raise DataError(f"unknown channel '{ch}'", field=f"channels.{ch}", fix=CHANNEL_MAP_DOC)
+    return spec
+
+
 def _unit_factor(channel: str, unit: str, src: str, gravity: float) -> float:
-    dim, _ = _channel_spec(channel)
+    dim, _ = _known_channel(channel)
     key = str(unit).strip().replace(" ", "").replace("²", "^2")
     if dim == "time":
         table = _TIME_UNITS
@@ -294,7 +302,7 @@ def parse_channel_map(spec: Mapping[str, Any] | str | Path | None, src: str
                                                                        and col < 1):
             raise DataError(f"column {col!r} of channel '{ch}' is neither a 1-based number nor a "
                             "name", source=where, field=f"channels.{ch}.column", fix=CHANNEL_MAP_DOC)
-        entry.setdefault("unit", _channel_spec(ch)[1])
+        entry.setdefault("unit", _known_channel(ch)[1])
         if not isinstance(entry["unit"], str):
             raise DataError(f"unit {entry['unit']!r} of channel '{ch}' is not a string",
                             source=where, field=f"channels.{ch}.unit", fix=CHANNEL_MAP_DOC)
@@ -634,7 +642,7 @@ def read_flight_file(path: str | Path, channels: Mapping[str, Any] | str | Path 
         notes.append(note)
     meta["notes"] = notes
     return TimeSeriesData(t, sig["delta"][:, None], np.column_stack([sig[c] for c in outs]),
-                          ["delta"], outs, ["rad"], [_channel_spec(c)[1] for c in outs],
+                          ["delta"], outs, ["rad"], [_known_channel(c)[1] for c in outs],
                           noise_std=std, metadata=meta)
 
 
@@ -748,5 +756,9 @@ class FlightFile(DataSource):
             duration = _option_number(self.trim_duration, "trim_duration", str(self.path),
                                       "e.g. trim_duration=1.0 (s)", positive=True,
                                       what="a positive number of seconds")
-            data = data.remove_trim(self.trim, duration)
+            if duration is None and self.trim == "initial":
+                raise InputError("trim='initial' needs a trim_duration", field="trim_duration",
+                                 fix="e.g. trim_duration=1.0 (s), or trim='mean'")
+            # "mean" uses no window: any number stands for the missing one
+            data = data.remove_trim(self.trim, 1.0 if duration is None else duration)
         return data

@@ -458,7 +458,7 @@ def assemble_structure(sys: ModalSystem) -> StateSpace:
                       output_units=units, input_units=in_units)
 
 
-def structure_for(aircraft: Aircraft, values: Mapping[str, complex], *, rigid_body: str,
+def structure_for(aircraft: Aircraft, values: Mapping[str, complex | np.ndarray], *, rigid_body: str,
                   measured: Sequence[str] = (), offsets: Sequence[str] = (),
                   biases: Sequence[str] = ()) -> Structure | None:
     """The :class:`Structure` of a model of ``aircraft``; ``None`` for the plain short period
@@ -490,7 +490,7 @@ def structure_for(aircraft: Aircraft, values: Mapping[str, complex], *, rigid_bo
         static=np.zeros((len(ac.sensors), 3 + 2 * n)))
 
 
-def modal_system(aircraft: Aircraft, values: Mapping[str, complex] | None = None,
+def modal_system(aircraft: Aircraft, values: Mapping[str, complex | np.ndarray] | None = None,
                  structure: Structure | None = None) -> ModalSystem:
     """Coefficient-matrix form of the aircraft's Eqs. (1)-(2).
 

@@ -64,6 +64,8 @@ def _option(given: Any, defaults: Mapping[str, Any], key: str, default: Any) -> 
 
 
 def _names(spec: Any, option: str) -> list[str]:
+    """A list of state/input/output names (``measured_inputs``, ``biases``, ``delays``) from a
+    name or an iterable of names (a named error otherwise)."""
     if isinstance(spec, str):
         spec = [spec]
     try:
@@ -159,8 +161,8 @@ class ModalModel(Model):
                                        _option(delays, defaults, "delays", None))
         self.parameters.set_free(RIGID_DERIVATIVES, True)
         self.parameters.set_free(self._default_free_extra, True)
-        free = None if free is None else _names(free, "free")
-        fixed = None if fixed is None else _names(fixed, "fixed")
+        free = None if free is None else _parameter_names(free, "free")
+        fixed = None if fixed is None else _parameter_names(fixed, "fixed")
         if free is not None and fixed is not None and set(free) & set(fixed):
             raise ParameterError(f"{sorted(set(free) & set(fixed))} listed both as free and as "
                                  "fixed", field="fixed", fix="name each parameter in one list")
@@ -299,7 +301,7 @@ class ModalModel(Model):
         """Names of the offsets and measurement biases (invisible to the frequency domain)."""
         return list(self.offsets) + [f"bias_{o}" for o in self.bias_outputs]
 
-    def system(self, values: Mapping[str, complex] | None = None) -> ModalSystem:
+    def system(self, values: Mapping[str, complex | np.ndarray] | None = None) -> ModalSystem:
         """The reduced :class:`~aeframe.aero.equations.ModalSystem` this model assembles."""
         st = structure_for(self.aircraft, values or {}, rigid_body=self.rigid_body,
                            measured=self.measured_inputs, offsets=self.offsets,
@@ -356,7 +358,7 @@ class ModalModel(Model):
                 f"{[i + 1 for i in self.residualized_modes]}, free={self.free_names})")
 
 
-def _names(v: Any, field: str) -> list[str]:
+def _parameter_names(v: Any, field: str) -> list[str]:
     """A parameter-name list from a name or an iterable of names (a named error otherwise)."""
     items = [v] if isinstance(v, str) else v
     try:

@@ -14,7 +14,7 @@ from __future__ import annotations
 import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypedDict
 
 import numpy as np
 
@@ -238,7 +238,17 @@ def ljung_box(x: np.ndarray, max_lag: int | None = None) -> tuple[np.ndarray, np
     return q, chi2.sf(q, dof), L
 
 
-def whiteness(standardized: np.ndarray, max_lag: int | None = None) -> dict[str, np.ndarray]:
+class Whiteness(TypedDict):
+    """What :func:`whiteness` returns: per-channel statistics and p-values, and the lag count."""
+
+    ljung_box: np.ndarray
+    p_ljung_box: np.ndarray
+    mcleod_li: np.ndarray
+    p_mcleod_li: np.ndarray
+    lags: int
+
+
+def whiteness(standardized: np.ndarray, max_lag: int | None = None) -> Whiteness:
     """Residual whiteness along the ordered axis 0 (time or frequency), per channel.
 
     Two portmanteau tests on residuals divided by their assumed standard deviation: Ljung–Box on
@@ -356,10 +366,11 @@ def adequacy(result: Any, richer: Any = None, *, weights: np.ndarray | None = No
         for j, ch in enumerate(names):
             if exact[min(j // per_out, exact.size - 1)]:
                 continue        # residuals at rounding level (noise-free data): nothing to test
-            for test in ("ljung_box", "mcleod_li"):
-                p = float(w[f"p_{test}"][j])
+            for test, stat, pv in (("ljung_box", w["ljung_box"], w["p_ljung_box"]),
+                                   ("mcleod_li", w["mcleod_li"], w["p_mcleod_li"])):
+                p = float(pv[j])
                 checks.append({"name": f"whiteness:{test}", "channel": ch,
-                               "statistic": float(w[test][j]), "p_value": p, "threshold": thr,
+                               "statistic": float(stat[j]), "p_value": p, "threshold": thr,
                                "failed": bool(p < thr), "lags": int(w["lags"]), "message": ""})
                 if p < thr:
                     bad.append(f"{ch} {'Ljung-Box' if test == 'ljung_box' else 'McLeod-Li'} "
@@ -378,10 +389,9 @@ def adequacy(result: Any, richer: Any = None, *, weights: np.ndarray | None = No
         thr = alpha / len(ppp)
         for ch, p in ppp.items():
             p = float(p)
-            failed = bool(p < thr)
             checks.append({
                 "name": "posterior_predictive", "channel": ch, "statistic": float("nan"),
-                "p_value": p, "threshold": thr, "failed": failed,
+                "p_value": p, "threshold": thr, "failed": bool(p < thr),
                 "message": (f"{ADEQUACY_PREFIX}posterior-predictive p-value of the {ch} residual "
                             f"whiteness is {p:.3g} < {thr:.2g}: replicated data never look like "
                             "the observed ones; the model misfits these data")})

@@ -696,7 +696,7 @@ def _drive_inputs(sys: SampledSystem, u):
     return h.u0, h.u1, h.uf
 
 
-def simulate(sys: SampledSystem, u: np.ndarray, x0: np.ndarray | None = None) -> Simulation:
+def simulate(sys: SampledSystem, u: np.ndarray | HeldInputs, x0: np.ndarray | None = None) -> Simulation:
     """Simulate a batch of sampled systems (no sensitivities).
 
     Parameters
@@ -722,7 +722,8 @@ def simulate(sys: SampledSystem, u: np.ndarray, x0: np.ndarray | None = None) ->
     return Simulation(y=y, x=x)
 
 
-def simulate_sensitivities(sys: SampledSystem, u: np.ndarray, x0: np.ndarray | None = None, *,
+def simulate_sensitivities(sys: SampledSystem, u: np.ndarray | HeldInputs,
+                           x0: np.ndarray | None = None, *,
                            x0_sensitivity: bool = True, delay_sensitivity: bool = False
                            ) -> Simulation:
     r"""Simulate and differentiate exactly: outputs and :math:`\partial y/\partial\theta`,

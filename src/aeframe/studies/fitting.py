@@ -25,6 +25,7 @@ import tomllib
 import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -226,6 +227,11 @@ class FitOutcome:
     notes: list[str] = field(default_factory=list)
 
 
+def _save_png(fig: Any, path: Path) -> None:
+    """Write a matplotlib figure as PNG (the writer :func:`~aeframe.core.io.atomic_write` calls)."""
+    fig.savefig(path, dpi=110, format="png")
+
+
 def _accepts_time_data(name: str) -> bool:
     # by the declared data types: an estimator that takes records (ekf, ukf, td-mle) gets the record
     return any("TimeSeriesData" in str(a)
@@ -311,7 +317,8 @@ def fit_file(data_path: str | Path, aircraft: Any, *, channels: Any = None,
         if len(band_t) != 2 or not 0 <= band_t[0] < band_t[1]:
             raise InputError(f"band must be LOW HIGH in rad/s with 0 <= LOW < HIGH, got {band}",
                              field="band", fix="e.g. --band 0.5 8")
-    if recording and not _accepts_time_data(name):
+    fitted: TimeSeriesData | FrequencyResponseData
+    if isinstance(data, TimeSeriesData) and not _accepts_time_data(name):
         fitted = data.to_frequency_data(band=band_t)
     else:
         if band_t is not None:
@@ -445,7 +452,7 @@ def _plots(check: RecordCheck | FrequencyCheck, fcheck: FrequencyCheck | None, o
     from ..core.io import atomic_write
     for name, fig in figs:
         p = out / name
-        atomic_write(p, lambda tmp, f=fig: f.savefig(tmp, dpi=110, format="png"))
+        atomic_write(p, partial(_save_png, fig))
         plt.close(fig)
         written.append(p)
     return written

@@ -269,6 +269,7 @@ def _previous_study(out: Path, jobs: list[Job], resume: bool, force: bool) -> li
                              fix="pass --resume to continue that study, --force to start over, "
                                  "or choose a new directory")
         if same is False:
+            assert manifest is not None           # same is None without a manifest
             old_name = manifest.get("study", "?")
             raise InputError(
                 f"{out} holds a different study ('{old_name}', {len(manifest.get('jobs') or [])} "

@@ -550,7 +550,7 @@ def parse_spec(doc: Mapping[str, Any], *, source: str = "<spec>", base_dir: str 
             produced = _data_type(REGISTRY.get("datasource", d.source))
             if callable(accepts) and produced is not None and not accepts(produced):
                 raise err(f"estimator '{e.name}' cannot fit {produced.__name__} (data "
-                          f"'{d.label}' from '{d.source}'); it accepts {list(cls.accepts)}",
+                          f"'{d.label}' from '{d.source}'); it accepts {list(getattr(cls, 'accepts', ()))}",
                           f"{where}.data", "restrict it with data = [...] to sources it accepts, "
                           "or use an estimator for that data type")
         for key, labels, pool in (("models", e.models, model_labels),
@@ -602,8 +602,11 @@ def _plugin(registry, kind: str, name: str, fld: str, err) -> type:
 
 def _data_type(cls: type) -> type | None:
     """The class a data source's ``load()`` is annotated to return (``None``: not declared)."""
+    load = getattr(cls, "load", None)    # a registered class need not derive from DataSource
+    if load is None:
+        return None
     try:
-        hint = typing.get_type_hints(cls.load).get("return")
+        hint = typing.get_type_hints(load).get("return")
     except Exception:    # noqa: BLE001 - an unresolvable annotation only disables the check
         return None
     return hint if isinstance(hint, type) else None

@@ -13,7 +13,7 @@ import socket
 import traceback
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import Any, TextIO
 
 from .jobs import Job
 
@@ -202,7 +202,7 @@ class StudyLock:
     def __init__(self, out_dir: Path) -> None:
         self.path = Path(out_dir) / self.NAME
         self.stale: str | None = None
-        self._fh = None
+        self._fh: TextIO | None = None
 
     def acquire(self) -> StudyLock:
         from ..core.errors import InputError
