@@ -1,7 +1,7 @@
 r"""Time-domain maximum likelihood (output error): ``td-mle``.
 
 The workhorse of flight-test identification (SIDPAC ``oe``, FVSysID ``ml_oem``), on any
-:class:`aeframe.Model`. The model's continuous state space is sampled exactly for the record's
+:class:`~aeframe.core.model.Model`. The model's continuous state space is sampled exactly for the record's
 input hold (:mod:`aeframe.lti.discrete`), simulated, and compared with the measured outputs:
 
 .. math::
@@ -491,9 +491,9 @@ class TimeDomainMLE(Estimator):
         Parameters
         ----------
         model
-            Any :class:`aeframe.Model`.
+            Any :class:`~aeframe.core.model.Model`.
         data
-            A :class:`~aeframe.data.TimeSeriesData` or a list of them (fitted jointly).
+            A :class:`~aeframe.core.data.TimeSeriesData` or a list of them (fitted jointly).
 
         Returns
         -------

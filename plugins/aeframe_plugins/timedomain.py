@@ -646,7 +646,7 @@ def read_flight_file(path: str | Path, channels: Mapping[str, Any] | str | Path 
                           noise_std=std, metadata=meta)
 
 
-#: channel -> (largest plausible |value| in aeframe units, the unit (as a channel map names it)
+#: channel -> (largest plausible ``abs(value)`` in aeframe units, the unit (as a channel map names it)
 #: that a record exceeding it was most likely in)
 PLAUSIBLE_LIMITS: dict[str, tuple[float, str]] = {
     "alpha": (1.5, "deg"), "delta": (1.5, "deg"), "q": (np.pi, "deg/s"), "a_z": (15.0, "m/s^2"),

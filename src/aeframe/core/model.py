@@ -136,7 +136,7 @@ class Model(ABC):
         A delay :math:`\tau_u` (parameter ``delay_<u>``) multiplies input column *u* of the
         frequency response by :math:`e^{-j\omega\tau_u}`; the state space itself carries no
         delay, so time-domain simulators and estimators apply it to the input signal
-        (:func:`aeframe.signals.simulate_delayed`).
+        (:func:`aeframe.signals.simulation.simulate_delayed`).
         """
         full, batched = self._full_vectors(theta)
         names = self.parameters.names

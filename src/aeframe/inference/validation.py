@@ -303,7 +303,7 @@ class FrequencyCheck:
     metrics: dict[str, dict[str, float]]
     coherence: np.ndarray | None = None      # (n_freq, p) when the data carry it
     #: what the metrics compare: "responses", or "output transforms" (Z = H U) for the Fourier
-    #: transform of a record, where the empirical ratio Z/U would weight bins of small |U| up
+    #: transform of a record, where the empirical ratio Z/U would weight bins of small ``abs(U)`` up
     basis: str = "responses"
 
     @property

@@ -959,9 +959,9 @@ def _contract(K: np.ndarray, X: np.ndarray, E: np.ndarray | None, ws: _Workspace
     return out
 
 
-#: largest real or imaginary part of a multiplier l_ik accepted by the elimination without
-#: pivoting; the growth factor is then at most (1 + 2L)^(p - 1), harmless at double precision for
-#: the small systems here (measured on C2 with 30 % parameter spread: max |l| ~ 50, median ~ 1)
+#: largest real or imaginary part of a multiplier ``l_ik`` accepted by the elimination without
+#: pivoting; the growth factor is then at most ``(1 + 2L)**(p - 1)``, harmless at double precision for
+#: the small systems here (measured on C2 with 30 % parameter spread: ``max abs(l)`` ~ 50, median ~ 1)
 NOPIVOT_MAX_MULTIPLIER = 1e3
 
 

@@ -220,8 +220,8 @@ def run(spec: StudySpec, out_dir: str | Path, executor: Any = None, *, resume: b
         Continue a study in ``out_dir``: jobs whose results are complete are skipped; failed and
         missing jobs run, and so do damaged ones (unreadable or incomplete record, netCDF not
         matching the checksum in its record), which are named in the notes. Refused when
-        ``out_dir`` holds a different study (its spec hash, :func:`~aeframe.studies.store.
-        study_hash`, differs). Without it, ``out_dir`` must not hold results yet.
+        ``out_dir`` holds a different study (its spec hash, :func:`~aeframe.studies.store.study_hash`,
+        differs). Without it, ``out_dir`` must not hold results yet.
     force
         Start over: delete the results of whatever study ``out_dir`` holds (stated in the notes).
         A run holds an exclusive lock on ``out_dir`` (:class:`~aeframe.studies.store.StudyLock`)
