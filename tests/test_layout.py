@@ -23,7 +23,7 @@ from aeframe.inference.likelihood import (
 
 @pytest.mark.parametrize("old, name, new", [
     ("statespace", "SchurFrequencyResponse", "aeframe.lti.engine"),
-    ("statespace", "assemble", "aeframe.aero.equations"),
+    ("statespace", "modal_statespace", "aeframe.aero.equations"),
     ("statespace", "StateSpace", "aeframe.lti.statespace"),
     ("study", "expand_jobs", "aeframe.studies.jobs"),
     ("study", "job_paths", "aeframe.studies.store"),
@@ -163,3 +163,25 @@ def test_no_deprecation_warning_from_the_package_itself():
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert r.returncode == 0, r.stderr
     warnings.simplefilter("default")
+
+
+@pytest.mark.parametrize("old, name, new, new_mod", [
+    ("statespace", "assemble", "modal_statespace", "aeframe.aero.equations"),
+    ("report", "plot_forest", "plot_study_forest", "aeframe.studies.figures"),
+])
+def test_renamed_names_resolve_from_old_paths_with_a_warning(old, name, new, new_mod):
+    sys.modules.pop(f"aeframe.{old}", None)
+    with pytest.warns(DeprecationWarning):
+        mod = importlib.import_module(f"aeframe.{old}")
+    with pytest.warns(DeprecationWarning, match=new):
+        obj = getattr(mod, name)
+    assert obj is getattr(importlib.import_module(new_mod), new)
+
+
+def test_inference_hdi_names_renamed_with_a_warning():
+    from aeframe import inference
+    x = np.linspace(0.0, 1.0, 1001)
+    with pytest.warns(DeprecationWarning, match="sample_hdi"):
+        lo, hi = inference.hdi_of(x, 0.5)
+    assert (lo, hi) == inference.sample_hdi(x, 0.5)
+    assert hi - lo == pytest.approx(0.5, abs=2e-3)        # uniform sample: width = prob

@@ -124,8 +124,8 @@ def test_longitudinal_keeps_the_short_period_and_elastic_block():
 
 def test_short_period_default_is_bit_identical(c2):
     """Options at their defaults leave the matrices of today's models exactly as they were."""
-    from aeframe.aero.equations import assemble, modal_system
-    ref = assemble(modal_system(c2))
+    from aeframe.aero.equations import modal_statespace, modal_system
+    ref = modal_statespace(modal_system(c2))
     ss = aeframe.get_model("full", c2, rigid_body="short-period").statespace()
     for m in "ABCD":
         np.testing.assert_array_equal(getattr(ss, m), getattr(ref, m))

@@ -410,7 +410,7 @@ class EmceeSampler(Estimator):
         cov = np.atleast_2d(np.cov(th_flat, rowvar=False))
         post_summary = {}
         for i, n in enumerate(model.free_names):
-            lo, hi = inference.hdi_of(th_flat[:, i], self.hdi_prob)
+            lo, hi = inference.sample_hdi(th_flat[:, i], self.hdi_prob)
             post_summary[n] = {"mean": float(mean[i]), "median": float(np.median(th_flat[:, i])),
                                "std": float(np.sqrt(cov[i, i])), "hdi_low": lo, "hdi_high": hi}
 

@@ -27,7 +27,16 @@ MOVED: dict[str, tuple[str, ...]] = {
     "diagnostics": ("inference.diagnostics",), "plotting": ("inference.plotting", "cli.plot"),
     "table1": ("studies.table1", "cli.table1"), "criterion": ("studies.criterion", "cli.criterion"),
     "study": ("studies.spec", "studies.jobs", "studies.runner", "studies.store", "cli.study"),
-    "executors": ("studies.executors",), "report": ("studies.report",), "cli_basic": ("cli.basic",),
+    "executors": ("studies.executors",), "report": ("studies.report", "studies.figures"),
+    "cli_basic": ("cli.basic",),
+}
+
+
+#: (old module, old name) -> new name, for names made distinct in 0.2 (``aeframe.inference``'s
+#: ``hdi``/``hdi_of``, now ``hdi_table``/``sample_hdi``, are handled by that package itself)
+RENAMED: dict[tuple[str, str], str] = {
+    ("statespace", "assemble"): "modal_statespace",    # vs Model.assemble
+    ("report", "plot_forest"): "plot_study_forest",   # vs inference.plotting.plot_forest
 }
 
 
@@ -35,6 +44,11 @@ class _Proxy(types.ModuleType):
     def __getattr__(self, name: str) -> Any:
         if name.startswith("__"):
             raise AttributeError(name)
+        old = self.__name__.rpartition(".")[2]
+        new = RENAMED.get((old, name))
+        if new is not None:
+            warnings.warn(f"{self.__name__}.{name} is now {new}", DeprecationWarning, stacklevel=2)
+            name = new
         for target in self.__dict__["_targets"]:
             mod = importlib.import_module(target)
             if hasattr(mod, name):

@@ -186,7 +186,7 @@ class ModalSystem:
         """Assemble ``A, B, C, D`` with states ``[alpha, q, eta_1..eta_n, etadot_1..etadot_n]``
         (and ``V, theta`` after them with the longitudinal option, see :class:`Structure`)."""
         if self.structure is None:
-            return assemble(self)
+            return modal_statespace(self)
         return assemble_structure(self)
 
 
@@ -231,7 +231,7 @@ def equivalent_coefficients(gamma: np.ndarray, stiffness: np.ndarray,
     return (reduced, eta_ss) if return_eta else reduced
 
 
-def assemble(sys: ModalSystem) -> StateSpace:
+def modal_statespace(sys: ModalSystem) -> StateSpace:
     """Build the state-space matrices of Eqs. (1), (2) and (5). Complex-step safe.
 
     A batched ``sys`` (leading axes on ``gamma, omega, zeta, k_eta``) gives matrices with the same
@@ -323,9 +323,9 @@ def assemble_structure(sys: ModalSystem) -> StateSpace:
     st = sys.structure
     if st is None:
         raise InputError("the modal system has no structure", field="structure",
-                         fix="call assemble(sys) for a system without one, or build it with "
+                         fix="call modal_statespace(sys) for a system without one, or build it with "
                              "structure=structure_for(...)")
-    base = assemble(sys)
+    base = modal_statespace(sys)
     n = sys.n_modes
     ns = 2 + 2 * n
     lon = st.longitudinal

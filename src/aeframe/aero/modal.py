@@ -3,7 +3,7 @@
 Every mode of the aircraft is either *dynamic* (kept with its two states), *residualized*
 (quasi-static, folded into the other equations by Eq. 4) or *dropped* (truncated). The four
 built-in models ``full``, ``truncated``, ``residualized`` and ``rigid`` are this class with
-different partitions; the state-space assembly is :func:`aeframe.aero.equations.assemble`.
+different partitions; the state-space assembly is :func:`aeframe.aero.equations.modal_statespace`.
 """
 
 from __future__ import annotations

@@ -19,3 +19,13 @@ from .adapter import (
 from .results import model_context, result_to_inference_data, uncertainty_attrs  # noqa: F401,E402
 
 __all__ = [*__all__, "model_context", "result_to_inference_data", "uncertainty_attrs"]
+
+
+def __getattr__(name: str):
+    """``hdi`` and ``hdi_of`` of 0.1, renamed ``hdi_table`` and ``sample_hdi`` (deprecated)."""
+    new = {"hdi": "hdi_table", "hdi_of": "sample_hdi"}.get(name)
+    if new is None:
+        raise AttributeError(f"module 'aeframe.inference' has no attribute {name!r}")
+    import warnings
+    warnings.warn(f"aeframe.inference.{name} is now {new}", DeprecationWarning, stacklevel=2)
+    return globals()[new]

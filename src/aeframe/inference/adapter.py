@@ -351,7 +351,7 @@ def mcse(idata: Any, var_names: Sequence[str] | None = None, method: str = "mean
     return _per_var(_az().mcse(idata, var_names=_vars(idata, var_names), method=method))
 
 
-def hdi(idata: Any, var_names: Sequence[str] | None = None, prob: float = 0.94
+def hdi_table(idata: Any, var_names: Sequence[str] | None = None, prob: float = 0.94
         ) -> dict[str, tuple[float, float]]:
     """Highest-density interval per parameter."""
     key = "prob" if arviz_major() >= 1 else "hdi_prob"
@@ -359,7 +359,7 @@ def hdi(idata: Any, var_names: Sequence[str] | None = None, prob: float = 0.94
     return {str(k): (float(v.values[0]), float(v.values[1])) for k, v in ds.data_vars.items()}
 
 
-def hdi_of(samples: np.ndarray, prob: float = 0.94) -> tuple[float, float]:
+def sample_hdi(samples: np.ndarray, prob: float = 0.94) -> tuple[float, float]:
     """Highest-density interval of a plain 1-D sample (the shortest interval holding ``prob`` of
     the sorted draws; arviz's algorithm for unimodal samples)."""
     x = np.sort(np.ravel(np.asarray(samples, dtype=float)))
@@ -404,7 +404,7 @@ def summary(idata: Any, var_names: Sequence[str] | None = None, hdi_prob: float 
         for n in names:
             x = np.asarray(d[n], dtype=float)
             flat = x.ravel()
-            lo, hi = hdi_of(flat, hdi_prob)
+            lo, hi = sample_hdi(flat, hdi_prob)
             out[n] = {"mean": float(flat.mean()), "median": float(np.median(flat)),
                       "sd": float(flat.std(ddof=1)) if flat.size > 1 else math.nan,
                       "hdi_low": lo, "hdi_high": hi,
@@ -499,8 +499,8 @@ __all__ = [
     "rhat",
     "ess",
     "mcse",
-    "hdi",
-    "hdi_of",
+    "hdi_table",
+    "sample_hdi",
     "chain_diagnostics",
     "summary",
     "LooResult",

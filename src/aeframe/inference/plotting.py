@@ -410,7 +410,7 @@ def forest_rows(results: Any, var_names: Sequence[str] | None = None, hdi_prob: 
             m, s = float(x.mean()), float(x.std(ddof=1))
             t = truth.get(n)
             rows.append({"label": lab, "parameter": n, "mean": m, "sd": s,
-                         "hdi": inference.hdi_of(x, hdi_prob),
+                         "hdi": inference.sample_hdi(x, hdi_prob),
                          "iqr": tuple(float(q) for q in np.quantile(x, [0.25, 0.75])),
                          "true": t, "eq4": eq4.get(n),
                          "z": (m - t) / s if t is not None and s > 0 else None,
