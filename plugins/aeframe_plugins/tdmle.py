@@ -459,6 +459,11 @@ class TimeDomainMLE(Estimator):
                 raise DataError(f"{where} is {type(d).__name__}; td-mle needs time histories",
                                 field="data", fix="load data with simulated-time or flight-file")
             src = str(d.metadata.get("source", where))
+            # the model's constant inputs (offsets, biases: columns of ones) and measured-variable
+            # inputs recorded as output channels (V, theta) come from the record as the other
+            # estimators take them; anything else missing is the error below
+            d = d.with_model_inputs(model.input_names,
+                                    list(getattr(model, "constant_inputs", []) or []))
             missing = [u for u in model.input_names if u not in d.input_names]
             if missing:
                 raise DataError(f"the record has no input channel(s) {missing} the model needs "

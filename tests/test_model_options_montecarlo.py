@@ -1,0 +1,211 @@
+"""Monte Carlo over the model options of issue 9 (slow, fixed seeds): every estimator that
+supports an option recovers its truth with honest bounds.
+
+For each option -- the longitudinal model with the phugoid excited (speed varies), V and theta
+as measured inputs, force offsets + output biases, a free input delay, an accelerometer at a
+station of the flexible C2 (full model) -- R records are simulated (``simulated-time``, white
+sensor noise, seeds 1000..) and fitted. Checks, per free parameter:
+
+* unbiased: ``|mean - truth| < 2 s.e.``, s.e. = empirical std / sqrt(R);
+* honest bounds: the mean reported std over the empirical std lies in the chi-square interval
+  of a std estimated from R samples (99 %), widened by the issue's 15 %: with R = 30 the
+  empirical std itself is uncertain by ~13 % (1 sigma), so a bare 15 % test would fail by chance.
+
+Replicates: R = 30 for td-mle and fd-mle (each fit < 1 s); ekf and mcmc cost 10-100x more per
+record, so they run fewer (R = 8 and 5) and are checked with the correspondingly wider interval.
+
+What each estimator does not support, and why (docs/time_domain.md, "Model options by
+estimator"): fd-mle cannot see biases (zero frequency is excluded: held with a warning), mcmc
+refuses them free; the Kalman filters refuse free delays; the frequency domain needs records
+that start and end at trim (or periodic), so fd-mle/mcmc get a periodic multisine reaching down
+to the phugoid, where td-mle/ekf get a doublet and a long doublet whose phugoid has not died out.
+"""
+
+from __future__ import annotations
+
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+import scipy.stats
+
+import aeframe
+from aeframe.core.errors import EstimationWarning, InputError
+
+HFB = str(Path(__file__).resolve().parents[1] / "examples" / "aircraft" / "hfb320.toml")
+TRUE_LON = {"Cx_alpha": 0.3, "Cz_V": -0.3, "Cm_V": 0.05, "Cx_V": -0.05}
+#: a short doublet (short period) and a long one (phugoid: V and theta vary by ~5 m/s, ~3 deg)
+PHUGOID = [{"kind": "doublet", "amplitude": 0.02, "pulse_width": 1.5, "delay": 1.0, "rest": 3.0},
+           {"kind": "doublet", "amplitude": 0.01, "pulse_width": 8.0, "rest": 20.0}]
+#: periodic, in steady state, lines from 0.1 rad/s (phugoid ~0.13 rad/s) to 8 rad/s
+PERIODIC = {"kind": "multisine", "amplitude": 0.01, "omega_min": 0.1, "omega_max": 8.0,
+            "duration": 2 * np.pi / 0.05}
+SENSOR = """
+[[sensors]]
+name = "nose"
+kind = "accelerometer"
+x = { value = 15.0, unit = "m" }
+phi = [0.02, -0.01, 0.015, 0.005]
+slope = [0.004, 0.003, -0.002, 0.001]
+"""
+
+
+def c2_with_sensor(tmp: Path) -> str:
+    text = (Path(aeframe.__file__).parent / "data" / "c2.toml").read_text()
+    path = tmp / "c2_sensor.toml"
+    path.write_text(text + SENSOR)
+    return str(path)
+
+
+def case(option: str, estimator: str, tmp: Path) -> dict:
+    """Aircraft, model, options, truth and record design of one option for one estimator."""
+    freq = estimator in ("fd-mle", "mcmc")
+    lon_input = ({"input": PERIODIC, "initial_state": "periodic"} if freq
+                 else {"input": PHUGOID})
+    if option == "longitudinal":
+        return {"aircraft": HFB, "model": "rigid", "opts": {"rigid_body": "longitudinal"},
+                "values": TRUE_LON, "source": {"sample_rate": 20, **lon_input}}
+    if option == "measured_inputs":
+        return {"aircraft": HFB, "model": "rigid", "opts": {"rigid_body": "longitudinal"},
+                "fit_opts": {"rigid_body": "longitudinal", "measured_inputs": ["V", "theta"]},
+                "values": TRUE_LON, "source": {"sample_rate": 20, **lon_input}}
+    if option == "biases":
+        # a bias on every output; the force offsets Cz_0, Cm_0, Cx_0 on top of them are not
+        # identifiable from a record with a free initial state (an offset moves the equilibrium,
+        # which every output's bias absorbs; measured: reported std 1e5-1e6 x the scatter)
+        opts = {"rigid_body": "longitudinal",
+                "biases": ["alpha", "q", "a_z", "V", "theta", "a_x"]}
+        vals = {**TRUE_LON, "bias_alpha": 0.003, "bias_q": 0.002, "bias_a_z": 0.01, "bias_V": 0.5,
+                "bias_theta": -0.004, "bias_a_x": 0.005}
+        return {"aircraft": HFB, "model": "rigid", "opts": opts, "values": vals,
+                "source": {"sample_rate": 20, **lon_input}}
+    if option == "delay":
+        return {"aircraft": "c2", "model": "rigid", "opts": {"delays": True},
+                "values": {"delay_delta": 0.043}, "source": {"sample_rate": 25}}
+    if option == "sensor":
+        return {"aircraft": c2_with_sensor(tmp), "model": "full", "opts": {}, "values": {},
+                "source": {"sample_rate": 50}}
+    raise ValueError(option)
+
+
+def measured_input_record(noisy: aeframe.TimeSeriesData, clean: aeframe.TimeSeriesData
+                          ) -> aeframe.TimeSeriesData:
+    """V and theta as recorded inputs (noise-free: output error assumes exact inputs; noisy
+    ones are an errors-in-variables problem), alpha, q, a_z, a_x as the noisy outputs (a_x
+    carries the X-force derivatives once V is no longer a state)."""
+    names = clean.output_names
+    iv, ith = names.index("V"), names.index("theta")
+    outs = ["alpha", "q", "a_z", "a_x"]
+    keep = [names.index(n) for n in outs]
+    u = np.column_stack([clean.inputs[:, 0], clean.outputs[:, iv], clean.outputs[:, ith]])
+    meta = dict(noisy.metadata)
+    meta["noise_std"] = None
+    return aeframe.TimeSeriesData(noisy.t, u, noisy.outputs[:, keep], ["delta", "V", "theta"],
+                                  outs, metadata=meta)
+
+
+def settings(estimator: str, seed: int) -> dict:
+    if estimator == "ekf":
+        return {"measurement_noise": "estimate"}
+    if estimator == "mcmc":
+        return {"nwalkers": 32, "max_steps": 600, "seed": seed, "progress": False}
+    return {}
+
+
+def monte_carlo(option: str, estimator: str, n_rep: int, tmp: Path):
+    c = case(option, estimator, tmp)
+    model = aeframe.get_model(c["model"], c["aircraft"], **c.get("fit_opts", c["opts"]))
+    th, std = [], []
+    for r in range(n_rep):
+        src = {"aircraft": c["aircraft"], "model": c["model"], "model_options": c["opts"],
+               "values": c["values"], **c["source"]}
+        data = aeframe.get_datasource("simulated-time", noise_snr=20, seed=1000 + r,
+                                      **src).load()
+        if option == "measured_inputs":
+            data = measured_input_record(data, aeframe.get_datasource("simulated-time",
+                                                                      **src).load())
+        est = aeframe.get_estimator(estimator, **settings(estimator, r))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", EstimationWarning)
+            res = est.fit(model, data)
+        th.append([res.estimates[n] for n in res.parameter_names])
+        std.append([res.std[n] for n in res.parameter_names])
+    truth_model = aeframe.get_model(c["model"], c["aircraft"], **c["opts"],
+                                    values=c["values"])
+    truth = np.array([truth_model.parameters[n].value for n in res.parameter_names])
+    return res.parameter_names, np.array(th), np.array(std), truth
+
+
+def summarize(names, th, std, truth):
+    """Per parameter: bias in s.e. and mean reported std over empirical std."""
+    n_rep = th.shape[0]
+    emp = th.std(axis=0, ddof=1)
+    bias_se = (th.mean(axis=0) - truth) / (emp / np.sqrt(n_rep))
+    ratio = std.mean(axis=0) / emp
+    return bias_se, ratio
+
+
+def ratio_interval(n_rep: int, widen: float = 0.15, level: float = 0.99) -> tuple[float, float]:
+    """Interval of (true std)/(empirical std of n_rep samples), widened by ``widen``."""
+    dof = n_rep - 1
+    lo = np.sqrt(scipy.stats.chi2.ppf((1 - level) / 2, dof) / dof)
+    hi = np.sqrt(scipy.stats.chi2.ppf((1 + level) / 2, dof) / dof)
+    return lo * (1 - widen), hi * (1 + widen)
+
+
+CASES = [(o, e, r) for o in ("longitudinal", "measured_inputs", "biases", "delay", "sensor")
+         for e, r in (("td-mle", 30), ("fd-mle", 30), ("ekf", 8), ("mcmc", 5))
+         if not (o == "delay" and e == "ekf") and not (o == "biases" and e == "mcmc")]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("option, estimator, n_rep", CASES)
+def test_model_option_monte_carlo(option, estimator, n_rep, tmp_path):
+    names, th, std, truth = monte_carlo(option, estimator, n_rep, tmp_path)
+    bias_se, ratio = summarize(names, th, std, truth)
+    lo, hi = ratio_interval(n_rep)
+    for n, b, q in zip(names, bias_se, ratio, strict=True):
+        print(f"{option:16s} {estimator:7s} {n:12s} bias/se {b:+6.2f}  std/emp {q:5.2f}")
+    bad_bias = [n for n, b in zip(names, bias_se, strict=True) if abs(b) >= 2.0]
+    bad_std = [n for n, q in zip(names, ratio, strict=True) if not lo < q < hi]
+    assert not bad_bias, (bad_bias, bias_se)
+    assert not bad_std, (bad_std, ratio, (lo, hi))
+
+
+def test_kalman_filters_refuse_a_free_delay():
+    data = aeframe.get_datasource("simulated-time", aircraft="c2", model="rigid",
+                                  model_options={"delays": True}, sample_rate=20, seed=0).load()
+    with pytest.raises(InputError, match="delay"):
+        aeframe.get_estimator("ekf").fit(aeframe.get_model("rigid", "c2", delays=True), data)
+
+
+# ---------------------------------------------------------------------------------------------
+# fast: the plumbing the Monte Carlo relies on
+# ---------------------------------------------------------------------------------------------
+def test_td_mle_supplies_constant_and_measured_inputs():
+    """td-mle takes a model's constant input (offsets, biases) and its measured-variable inputs
+    (V, theta recorded as outputs) from the record as fd-mle and the Kalman filters do: on
+    noise-free records the truth comes back (it used to stop at 'no input channel const')."""
+    vals = {**TRUE_LON, "Cm_0": 0.001, "bias_q": 0.01, "bias_a_z": 0.02}
+    opts = {"rigid_body": "longitudinal", "biases": ["Cm_0", "q", "a_z"]}
+    data = aeframe.get_datasource("simulated-time", aircraft=HFB, model="rigid",
+                                  model_options=opts, values=vals, input=PHUGOID,
+                                  sample_rate=20).load()
+    assert "const" not in data.input_names
+    res = aeframe.get_estimator("td-mle").fit(aeframe.get_model("rigid", HFB, **opts), data)
+    for n, v in vals.items():
+        assert res.estimates[n] == pytest.approx(v, rel=1e-5, abs=1e-8), n
+    lon = {"rigid_body": "longitudinal"}
+    data = aeframe.get_datasource("simulated-time", aircraft=HFB, model="rigid",
+                                  model_options=lon, values=TRUE_LON, input=PHUGOID,
+                                  sample_rate=20).load()
+    model = aeframe.get_model("rigid", HFB, **lon, measured_inputs=["V", "theta"])
+    with warnings.catch_warnings():      # noise-free: the zoh-mid input error is "not white"
+        warnings.simplefilter("ignore", EstimationWarning)
+        res = aeframe.get_estimator("td-mle").fit(model, data)
+    truth = {**model.aircraft.derivatives, **TRUE_LON}
+    for n in res.parameter_names:
+        # V and theta enter held mid-interval (zoh-mid) though they are continuous signals:
+        # an O(dt^2) input error, a few 1e-3 relative on the weakest derivatives
+        assert res.estimates[n] == pytest.approx(truth[n], rel=2e-2, abs=2e-3), n
