@@ -27,6 +27,17 @@ def as_frequency_data(data: Any, model: Model) -> FrequencyResponseData:
             raise DataError(f"got {type(data).__name__}; this estimator needs frequency-response "
                             "data", field="data", fix="load data with a frequency data source")
         constant = list(getattr(model, "constant_inputs", []) or [])
+        free_delays = [p for p in model.delay_parameters().values() if p in model.free_names]
+        t = getattr(data, "t", None)
+        if free_delays and t is not None and len(t) > 1:
+            # measured (docs/time_domain.md): a free delay absorbs the transform's O(dt^2) phase
+            # error, -1.7e-4 s at 25 Hz, -5.5e-5 s at 50 Hz, -7e-6 s at 100 Hz on C2's default
+            # manoeuvre (noise-free), about 0.4 / 0.1 / 0.02 CRB std at SNR 20
+            warnings.warn(f"{', '.join(free_delays)} estimated from the Fourier transform of a "
+                          f"record sampled at {1.0 / (t[1] - t[0]):.3g} Hz carries the "
+                          "transform's O(dt^2) phase error (~1e-4 s at 25 Hz, ~1e-5 s at "
+                          "100 Hz); td-mle fits delays exactly in the time domain",
+                          EstimationWarning, stacklevel=3)
         if hasattr(data, "with_model_inputs"):   # measured-variable inputs from the record
             recorded = [u for u in model.input_names if u not in constant]
             data = data.with_model_inputs(recorded, constant)

@@ -600,6 +600,26 @@ class _AugmentedKalman(Estimator):
         else:
             rel = float(self.initial_std)
             th_std = np.array([math.sqrt(prior_variance(p.prior, p.value, rel)) for p in params])
+        # the model's own measurement biases (bias_<output>): a zero start has no scale of its
+        # own, so without a prior or a given std they start with the channel's std (as the
+        # filter's `biases` do)
+        given = self.initial_std if isinstance(self.initial_std, dict) else {}
+        started_biased = []
+        for j, o in enumerate(data.output_names):
+            kb = names.index(f"bias_{o}") if f"bias_{o}" in names else None
+            if kb is None:
+                continue
+            if params[kb].prior is None and params[kb].name not in given:
+                th_std[kb] = max(float(np.std(y[:, j])), float(sig[j]))
+            if self.initial_state == "measured" and j in measured_state.values():
+                started_biased.append(o)
+        if started_biased:
+            # measured (Monte Carlo, docs/time_domain.md): the state then starts off by the bias
+            # with the sensor's std, and the parameters come out biased by several std
+            warnings.warn(f"{self.name}: the first sample of {started_biased} includes the free "
+                          f"bias_ parameter(s), so the 'measured' initial state starts biased; use "
+                          "initial_state='zero' on a record that starts in trim, or give "
+                          "initial_state_std", EstimationWarning, stacklevel=2)
         p0 = np.r_[x_std**2, th_std**2]
         if nb:
             b_std = values_by_name(self.bias_std, list(data.output_names),
