@@ -462,9 +462,11 @@ class TimeDomainMLE(Estimator):
             # the model's constant inputs (offsets, biases: columns of ones) and measured-variable
             # inputs recorded as output channels (V, theta) come from the record as the other
             # estimators take them; anything else missing is the error below
-            d = d.with_model_inputs(model.input_names,
-                                    list(getattr(model, "constant_inputs", []) or []))
-            missing = [u for u in model.input_names if u not in d.input_names]
+            constant = list(getattr(model, "constant_inputs", []) or [])
+            missing = [u for u in model.input_names if u not in d.input_names
+                       and u not in constant and u not in d.output_names]
+            if not missing:
+                d = d.with_model_inputs(model.input_names, constant)
             if missing:
                 raise DataError(f"the record has no input channel(s) {missing} the model needs "
                                 f"(it has {d.input_names})", source=src, field="input_names",
