@@ -14,7 +14,8 @@ sensor noise, seeds 1000..) and fitted. Checks, per free parameter:
   empirical std itself is uncertain by ~13 % (1 sigma), so a bare 15 % test would fail by chance.
 
 Replicates: R = 30 for td-mle and 60 for fd-mle (fits of 0.1-0.6 s and ~0.1 s); ekf and
-mcmc cost 10-20x more per record, so they run fewer (R = 8 and 5) and are checked with the correspondingly wider interval.
+mcmc cost 10-20x more per record, so they run fewer (R = 8 and 5): ekf is checked with the
+correspondingly wider chi-square interval, mcmc's posterior std against the record's bound.
 
 What each estimator does not support, and why (docs/time_domain.md, "Model options by
 estimator"): fd-mle cannot see biases (zero frequency is excluded: held with a warning), mcmc
