@@ -5,34 +5,44 @@ appended to the model's state, :math:`z = [x;\ \theta;\ b]`, with
 
 .. math::
 
-    \dot x = A(\theta)x + B(\theta)u,\quad \dot\theta = w_\theta,\quad \dot b = 0,\qquad
+    \dot x = A(\theta)x + B(\theta)u + w,\quad \dot\theta = w_\theta,\quad \dot b = 0,\qquad
     y_n = C(\theta)x_n + D(\theta)u_n + b + v_n,
 
 which is nonlinear (bilinear) in :math:`z`. Both filters share everything but the filter itself:
-the augmented model, the input hold, the initial state and covariance, the noise settings, the
-loop, the statistics, the optional Rauch-Tung-Striebel smoothing pass and the result.
+the augmented model, the input hold, the initial state and covariance, the noise settings and
+their estimation, the statistics, the Rauch-Tung-Striebel smoothing pass and the result.
 
-Propagation (``propagation="expm"``, default) is exact for the state: over one sample interval
-:math:`\theta` is constant, so :math:`x` obeys a linear ODE solved by the matrix exponential of
-the current linearization. For the extended filter one exponential of
+filterpy is used through its public interface only: ``ExtendedKalmanFilter.predict(u)`` /
+``update(z, HJacobian, Hx, args, hx_args)`` with the filter's ``F``, ``B``, ``Q``, ``R``
+attributes set per step, ``UnscentedKalmanFilter(fx=..., hx=..., points=MerweScaledSigmaPoints)``
+with ``predict()`` / ``update(z)``, and ``filterpy.kalman.rts_smoother`` for both smoothers.
+Log-likelihood and NIS are computed here from the public innovation ``y`` and its covariance
+``S`` of every step.
 
-.. math::
-
-    h\begin{bmatrix} A & G & B \\ 0 & 0 & 0 \\ 0 & 0 & 0 \end{bmatrix},\qquad
-    G = \sum_k \left(\frac{\partial A}{\partial\theta_k}x + \frac{\partial B}{\partial\theta_k}u
-    \right)e_k^T
-
-gives the transition :math:`\Phi`, the input matrix :math:`\Gamma` and the state-transition
-Jacobian's parameter block :math:`\Psi` (the exact discretization of the current linearization)
-at once; with the default mid-interval hold (the input sample :math:`u_n` acts from
-:math:`t_n - h` to :math:`t_n + h`, :math:`h = \Delta t/2`) two half steps carry
-:math:`u_n` then :math:`u_{n+1}` and the Jacobian is the square of the half-step block matrix. The
-unscented filter propagates every sigma point with its own exact
-:math:`\Phi_h(\theta_i), \Gamma_h(\theta_i)` (one batched exponential).
+**Propagation** (``propagation="expm"``, default) is exact for the mean: over one hold interval
+:math:`h` the parameters are constant, so :math:`x` obeys a linear ODE,
+:math:`\exp\left(h\begin{bmatrix}A & B\\ 0 & 0\end{bmatrix}\right) =
+\begin{bmatrix}\Phi_h & \Gamma_h\\ 0 & I\end{bmatrix}` at the current :math:`\theta` (one small
+exponential per step). The transition Jacobian's parameter block uses the exact derivatives
+:math:`\partial\Phi_h/\partial\theta_k`, :math:`\partial\Gamma_h/\partial\theta_k` (Fréchet
+derivatives of the exponential, from one block-triangular exponential per parameter), evaluated at
+an anchor :math:`\theta^*` and re-evaluated when :math:`h\sum_k|\theta_k-\theta_k^*|\,
+\|[\partial A/\partial\theta_k,\ \partial B/\partial\theta_k]\|_1` exceeds ``jacobian_tol``
+(relative error of those derivatives of that order; 0 re-evaluates every step). With the default
+mid-interval hold (:math:`u_n` acts from :math:`t_n - h` to :math:`t_n + h`, :math:`h = \Delta t/2`)
+two half steps carry :math:`u_n` then :math:`u_{n+1}`. The unscented filter propagates every sigma
+point with its own exact :math:`\Phi_h(\theta_i), \Gamma_h(\theta_i)` (one batched exponential).
 ``propagation="rk4"`` uses a classical Runge-Kutta step per hold interval instead, with the exact
 Jacobian of that step. The model's analytic derivatives
-(:meth:`aeframe.model.Model.statespace_jacobian`) give :math:`G` and the measurement Jacobian
+(:meth:`aeframe.model.Model.statespace_jacobian`) give the measurement Jacobian
 :math:`[C,\ \sum_k (\partial C/\partial\theta_k\,x + \partial D/\partial\theta_k\,u)e_k^T,\ I]`.
+
+**Noise.** Measurement noise is given, taken from the record, or estimated; process noise on the
+model states is given or estimated (``state_noise="estimate"``). Estimates maximise the
+innovation log-likelihood (the filter-error method: parameters and states are filtered, the noise
+variances are hyperparameters of the likelihood :math:`\prod_n N(\nu_n; 0, S_n)`), with floors;
+an estimate on its floor, a mean NIS outside its exact chi-square 95 % band, or (with simulated
+truth) a parameter NEES outside its band is an :class:`~aeframe.errors.EstimationWarning`.
 """
 
 from __future__ import annotations
@@ -52,6 +62,7 @@ from aeframe.priors import LogNormal, Normal, Uniform
 from aeframe.result import EstimationResult
 
 PROPAGATIONS = ("expm", "rk4")
+NOISE_METHODS = ("likelihood", "matching")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -60,8 +71,21 @@ PROPAGATIONS = ("expm", "rk4")
 
 
 def as_time_data(data: Any, model: Model) -> tuple[TimeSeriesData, list[int]]:
-    """The record with its outputs matched to the model's by name; returns ``(data, out_idx)``
-    with ``out_idx[j]`` the model output of data column ``j``."""
+    """The record with its outputs matched to the model's by name.
+
+    Parameters
+    ----------
+    data
+        A :class:`~aeframe.data.TimeSeriesData` record.
+    model
+        The model whose outputs the record's are matched to.
+
+    Returns
+    -------
+    (data, out_idx)
+        The record restricted to the outputs the model has, and ``out_idx[j]`` the model output
+        of data column ``j``.
+    """
     if not isinstance(data, TimeSeriesData):
         raise DataError(f"got {type(data).__name__}; the Kalman filters need time histories",
                         field="data", fix="load data with simulated-time or flight-file")
@@ -80,34 +104,62 @@ def as_time_data(data: Any, model: Model) -> tuple[TimeSeriesData, list[int]]:
     return data, [model.output_names.index(n) for n in outs]
 
 
-def expm_small(M: np.ndarray, degree: int = 12, norm: float | None = None) -> np.ndarray:
-    r"""Matrix exponential of a small matrix (or a stack) by scaling and squaring of the Taylor
-    series: :math:`X = M/2^s` with :math:`\|X\|_1 \le 1/2`, degree 12 (truncation
-    :math:`\le 2^{-13}/13! \approx 2\times10^{-14}` relative), then :math:`s` squarings.
+def expm_small(M: np.ndarray, degree: int | None = None, norm: float | None = None) -> np.ndarray:
+    r"""Matrix exponential of a small matrix or a stack of them (scaling and squaring).
 
-    For the 10-20-state matrices of a filter step this is plain BLAS matrix products; on a
-    machine shared by several processes it avoids the per-call overhead of the general
-    ``scipy.linalg.expm`` (Pade with LU solves), with the same accuracy for these norms.
+    :math:`X = M/2^s` with :math:`\|X\|_1 \le 1/2`, a Taylor series of degree 6, 9 or 12 (the
+    lowest whose truncation :math:`\|X\|^{d+1}/(d+1)!` is below :math:`10^{-16}`, else 12:
+    :math:`\le 2^{-13}/13! \approx 2\times10^{-14}` relative) by Paterson-Stockmeyer, then
+    :math:`s` squarings: numpy matrix products only, vectorized over a stack of matrices (the
+    sigma points of the unscented filter). For the few-state matrices of a filter step this
+    avoids the per-call overhead of the general ``scipy.linalg.expm`` (and its threaded BLAS,
+    which stalls on a loaded machine), with the same accuracy for these norms.
+
+    Parameters
+    ----------
+    M
+        ``(n, n)`` or ``(..., n, n)``.
+    degree
+        Taylor degree (a multiple of 3); default chosen from the norm as above.
+    norm
+        A bound on the 1-norm of the part of ``M`` the series has to converge for (for
+        block-triangular ``[[X, W], [0, 0]]`` the powers are ``[[X^j, X^(j-1) W], [0, 0]]``, so
+        the norm of ``X`` alone suffices); default the largest 1-norm in the stack.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``exp(M)``, the shape of ``M``.
     """
     M = np.asarray(M, dtype=float)
-    # for block-triangular [[X, W], [0, 0]] the series converges as that of X: callers may pass
-    # the norm of X alone (the powers are [[X^j, X^(j-1) W], [0, 0]])
     nrm = float(np.max(np.sum(np.abs(M), axis=-2))) if norm is None else float(norm)
     s = max(0, int(np.ceil(np.log2(nrm / 0.5)))) if nrm > 0.5 else 0
     X = M / 2.0**s if s else M
-    n = M.shape[-1]
-    eye = np.eye(n)
-    # Paterson-Stockmeyer in X^3: sum_j X^j/j! = sum_i (X^3)^i (c_3i I + c_3i+1 X + c_3i+2 X^2)
+    if degree is None:
+        xn = nrm / 2.0**s
+        degree = next((d for d in (6, 9) if xn ** (d + 1) / math.factorial(d + 1) < 1e-16), 12)
+    top = degree // 3
+    coef = _taylor_groups(degree)
+    # sum_j X^j/j! = sum_i (X^3)^i (c_3i I + c_3i+1 X + c_3i+2 X^2)
     X2 = X @ X
     X3 = X2 @ X
-    c = [1.0 / math.factorial(j) for j in range(degree + 1)] + [0.0, 0.0]
-    top = degree // 3
-    E = c[3 * top] * eye + c[3 * top + 1] * X + c[3 * top + 2] * X2
+    basis = np.empty((3,) + M.shape)
+    basis[0] = np.eye(M.shape[-1])
+    basis[1] = X
+    basis[2] = X2
+    groups = (coef @ basis.reshape(3, -1)).reshape((top + 1,) + M.shape)
+    E = groups[top]
     for i in range(top - 1, -1, -1):
-        E = X3 @ E + (c[3 * i] * eye + c[3 * i + 1] * X + c[3 * i + 2] * X2)
+        E = X3 @ E + groups[i]
     for _ in range(s):
         E = E @ E
     return E
+
+
+def _taylor_groups(degree: int) -> np.ndarray:
+    """Taylor coefficients grouped in threes, ``(degree // 3 + 1, 3)``."""
+    c = [1.0 / math.factorial(j) for j in range(degree + 1)] + [0.0, 0.0]
+    return np.array([c[3 * i:3 * i + 3] for i in range(degree // 3 + 1)])
 
 
 class AugmentedModel:
@@ -116,10 +168,30 @@ class AugmentedModel:
     State ``z = [x (n_s), theta (n_p), b (n_b)]``; every method takes and returns plain arrays.
     Affine models (all rigid derivatives are) use ``A(theta) = A_0 + sum_k dA_k (theta_k -
     theta_0k)`` with the constant derivatives; others re-assemble at every call.
+
+    Parameters
+    ----------
+    model
+        The model; its free parameters are appended to the state.
+    out_idx
+        Model output of each measured channel.
+    hold
+        ``"zoh"`` (input held over ``[t_n, t_n+1)``) or ``"zoh-mid"`` (over ``[t_n - dt/2,
+        t_n + dt/2)``).
+    dt
+        Sample interval, s.
+    n_bias
+        Number of output-bias states (0 or the number of outputs).
+    propagation
+        ``"expm"`` or ``"rk4"``.
+    jacobian_tol
+        Re-evaluate the derivatives of the discretization when the parameters have moved by this
+        much (in ``h * sum_k |dtheta_k| ||[dA_k, dB_k]||_1``) from where they were last evaluated;
+        0 re-evaluates at every step.
     """
 
     def __init__(self, model: Model, out_idx: list[int], hold: str, dt: float, n_bias: int,
-                 propagation: str) -> None:
+                 propagation: str, jacobian_tol: float = 1e-4) -> None:
         self.model = model
         self.theta0 = np.asarray(model.theta0, dtype=float)
         ss = model.statespace()
@@ -127,12 +199,15 @@ class AugmentedModel:
         self.out_idx = np.asarray(out_idx, dtype=int)
         self.ns = ss.A.shape[0]
         self.nu = ss.B.shape[1]
+        self.ny = self.out_idx.size
         self.k = self.theta0.size
         self.nb = n_bias
         self.L = self.ns + self.k + self.nb
         self.dt = float(dt)
         self.hold = hold
+        self.h_step = self.dt if hold == "zoh" else 0.5 * self.dt
         self.propagation = propagation
+        self.jacobian_tol = float(jacobian_tol)
         A0, B0, C0, D0 = (m[0] for m in model.statespace_batch(self.theta0[None]))
         self.base = (A0, B0, C0[self.out_idx], D0[self.out_idx])
         jac = model.statespace_jacobian(self.theta0)
@@ -153,9 +228,35 @@ class AugmentedModel:
         self._flat_jac = (np.concatenate([m.reshape(self.k, -1) for m in self.jac], axis=1)
                           if self.k else np.zeros((0, self._flat_base.size)))
         self._last: tuple = (None, None)
+        self._eye_b = np.eye(self.nb)
+        # discretization: M = h [[A, B], [0, 0]], exp(M) = [[Phi_h, Gamma_h], [0, I]], computed as
+        # D exp(D^-1 M D) D^-1 with D the power-of-two balancing of M at theta_0 (an exact
+        # similarity for every theta): the modal rows' large entries no longer set the norm, so
+        # the series needs no squarings at these sample rates
+        ns, nu, h = self.ns, self.nu, self.h_step
+        m = ns + nu
+        M0 = np.zeros((m, m))
+        M0[:ns, :ns], M0[:ns, ns:] = A0 * h, B0 * h
+        _, (scale, _) = scipy.linalg.matrix_balance(M0, permute=False, separate=True)
+        self._ratio = scale[None, :] / scale[:, None]          # D^-1 M D = M * ratio
+        self._Mb0 = (M0 * self._ratio).ravel()
+        dMb = np.zeros((self.k, m, m))
+        dMb[:, :ns, :ns], dMb[:, :ns, ns:] = jac[0] * h, jac[1] * h
+        self._dMb = (dMb * self._ratio).reshape(self.k, -1)
+        # bound of the balanced state block's 1-norm: ||Mb0|| + sum_k |dtheta_k| ||dMb_k||
+        blk = self._Mb0.reshape(m, m)[:ns, :ns]
+        self._norm0 = float(np.max(np.sum(np.abs(blk), axis=0)))
+        self._dnorm_b = (np.max(np.sum(np.abs(self._dMb.reshape(self.k, m, m)[:, :ns, :ns]), axis=1),
+                                axis=1) if self.k else np.zeros(0))
+        self._E: tuple = (None, None)
+        self._anchor: np.ndarray | None = None
+        self._dE: tuple[np.ndarray, np.ndarray] = (np.zeros((0, ns, ns)), np.zeros((0, ns, nu)))
+        self._dnorm = np.zeros(self.k)
+        self.n_jacobian_updates = 0
 
     # -- pieces of z -----------------------------------------------------------------------------
     def split(self, z: np.ndarray):
+        """``(x, theta, b)`` views of ``z`` (last axis)."""
         return z[..., :self.ns], z[..., self.ns:self.ns + self.k], z[..., self.ns + self.k:]
 
     def matrices(self, theta: np.ndarray):
@@ -179,6 +280,7 @@ class AugmentedModel:
         return out
 
     def derivatives(self, theta: np.ndarray):
+        """``dA, dB, dC, dD`` (each ``(k, ...)``) at ``theta``, measured outputs only."""
         if self.affine:
             return self.jac
         dA, dB, dC, dD = self.model.statespace_jacobian(theta)
@@ -186,31 +288,148 @@ class AugmentedModel:
 
     # -- measurement -------------------------------------------------------------------------
     def h(self, z: np.ndarray, u: np.ndarray) -> np.ndarray:
-        x, th, b = self.split(z)
-        _, _, C, D = self.matrices(th)
-        y = C @ x + D @ u
-        return y + b if self.nb else y
+        """Predicted measurement ``C x + D u + b``."""
+        z = z.reshape(-1)
+        ns, k = self.ns, self.k
+        _, _, C, D = self.matrices(z[ns:ns + k])
+        y = C @ z[:ns] + D @ u
+        return y + z[ns + k:] if self.nb else y
 
     def H(self, z: np.ndarray, u: np.ndarray) -> np.ndarray:
-        x, th, _ = self.split(z)
+        """Measurement Jacobian ``[C, sum_k (dC_k x + dD_k u) e_k^T, I]``."""
+        z = z.reshape(-1)
+        ns, k = self.ns, self.k
+        x, th = z[:ns], z[ns:ns + k]
         _, _, C, _ = self.matrices(th)
-        _, _, dC, dD = self.derivatives(th)
         out = np.zeros((C.shape[0], self.L))
-        out[:, :self.ns] = C
-        if self.k:
-            out[:, self.ns:self.ns + self.k] = (np.einsum("kij,j->ik", dC, x)
-                                                + np.einsum("kij,j->ik", dD, u))
+        out[:, :ns] = C
+        if k:
+            _, _, dC, dD = self.derivatives(th)
+            out[:, ns:ns + k] = (dC @ x + dD @ u).T
         if self.nb:
-            out[:, self.ns + self.k:] = np.eye(self.nb)
+            out[:, ns + k:] = self._eye_b
         return out
 
     def h_batch(self, Z: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """:meth:`h` for every row of ``Z`` (sigma points), each with its own parameters."""
         X, TH, Bs = self.split(Z)
         _, _, C, D = self.matrices(TH)
         y = np.einsum("sij,sj->si", C, X) + np.einsum("sij,j->si", D, u)
         return y + Bs if self.nb else y
 
+    # -- discretization --------------------------------------------------------------------------
+    def _balanced(self, theta: np.ndarray) -> np.ndarray:
+        """``D^-1 M(theta) D`` for one ``(k,)`` or a batch ``(b, k)`` of parameters."""
+        m = self.ns + self.nu
+        if self.affine:
+            flat = self._Mb0 + (theta - self.theta0) @ self._dMb
+            return flat.reshape(theta.shape[:-1] + (m, m))
+        A, B, _, _ = self.matrices(theta)
+        M = np.zeros(theta.shape[:-1] + (m, m))
+        M[..., :self.ns, :self.ns] = A * self.h_step
+        M[..., :self.ns, self.ns:] = B * self.h_step
+        return M * self._ratio
+
+    def step_matrices(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        r"""Exact hold-interval matrices :math:`\Phi_h(\theta), \Gamma_h(\theta)`."""
+        key = theta.tobytes()
+        if key == self._E[0]:
+            return self._E[1]
+        ns = self.ns
+        Mb = self._balanced(theta)
+        if self.affine:
+            nrm = self._norm0 + float(np.abs(theta - self.theta0) @ self._dnorm_b)
+        else:
+            nrm = float(np.max(np.sum(np.abs(Mb[:ns, :ns]), axis=0)))
+        E = expm_small(Mb, norm=nrm)
+        E = E[:ns] / self._ratio[:ns]
+        out = (E[:, :ns], E[:, ns:])
+        self._E = (key, out)
+        return out
+
+    def step_derivatives(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        r""":math:`\partial\Phi_h/\partial\theta_k` and :math:`\partial\Gamma_h/\partial\theta_k`
+        (``(k, n_s, n_s)``, ``(k, n_s, n_u)``) at the anchor, re-anchored at ``theta`` when it has
+        moved by more than ``jacobian_tol``.
+
+        The derivative of :math:`e^{M}` in direction :math:`E` is the upper-right block of
+        :math:`\exp\begin{bmatrix}M & E\\ 0 & M\end{bmatrix}` (Van Loan); one batched
+        exponential over the parameters gives all of them (in the balanced coordinates).
+        """
+        a = self._anchor
+        if a is not None:
+            moved = float(np.abs(theta - a) @ self._dnorm)
+            if moved <= self.jacobian_tol and (self.jacobian_tol > 0 or moved == 0.0):
+                return self._dE
+        ns, nu, k, h = self.ns, self.nu, self.k, self.h_step
+        m = ns + nu
+        Mb = self._balanced(theta)
+        if self.affine:
+            dMb = self._dMb.reshape(k, m, m)
+        else:
+            dA, dB, _, _ = self.derivatives(theta)
+            dMb = np.zeros((k, m, m))
+            dMb[:, :ns, :ns], dMb[:, :ns, ns:] = dA * h, dB * h
+            dMb *= self._ratio
+        blk = np.zeros((k, 2 * m, 2 * m))
+        blk[:, :m, :m] = Mb
+        blk[:, m:, m:] = Mb
+        blk[:, :m, m:] = dMb
+        dE = expm_small(blk)[:, :ns, m:] / self._ratio[:ns]
+        self._dE = (np.ascontiguousarray(dE[:, :, :ns]), np.ascontiguousarray(dE[:, :, ns:]))
+        dM = dMb / self._ratio
+        self._dnorm = np.max(np.sum(np.abs(dM[:, :ns]), axis=1), axis=1)
+        self._anchor = np.array(theta, dtype=float)
+        self.n_jacobian_updates += 1
+        return self._dE
+
     # -- propagation ---------------------------------------------------------------------------
+    def propagate(self, z: np.ndarray, u0: np.ndarray, u1: np.ndarray
+                  ) -> tuple[np.ndarray, np.ndarray]:
+        """Mean propagation over one sample interval and the transition Jacobian ``F``.
+
+        Parameters
+        ----------
+        z
+            Augmented state at ``t_n``.
+        u0, u1
+            Input samples at ``t_n`` and ``t_n+1``.
+
+        Returns
+        -------
+        (z_next, F)
+            The propagated mean and ``d z_next / d z`` (``(L, L)``).
+        """
+        z = z.reshape(-1)
+        ns, k = self.ns, self.k
+        x, th = z[:ns], z[ns:ns + k]
+        F = np.eye(self.L)
+        zn = z.copy()
+        if self.propagation == "expm":
+            Phi, Gam = self.step_matrices(th)
+            if k:
+                dPhi, dGam = self.step_derivatives(th)
+            if self.hold == "zoh":
+                xn = Phi @ x + Gam @ u0
+                F[:ns, :ns] = Phi
+                if k:
+                    F[:ns, ns:ns + k] = (dPhi @ x + dGam @ u0).T
+            else:                                   # two half steps: u0, then u1
+                xm = Phi @ x + Gam @ u0
+                xn = Phi @ xm + Gam @ u1
+                F[:ns, :ns] = Phi @ Phi
+                if k:
+                    F[:ns, ns:ns + k] = ((dPhi @ xm + dGam @ u1).T
+                                         + Phi @ (dPhi @ x + dGam @ u0).T)
+        else:
+            A, B, _, _ = self.matrices(th)
+            xn = x
+            for h, uu in self._intervals(u0, u1):
+                xn, Fs = self._rk4(xn, uu, th, A, B, h)
+                F = Fs @ F
+        zn[:ns] = xn
+        return zn, F
+
     def _intervals(self, u0: np.ndarray, u1: np.ndarray) -> list[tuple[float, np.ndarray]]:
         if self.hold == "zoh":
             return [(self.dt, u0)]
@@ -218,41 +437,7 @@ class AugmentedModel:
 
     def _G(self, x: np.ndarray, u: np.ndarray, theta: np.ndarray) -> np.ndarray:
         dA, dB, _, _ = self.derivatives(theta)
-        return np.einsum("kij,j->ik", dA, x) + np.einsum("kij,j->ik", dB, u)
-
-    def propagate(self, z: np.ndarray, u0: np.ndarray, u1: np.ndarray
-                  ) -> tuple[np.ndarray, np.ndarray]:
-        """Mean propagation over one sample interval and the transition Jacobian ``F``."""
-        x, th, _ = self.split(z)
-        A, B, _, _ = self.matrices(th)
-        ns, k = self.ns, self.k
-        F = np.eye(self.L)
-        if self.propagation == "expm":
-            steps = self._intervals(u0, u1)
-            h = steps[0][0]
-            ubar = sum(s[1] for s in steps) / len(steps)
-            M = np.zeros((ns + k + self.nu, ns + k + self.nu))
-            M[:ns, :ns] = A * h
-            if k:
-                M[:ns, ns:ns + k] = self._G(x, ubar, th) * h
-            M[:ns, ns + k:] = B * h
-            E = expm_small(M, norm=h * float(np.max(np.sum(np.abs(A), axis=0))))
-            Phi, Psi, Gam = E[:ns, :ns], E[:ns, ns:ns + k], E[:ns, ns + k:]
-            xn = x
-            for _, uu in steps:
-                xn = Phi @ xn + Gam @ uu
-            if len(steps) == 1:
-                F[:ns, :ns], F[:ns, ns:ns + k] = Phi, Psi
-            else:                                   # square of the half-step block matrix
-                F[:ns, :ns], F[:ns, ns:ns + k] = Phi @ Phi, Phi @ Psi + Psi
-        else:
-            xn = x
-            for h, uu in self._intervals(u0, u1):
-                xn, Fs = self._rk4(xn, uu, th, A, B, h)
-                F = Fs @ F
-        zn = z.copy()
-        zn[:ns] = xn
-        return zn, F
+        return (dA @ x + dB @ u).T
 
     def _rk4(self, x, u, th, A, B, h):
         """One RK4 step of x' = A x + B u (theta fixed) and its exact Jacobian w.r.t. [x, theta]."""
@@ -277,18 +462,17 @@ class AugmentedModel:
 
     def propagate_batch(self, Z: np.ndarray, u0: np.ndarray, u1: np.ndarray) -> np.ndarray:
         """Exact propagation of every row of ``Z`` (sigma points) with its own parameters."""
+        Z = np.atleast_2d(Z)
         X, TH, _ = self.split(Z)
         A, B, _, _ = self.matrices(TH)
         ns = self.ns
         steps = self._intervals(u0, u1)
         Zn = Z.copy()
         if self.propagation == "expm":
-            h = steps[0][0]
-            M = np.zeros((Z.shape[0], ns + self.nu, ns + self.nu))
-            M[:, :ns, :ns] = A * h
-            M[:, :ns, ns:] = B * h
-            E = expm_small(M, norm=h * float(np.max(np.sum(np.abs(A), axis=-2))))
-            Phi, Gam = E[:, :ns, :ns], E[:, :ns, ns:]
+            Mb = self._balanced(TH)
+            E = expm_small(Mb, norm=float(np.max(np.sum(np.abs(Mb[:, :ns, :ns]), axis=-2))))
+            E = E[:, :ns] / self._ratio[:ns]
+            Phi, Gam = E[:, :, :ns], E[:, :, ns:]
             Xn = X
             for _, uu in steps:
                 Xn = np.einsum("sij,sj->si", Phi, Xn) + Gam @ uu
@@ -307,7 +491,7 @@ class AugmentedModel:
 
 
 # ---------------------------------------------------------------------------------------------
-# settings helpers
+# statistics and settings helpers
 # ---------------------------------------------------------------------------------------------
 
 
@@ -343,8 +527,35 @@ def chi2_quantile(p: float, dof: float) -> float:
     return float(2.0 * gammaincinv(0.5 * dof, p))
 
 
+def chi2_mean_band(n: int, dof: int, level: float = 0.95) -> tuple[float, float]:
+    r"""Two-sided band of the mean of ``n`` independent :math:`\chi^2(\mathrm{dof})` values.
+
+    ``n * mean ~ chi2(n * dof)``, so the band is the central ``level`` interval of that
+    distribution divided by ``n``: for the time-averaged NIS of ``n`` steps with ``dof`` outputs,
+    or the NEES averaged over ``n`` Monte-Carlo runs.
+
+    Parameters
+    ----------
+    n
+        Number of values averaged (>= 1).
+    dof
+        Degrees of freedom of each.
+    level
+        Probability inside the band.
+
+    Returns
+    -------
+    (lower, upper)
+    """
+    if n < 1 or dof < 1 or not 0 < level < 1:
+        raise InputError(f"no chi-square band for n={n}, dof={dof}, level={level}",
+                         field="chi2_mean_band", fix="use n >= 1, dof >= 1 and 0 < level < 1")
+    a = 0.5 * (1.0 - level)
+    return chi2_quantile(a, n * dof) / n, chi2_quantile(1.0 - a, n * dof) / n
+
+
 def _sym(P: np.ndarray) -> np.ndarray:
-    return 0.5 * (P + P.T)
+    return 0.5 * (P + np.swapaxes(P, -1, -2))
 
 
 def _scaled_solve(P: np.ndarray, b: np.ndarray) -> np.ndarray:
@@ -368,9 +579,336 @@ def _nees_batch(e: np.ndarray, P: np.ndarray) -> np.ndarray:
     return np.einsum("nk,nk->n", en, np.linalg.solve(Pn, en[..., None])[..., 0])
 
 
+def innovation_statistics(innov: np.ndarray, S: np.ndarray) -> tuple[np.ndarray, np.ndarray, int]:
+    r"""NIS and log-determinants of a record's innovations, in one batched pass.
+
+    Parameters
+    ----------
+    innov
+        Innovations :math:`\nu_n`, ``(N, m)``.
+    S
+        Their covariances :math:`S_n`, ``(N, m, m)``.
+
+    Returns
+    -------
+    (nis, logdet, n_valid)
+        :math:`\nu_n^T S_n^{-1}\nu_n`, :math:`\log\det S_n` and the number of leading steps whose
+        :math:`S_n` is positive definite (the rest are ``nan``).
+    """
+    N = innov.shape[0]
+    nis = np.full(N, np.nan)
+    logdet = np.full(N, np.nan)
+    if N == 0:
+        return nis, logdet, 0
+    Ss = _sym(S)
+    ok = np.all(np.isfinite(Ss), axis=(1, 2)) & np.all(np.isfinite(innov), axis=1)
+    lam = np.full(S.shape[:2], -1.0)
+    lam[ok] = np.linalg.eigvalsh(Ss[ok])
+    good = ok & (lam[:, 0] > 0)
+    n_valid = N if good.all() else int(np.argmin(good))
+    if n_valid:
+        sl = slice(0, n_valid)
+        nis[sl] = np.einsum("ni,ni->n", innov[sl], np.linalg.solve(Ss[sl], innov[sl][..., None])[..., 0])
+        logdet[sl] = np.sum(np.log(lam[sl]), axis=1)
+    return nis, logdet, n_valid
+
+
+def rts_smooth(zf: np.ndarray, Pf: np.ndarray, F: np.ndarray, d: np.ndarray, Q: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray]:
+    r"""Rauch-Tung-Striebel smoothing with ``filterpy.kalman.rts_smoother``.
+
+    For a prediction :math:`z_{n+1|n} = F_n z_n + d_n`, :math:`P_{n+1|n} = F_n P_n F_n^T + Q_n`:
+    the extended filter's exact mean is its Jacobian times the state plus the offset :math:`d_n`;
+    for the unscented filter :math:`F_n = C_n^T P_n^{-1}` (its statistical linearization, with
+    :math:`C_n` the sigma-point cross covariance) and :math:`Q_n = P_{n+1|n} - F_n P_n F_n^T`,
+    which gives exactly the unscented RTS gain :math:`C_n P_{n+1|n}^{-1}`. filterpy's smoother
+    predicts :math:`F_n z_n` without an offset, so it runs on the shifted states
+    :math:`z_n - s_n` with :math:`s_{n+1} = F_n s_n + d_n`, :math:`s_0 = 0` (the smoother commutes
+    with that shift), and in coordinates scaled to unit typical variance (its ``inv`` of the
+    predicted covariance then sees no spread of magnitudes across states and parameters).
+
+    Parameters
+    ----------
+    zf, Pf
+        Filtered means ``(N, L)`` and covariances ``(N, L, L)``.
+    F, d
+        Transitions ``(N-1, L, L)`` and offsets ``(N-1, L)`` from sample ``n`` to ``n+1``.
+    Q
+        Process noise ``(L, L)`` or ``(N-1, L, L)``.
+
+    Returns
+    -------
+    (smoothed means, smoothed covariances)
+    """
+    from filterpy.kalman import rts_smoother
+
+    N, L = zf.shape
+    if N < 2:
+        return zf.copy(), Pf.copy()
+    s = np.zeros((N, L))
+    for n in range(N - 1):
+        s[n + 1] = F[n] @ s[n] + d[n]
+    diag = np.clip(np.diagonal(Pf, axis1=1, axis2=2), 1e-300, None)
+    D = np.exp(0.5 * np.mean(np.log(diag), axis=0))
+    DD = np.outer(D, D)
+    Fs = np.empty((N, L, L))
+    Fs[:-1] = F * (D[None, None, :] / D[None, :, None])
+    Fs[-1] = np.eye(L)
+    Qs = np.empty((N, L, L))
+    Qs[:-1] = np.broadcast_to(Q, (N - 1, L, L)) / DD
+    Qs[-1] = 0.0
+    x, P, _, _ = rts_smoother((zf - s) / D, Pf / DD, Fs, Qs)
+    return x * D + s, _sym(P * DD)
+
+
+# ---------------------------------------------------------------------------------------------
+# the filter passes (filterpy's public interface)
+# ---------------------------------------------------------------------------------------------
+
+
+class _Pass:
+    """Storage and bookkeeping of one filter pass over a record."""
+
+    def __init__(self, N: int, L: int, ns: int, k: int, ny: int, keep: bool) -> None:
+        self.zs = np.empty((N, L))
+        self.Pdiag = np.empty((N, L))
+        self.Pth = np.empty((N, k, k))
+        self.innov = np.empty((N, ny))
+        self.S = np.empty((N, ny, ny))
+        self.keep = keep
+        self.Pf = np.empty((N, L, L)) if keep else None
+        self.F = np.empty((max(N - 1, 0), L, L)) if keep else None
+        self.d = np.zeros((max(N - 1, 0), L)) if keep else None
+        self.Qs: np.ndarray | None = None
+        self.n_clipped = 0
+        self.diverged = ""
+        self.n_done = 0
+        self.nis = self.logdet = None
+        self.loglik = -math.inf
+
+    def finish(self, t: np.ndarray) -> _Pass:
+        """Innovation statistics of the completed steps (batched); a step whose innovation
+        covariance is not positive definite ends the pass there."""
+        n = self.n_done
+        nis, logdet, n_valid = innovation_statistics(self.innov[:n], self.S[:n])
+        if n_valid < n:
+            self.diverged = self.diverged or (f"innovation covariance not positive definite at "
+                                              f"t = {t[n_valid]:g} s")
+            n = self.n_done = n_valid
+        self.nis, self.logdet = nis[:n], logdet[:n]
+        m = self.innov.shape[1]
+        self.loglik = (-0.5 * float(np.sum(self.nis) + np.sum(self.logdet)
+                                    + n * m * math.log(2 * math.pi)) if n else -math.inf)
+        return self
+
+
+def _clip_theta(x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> bool:
+    """Clip the parameter part ``x`` (a view into the filter's state) to its bounds in place."""
+    if (x < lo).any() or (x > hi).any():
+        np.clip(x, lo, hi, out=x)
+        return True
+    return False
+
+
+def run_ekf(sys: AugmentedModel, z0: np.ndarray, P0: np.ndarray, Q: np.ndarray, R: np.ndarray,
+            data: TimeSeriesData, lo: np.ndarray, hi: np.ndarray, keep: bool = False) -> _Pass:
+    """One extended-Kalman pass over the record with filterpy's ``ExtendedKalmanFilter``.
+
+    The exact mean propagation enters ``predict(u)`` as the filter's linear prediction
+    ``F z + B u`` with ``F`` the transition Jacobian and the control term carrying the rest,
+    ``B u = z_next - F z`` (``B`` selects the model states): filterpy's public interface, and its
+    covariance prediction ``F P F^T + Q`` is the extended filter's.
+    """
+    from filterpy.kalman import ExtendedKalmanFilter
+
+    y, u, t = data.outputs, data.inputs, data.t
+    N, ny = y.shape
+    ns, k, L = sys.ns, sys.k, sys.L
+    run = _Pass(N, L, ns, k, ny, keep)
+    f = ExtendedKalmanFilter(dim_x=L, dim_z=ny)
+    f.x = z0[:, None].copy()
+    f.P = P0.copy()
+    f.Q = Q
+    f.R = R
+    f.B = np.eye(L)[:, :ns]
+    Y = y[:, :, None]
+    hj, hx = sys.H, (lambda x, uu: sys.h(x, uu)[:, None])
+    thk = slice(ns, ns + k)
+    zs, Pdiag, Pth, innov, S = run.zs, run.Pdiag, run.Pth, run.innov, run.S
+    n = 0
+    for n in range(N):
+        try:
+            f.update(Y[n], hj, hx, args=(u[n],), hx_args=(u[n],))
+        except (np.linalg.LinAlgError, ValueError) as exc:
+            run.diverged = f"filter failed at t = {t[n]:g} s ({exc})"
+            break
+        x, P = f.x, f.P
+        if k and _clip_theta(x[thk, 0], lo, hi):
+            run.n_clipped += 1
+        if not (math.isfinite(float(np.trace(P))) and np.isfinite(x).all()):
+            run.diverged = f"non-finite state or covariance at t = {t[n]:g} s"
+            break
+        zs[n] = x[:, 0]
+        Pdiag[n] = P.diagonal()
+        Pth[n] = P[thk, thk]
+        innov[n] = f.y[:, 0]
+        S[n] = f.S
+        if keep:
+            run.Pf[n] = P
+        if n < N - 1:
+            try:
+                zn, F = sys.propagate(x[:, 0], u[n], u[n + 1])
+            except (np.linalg.LinAlgError, ValueError) as exc:
+                run.diverged = f"prediction failed at t = {t[n]:g} s ({exc})"
+                break
+            dx = zn[:ns] - F[:ns] @ x[:, 0]
+            f.F = F
+            f.predict(u=dx[:, None])
+            if keep:
+                run.F[n] = F
+                run.d[n, :ns] = dx
+    run.n_done = n + 1 if not run.diverged else n
+    if keep:
+        run.Qs = Q
+    return run.finish(t)
+
+
+class _PointMap:
+    """``fx``/``hx`` for filterpy's ``UnscentedKalmanFilter``, which calls them once per sigma
+    point in a Python loop. The smallest wrapper that keeps filterpy's public ``predict()`` /
+    ``update()``: before each call the sigma points are mapped in one vectorized call
+    (:meth:`prepare`; one batched matrix exponential for all of them), and each of filterpy's
+    calls returns its row. A point that was not prepared (checked through a projection) is mapped
+    on its own, so the callable is correct for any caller."""
+
+    def __init__(self, single) -> None:
+        self.single = single
+        self.pts = np.zeros((0, 0))
+        self.out = np.zeros((0, 0))
+        self.i = 0
+        self.key = np.zeros(0)
+        self.tol = np.zeros(0)
+        self.w = np.zeros(0)
+
+    def prepare(self, pts: np.ndarray, out: np.ndarray, *args) -> None:
+        if self.w.size != pts.shape[1]:
+            self.w = np.random.default_rng(0).standard_normal(pts.shape[1])
+        self.pts, self.out, self.args, self.i = pts, out, args, 0
+        self.key = pts @ self.w
+        self.tol = 1e-9 * (np.abs(pts) @ np.abs(self.w)) + 1e-300
+
+    def __call__(self, s: np.ndarray, *_: Any, **__: Any) -> np.ndarray:
+        i = self.i
+        self.i += 1
+        v = float(s @ self.w)
+        if i < self.key.size and abs(v - self.key[i]) <= self.tol[i]:
+            return self.out[i]
+        j = int(np.argmin(np.abs(self.key - v))) if self.key.size else -1
+        if j >= 0 and abs(v - self.key[j]) <= self.tol[j] and np.array_equal(s, self.pts[j]):
+            return self.out[j]
+        return self.single(s, *self.args)
+
+
+def run_ukf(sys: AugmentedModel, z0: np.ndarray, P0: np.ndarray, Q: np.ndarray, R: np.ndarray,
+            data: TimeSeriesData, lo: np.ndarray, hi: np.ndarray, keep: bool = False,
+            alpha: float = 1.0, beta: float = 2.0, kappa: float = 0.0) -> _Pass:
+    """One unscented-Kalman pass with filterpy's ``UnscentedKalmanFilter`` and
+    ``MerweScaledSigmaPoints`` (``predict()``/``update(z)`` with ``fx``/``hx``)."""
+    from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+
+    y, u, t = data.outputs, data.inputs, data.t
+    N, ny = y.shape
+    ns, k, L = sys.ns, sys.k, sys.L
+    run = _Pass(N, L, ns, k, ny, keep)
+    pts = MerweScaledSigmaPoints(L, alpha=alpha, beta=beta, kappa=kappa)
+    fmap = _PointMap(lambda s, u0, u1: sys.propagate_batch(s[None], u0, u1)[0])
+    hmap = _PointMap(lambda s, uu: sys.h_batch(s[None], uu)[0])
+    f = UnscentedKalmanFilter(dim_x=L, dim_z=ny, dt=sys.dt, hx=hmap, fx=fmap, points=pts)
+    f.x, f.P, f.R = z0.copy(), P0.copy(), R
+    # filterpy's update() uses the sigma points of its last predict(): a first predict through
+    # the identity without noise gives those of the initial distribution
+    f.Q = np.zeros((L, L))
+    f.predict(fx=lambda s, dt: s)
+    f.x, f.P = z0.copy(), P0.copy()
+    f.Q = Q
+    Wc = pts.Wc
+    thk = slice(ns, ns + k)
+    if keep:
+        run.Qs = np.empty((max(N - 1, 0), L, L))
+    n = 0
+    for n in range(N):
+        try:
+            hmap.prepare(f.sigmas_f, sys.h_batch(f.sigmas_f, u[n]), u[n])
+            f.update(y[n])
+        except (np.linalg.LinAlgError, ValueError) as exc:
+            run.diverged = f"filter failed at t = {t[n]:g} s ({exc})"
+            break
+        f.P = _sym(f.P)
+        x, P = f.x, f.P
+        if k and _clip_theta(x[thk], lo, hi):
+            run.n_clipped += 1
+        if not (math.isfinite(float(np.trace(P))) and np.isfinite(x).all()):
+            run.diverged = f"non-finite state or covariance at t = {t[n]:g} s"
+            break
+        run.zs[n] = x
+        run.Pdiag[n] = P.diagonal()
+        run.Pth[n] = P[thk, thk]
+        run.innov[n] = f.y
+        run.S[n] = f.S
+        if keep:
+            run.Pf[n] = P
+        if n < N - 1:
+            try:
+                sig = pts.sigma_points(x, P)
+                prop = sys.propagate_batch(sig, u[n], u[n + 1])
+                fmap.prepare(sig, prop, u[n], u[n + 1])
+                x_prev, P_prev = x.copy(), P
+                f.predict()
+            except (np.linalg.LinAlgError, ValueError) as exc:
+                run.diverged = f"prediction failed at t = {t[n]:g} s ({exc})"
+                break
+            f.P = _sym(f.P)
+            if keep:
+                # statistical linearization F = C^T P^-1 (C: sigma-point cross covariance);
+                # with Q_n = P_pred - F P F^T filterpy's linear smoother is the unscented one
+                C = ((sig - x_prev) * Wc[:, None]).T @ (prop - f.x)
+                Fn = _scaled_solve(P_prev, C).T
+                run.F[n] = Fn
+                run.d[n] = f.x - Fn @ x_prev
+                run.Qs[n] = _sym(f.P - Fn @ P_prev @ Fn.T)
+    run.n_done = n + 1 if not run.diverged else n
+    return run.finish(t)
+
+
 # ---------------------------------------------------------------------------------------------
 # the shared estimator
 # ---------------------------------------------------------------------------------------------
+
+
+def _estimate_flags(spec: Any, names: list[str], what: str) -> tuple[Any, np.ndarray]:
+    """Split a noise setting into its numeric part and a mask of entries set to ``"estimate"``."""
+    if isinstance(spec, str):
+        if spec != "estimate":
+            raise InputError(f"unknown {what} {spec!r}", field=what,
+                             fix="give intensities (a number, one per name, a dict by name), "
+                                 "'estimate', or a dict whose values may be 'estimate'")
+        return None, np.ones(len(names), dtype=bool)
+    mask = np.zeros(len(names), dtype=bool)
+    if isinstance(spec, dict):
+        numeric = {}
+        for key, v in spec.items():
+            if isinstance(v, str):
+                if v != "estimate":
+                    raise InputError(f"unknown {what} value {v!r} for {key!r}",
+                                     field=f"{what}.{key}", fix="give a number or 'estimate'")
+                if key not in names:
+                    raise InputError(f"{what} names unknown item(s) {[key]}", field=what,
+                                     fix=f"use names from {names}")
+                mask[names.index(key)] = True
+            else:
+                numeric[key] = v
+        return numeric, mask
+    return spec, mask
 
 
 class _AugmentedKalman(Estimator):
@@ -384,17 +922,33 @@ class _AugmentedKalman(Estimator):
         Random-walk intensity of the parameters, :math:`\sigma^2` per second (scalar, per
         parameter, or dict by name); default 0 (constant parameters).
     state_noise
-        Process-noise intensity on the model states (continuous PSD, per second; scalar, per
+        Process-noise intensity on the model states (continuous PSD per second; scalar, per
         state, or dict by state name); default 0 (the model is taken as exact). Give it for
-        turbulence or model mismatch.
+        turbulence or model mismatch, or ``"estimate"``: estimate the intensities on the states
+        that have a measured output of the same name (alpha and q: the force and moment
+        equations) by maximising the innovation log-likelihood; a dict may mix numbers and
+        ``"estimate"`` (``{"alpha": "estimate", "etadot_1": "estimate", "q": 1e-6}``).
     measurement_noise
         Sensor noise std per measured output (scalar, array or dict by output name). Default: the
         record's ``noise_std`` if it has one, else a robust third-difference estimate from the
-        data (:func:`difference_noise_std`). ``"estimate"``: start there and re-run the filter,
-        matching the innovation covariance (:math:`R_{jj} = \overline{\nu_j^2} -
-        \overline{(HP^-H^T)_{jj}}`) until it settles (at most ``noise_passes`` passes): the
-        filter counterpart of fd-mle's noise relaxation, for records whose residuals are
-        dominated by model error rather than sensor noise.
+        data (:func:`difference_noise_std`). ``"estimate"``: estimate it from the innovations
+        (``noise_method``), starting there and never below ``noise_floor``.
+    noise_method
+        How estimated noise is found: ``"likelihood"`` (default) maximises the innovation
+        log-likelihood :math:`-\tfrac12\sum_n(\nu_n^T S_n^{-1}\nu_n + \log\det S_n)` over the
+        log-variances marked for estimation (Nelder-Mead, one filter pass per evaluation: the
+        filter-error method, which separates process from measurement noise through the
+        innovations' whole time structure); ``"matching"``: measurement noise only, by
+        covariance matching :math:`R_{jj} = \overline{\nu_j^2} - \overline{(HP^-H^T)_{jj}}`
+        repeated until it settles (cheaper; it cannot tell process from measurement noise, and
+        with too much given process noise the estimate falls to its floor).
+    noise_floor
+        Floor of estimated measurement-noise stds: relative to the starting value (float,
+        default 0.1) or a dict of absolute stds by output. An estimate on its floor is reported
+        as an :class:`~aeframe.errors.EstimationWarning`.
+    noise_passes
+        Maximum filter passes for noise estimation (default 6 for ``"matching"``, ``40 d + 40``
+        for ``"likelihood"`` with ``d`` estimated variances).
     initial_std
         Initial parameter std where a parameter has no proper prior: relative to ``|theta_0|``
         (float, default 0.5), or a dict of absolute stds by name. Parameters with a prior use its
@@ -410,9 +964,12 @@ class _AugmentedKalman(Estimator):
     bias_std
         Initial bias std (scalar or dict); default each channel's standard deviation.
     smoother
-        Run a Rauch-Tung-Striebel pass; smoothed histories go into ``info``.
-    noise_passes
-        Maximum filter passes with ``measurement_noise="estimate"``.
+        Run a Rauch-Tung-Striebel pass (``filterpy.kalman.rts_smoother``); smoothed histories go
+        into ``info``.
+    jacobian_tol
+        ``"expm"`` propagation: parameter movement (``h sum_k |dtheta_k| ||[dA_k, dB_k]||_1``)
+        after which the discretization's parameter derivatives are re-evaluated (default 1e-4;
+        0: at every step). The mean propagation is exact regardless.
     """
 
     accepts = ("TimeSeriesData",)
@@ -421,7 +978,8 @@ class _AugmentedKalman(Estimator):
                  state_noise: Any = 0.0, measurement_noise: Any = None, initial_std: Any = 0.5,
                  initial_state: str = "measured", initial_state_std: Any = None,
                  biases: bool = False, bias_std: Any = None, smoother: bool = False,
-                 noise_passes: int = 6) -> None:
+                 noise_passes: int | None = None, noise_method: str = "likelihood",
+                 noise_floor: Any = 0.1, jacobian_tol: float = 1e-4) -> None:
         self.propagation = propagation
         self.parameter_noise = parameter_noise
         self.state_noise = state_noise
@@ -433,106 +991,103 @@ class _AugmentedKalman(Estimator):
         self.bias_std = bias_std
         self.smoother = smoother
         self.noise_passes = noise_passes
+        self.noise_method = noise_method
+        self.noise_floor = noise_floor
+        self.jacobian_tol = jacobian_tol
 
-    # -- filter-specific hooks -------------------------------------------------------------------
-    def _make_filter(self, sys: AugmentedModel, z0, P0, Q, R):
+    # -- filter-specific hook --------------------------------------------------------------------
+    def _run(self, sys: AugmentedModel, z0, P0, Q, R, data, lo, hi, keep: bool) -> _Pass:
         raise NotImplementedError
-
-    def _update(self, f, y: np.ndarray, u: np.ndarray) -> None:
-        raise NotImplementedError
-
-    def _predict(self, f, u0: np.ndarray, u1: np.ndarray) -> np.ndarray:
-        """Predict to the next sample; return the smoother cross covariance ``C_k``."""
-        raise NotImplementedError
-
-    @staticmethod
-    def _state(f) -> tuple[np.ndarray, np.ndarray]:
-        return np.asarray(f.x, dtype=float).reshape(-1), np.asarray(f.P, dtype=float)
-
-    @staticmethod
-    def _set_state(f, z: np.ndarray, P: np.ndarray) -> None:
-        f.x = z.reshape(f.x.shape)
-        f.P = P
-
-    def _pass(self, sys: AugmentedModel, z0, P0, Q, R, data, lo, hi, keep_full: bool
-              ) -> dict[str, Any]:
-        """One filter pass over the record."""
-        y, u = data.outputs, data.inputs
-        N, ny = y.shape
-        ns, k, L = sys.ns, sys.k, sys.L
-        f = self._make_filter(sys, z0, P0, Q, R)
-        zs = np.empty((N, L))
-        Pdiag = np.empty((N, L))
-        Pth = np.empty((N, k, k))
-        innov = np.empty((N, ny))
-        s_diag = np.empty((N, ny))
-        nis = np.empty(N)
-        loglik = 0.0
-        Ps_f = np.empty((N, L, L)) if keep_full else None
-        zs_p = np.empty((N, L)) if keep_full else None
-        Ps_p = np.empty((N, L, L)) if keep_full else None
-        Cs = np.empty((N, L, L)) if keep_full else None
-        n_clipped = 0
-        diverged = ""
-        log2pi = ny * math.log(2 * math.pi)
-        for n in range(N):
-            if keep_full:
-                zp_, Pp_ = self._state(f)
-                zs_p[n], Ps_p[n] = zp_, Pp_
-            try:
-                self._update(f, y[n], u[n])
-            except (np.linalg.LinAlgError, ValueError) as exc:
-                diverged = f"filter failed at t = {data.t[n]:g} s ({exc})"
-                break
-            z, P = self._state(f)
-            P = _sym(P)
-            th = z[ns:ns + k]
-            if k and (np.any(th < lo) or np.any(th > hi)):
-                z[ns:ns + k] = np.clip(th, lo, hi)
-                n_clipped += 1
-            self._set_state(f, z, P)
-            if not (np.all(np.isfinite(z)) and np.all(np.isfinite(P))):
-                diverged = f"non-finite state or covariance at t = {data.t[n]:g} s"
-                break
-            nu = np.asarray(f.y, dtype=float).reshape(-1)
-            S = np.asarray(f.S, dtype=float)
-            zs[n], Pdiag[n], Pth[n] = z, np.diag(P), P[ns:ns + k, ns:ns + k]
-            innov[n], s_diag[n] = nu, np.diag(S)
-            sign, logdet = np.linalg.slogdet(S)
-            if sign <= 0:
-                diverged = f"innovation covariance not positive definite at t = {data.t[n]:g} s"
-                break
-            nis[n] = float(nu @ np.linalg.solve(S, nu))
-            loglik -= 0.5 * (nis[n] + logdet + log2pi)
-            if keep_full:
-                Ps_f[n] = P
-            if n < N - 1:
-                try:
-                    C = self._predict(f, u[n], u[n + 1])
-                except (np.linalg.LinAlgError, ValueError) as exc:
-                    diverged = f"prediction failed at t = {data.t[n]:g} s ({exc})"
-                    break
-                if keep_full:
-                    Cs[n] = C
-        n_done = n + 1 if not diverged else n
-        return {"zs": zs, "Pdiag": Pdiag, "Pth": Pth, "innov": innov, "s_diag": s_diag,
-                "nis": nis, "loglik": loglik, "Ps_f": Ps_f, "zs_p": zs_p, "Ps_p": Ps_p, "Cs": Cs,
-                "n_clipped": n_clipped, "diverged": diverged, "n_done": n_done}
 
     # -- setup -----------------------------------------------------------------------------------
+    def _field(self, setting: str) -> str:
+        return f"{self.name or 'kalman'}.{setting}"
+
     def _check(self) -> None:
         if self.propagation not in PROPAGATIONS:
             raise InputError(f"unknown propagation {self.propagation!r}",
-                             field=f"{self.name or 'kalman'}.propagation",
-                             fix=f"use one of {PROPAGATIONS}")
+                             field=self._field("propagation"), fix=f"use one of {PROPAGATIONS}")
         if self.initial_state not in ("measured", "zero"):
             raise InputError(f"unknown initial_state {self.initial_state!r}",
-                             field=f"{self.name or 'kalman'}.initial_state",
-                             fix="use 'measured' or 'zero'")
+                             field=self._field("initial_state"), fix="use 'measured' or 'zero'")
+        if self.noise_method not in NOISE_METHODS:
+            raise InputError(f"unknown noise_method {self.noise_method!r}",
+                             field=self._field("noise_method"), fix=f"use one of {NOISE_METHODS}")
+        tol = self.jacobian_tol
+        if not (isinstance(tol, int | float) and math.isfinite(tol) and tol >= 0):
+            raise InputError(f"jacobian_tol must be a finite number >= 0, got {tol!r}",
+                             field=self._field("jacobian_tol"),
+                             fix="use e.g. 1e-4 (default), or 0 to re-evaluate at every step")
+        if self.noise_passes is not None and not (isinstance(self.noise_passes, int)
+                                                  and self.noise_passes >= 1):
+            raise InputError(f"noise_passes must be a positive integer, got {self.noise_passes!r}",
+                             field=self._field("noise_passes"), fix="give e.g. 6, or None")
+
+    def _measurement_noise(self, data: TimeSeriesData) -> tuple[np.ndarray, str, bool]:
+        y = data.outputs
+        ny = y.shape[1]
+        mn = self.measurement_noise
+        estimate = False
+        if isinstance(mn, str):
+            if mn != "estimate":
+                raise InputError(f"unknown measurement_noise {mn!r}",
+                                 field=self._field("measurement_noise"),
+                                 fix="give stds, a dict by output, None or 'estimate'")
+            estimate = True
+            sig = (np.broadcast_to(np.asarray(data.noise_std, dtype=float), (ny,)).copy()
+                   if data.noise_std is not None else difference_noise_std(y))
+            src = ("estimated (innovation likelihood)" if self.noise_method == "likelihood"
+                   else "estimated (innovation covariance matching)")
+        elif mn is not None:
+            sig = values_by_name(mn, list(data.output_names), np.zeros(ny), "measurement_noise")
+            src = "settings"
+        elif data.noise_std is not None:
+            sig = np.broadcast_to(np.asarray(data.noise_std, dtype=float), (ny,)).copy()
+            src = "data"
+        else:
+            sig = difference_noise_std(y)
+            src = "third differences"
+        if np.any(~np.isfinite(sig)) or np.any(sig <= 0):
+            raise InputError("measurement noise std must be finite and > 0",
+                             field=self._field("measurement_noise"), fix="give positive values")
+        return sig, src, estimate
+
+    def _floors(self, sig: np.ndarray, outputs: list[str]) -> np.ndarray:
+        fl = self.noise_floor
+        if isinstance(fl, dict):
+            floor = values_by_name(fl, outputs, 0.1 * sig, "noise_floor", kind="output",
+                                   field=self._field("noise_floor"))
+        else:
+            try:
+                rel = float(fl)
+            except (TypeError, ValueError):
+                rel = float("nan")
+            if not (math.isfinite(rel) and 0 < rel <= 1):
+                raise InputError(f"noise_floor must be a relative floor in (0, 1] or a dict of "
+                                 f"stds by output, got {fl!r}", field=self._field("noise_floor"),
+                                 fix="use e.g. 0.1 (default) or {'q': 1e-4}")
+            floor = rel * sig
+        if np.any(~np.isfinite(floor)) or np.any(floor <= 0):
+            raise InputError("noise floors must be finite and > 0", field=self._field("noise_floor"),
+                             fix="give positive stds")
+        return floor
 
     def fit(self, model: Model, data: Any) -> EstimationResult:
-        """Filter the record through the parameter-augmented model; the final filtered parameters
-        and their covariance are the estimate."""
+        """Filter the record through the parameter-augmented model.
+
+        Parameters
+        ----------
+        model
+            The model; its free parameters are estimated.
+        data
+            A :class:`~aeframe.data.TimeSeriesData` record.
+
+        Returns
+        -------
+        EstimationResult
+            The final filtered parameters and their covariance block, the innovations as
+            residuals, histories and statistics in ``info``.
+        """
         self._check()
         data, out_idx = as_time_data(data, model)
         hold = str(data.metadata.get("input_hold", "none"))
@@ -542,39 +1097,21 @@ class _AugmentedKalman(Estimator):
         y, dt = data.outputs, data.dt
         N, ny = y.shape
         nb = ny if self.biases else 0
-        sys = AugmentedModel(model, out_idx, prop_hold, dt, nb, self.propagation)
+        sys = AugmentedModel(model, out_idx, prop_hold, dt, nb, self.propagation,
+                             float(self.jacobian_tol))
         names = model.free_names
         ns, k, L = sys.ns, sys.k, sys.L
+        outputs = list(data.output_names)
 
-        # measurement noise
-        if isinstance(self.measurement_noise, str):
-            if self.measurement_noise != "estimate":
-                raise InputError(f"unknown measurement_noise {self.measurement_noise!r}",
-                                 field=f"{self.name}.measurement_noise",
-                                 fix="give stds, a dict by output, None or 'estimate'")
-            sig = (np.broadcast_to(np.asarray(data.noise_std, dtype=float), (ny,)).copy()
-                   if data.noise_std is not None else difference_noise_std(y))
-            r_source = "estimated (innovation covariance matching)"
-        elif self.measurement_noise is not None:
-            sig = values_by_name(self.measurement_noise, list(data.output_names), np.zeros(ny),
-                                 "measurement_noise")
-            r_source = "settings"
-        elif data.noise_std is not None:
-            sig = np.broadcast_to(np.asarray(data.noise_std, dtype=float), (ny,)).copy()
-            r_source = "data"
-        else:
-            sig = difference_noise_std(y)
-            r_source = "third differences"
-        if np.any(~np.isfinite(sig)) or np.any(sig <= 0):
-            raise InputError("measurement noise std must be finite and > 0",
-                             field=f"{self.name}.measurement_noise", fix="give positive values")
+        sig, r_source, estimate_r = self._measurement_noise(data)
+        floor = self._floors(sig, outputs) if estimate_r else np.zeros(ny)
 
         # initial state and covariance
         z0 = np.zeros(L)
         z0[ns:ns + k] = sys.theta0
         x_std = np.full(ns, 1e-6)
         measured_state = {}
-        for j, o in enumerate(data.output_names):
+        for j, o in enumerate(outputs):
             if o in sys.state_names:
                 i = sys.state_names.index(o)
                 measured_state[i] = j
@@ -594,55 +1131,73 @@ class _AugmentedKalman(Estimator):
             th_std = np.array([math.sqrt(prior_variance(p.prior, p.value, rel)) for p in params])
         p0 = np.r_[x_std**2, th_std**2]
         if nb:
-            b_std = values_by_name(self.bias_std, list(data.output_names),
-                                   np.maximum(np.std(y, axis=0), sig), "bias_std")
+            b_std = values_by_name(self.bias_std, outputs, np.maximum(np.std(y, axis=0), sig),
+                                   "bias_std")
             p0 = np.r_[p0, b_std**2]
         if np.any(~np.isfinite(p0)) or np.any(p0 <= 0):
             raise InputError("initial standard deviations must be finite and > 0",
-                             field=f"{self.name}.initial_std", fix="give positive values")
+                             field=self._field("initial_std"), fix="give positive values")
         P0 = np.diag(p0)
 
         # process noise (discrete, intensity * dt)
+        sn_numeric, est_q = _estimate_flags(self.state_noise, sys.state_names, "state_noise")
+        if isinstance(self.state_noise, str):          # "estimate": the measured states
+            est_q = np.zeros(ns, dtype=bool)
+            est_q[list(measured_state)] = True
+            if not est_q.any():
+                raise InputError("state_noise='estimate' needs a measured state (alpha or q)",
+                                 field=self._field("state_noise"),
+                                 fix="name the states to estimate: {'alpha': 'estimate', ...}")
         q = np.zeros(L)
-        q[:ns] = values_by_name(self.state_noise, sys.state_names, np.zeros(ns), "state_noise")
+        q[:ns] = values_by_name(sn_numeric, sys.state_names, np.zeros(ns), "state_noise")
         q[ns:ns + k] = values_by_name(self.parameter_noise, names, np.zeros(k), "parameter_noise")
         if np.any(q < 0) or not np.all(np.isfinite(q)):
             raise InputError("process-noise intensities must be finite and >= 0",
-                             field=f"{self.name}.state_noise", fix="give non-negative values")
-        Q = np.diag(q * dt)
+                             field=self._field("state_noise"), fix="give non-negative values")
+        if est_q.any() and self.noise_method != "likelihood":
+            raise InputError("process noise is estimated by the innovation likelihood only",
+                             field=self._field("noise_method"),
+                             fix="use noise_method='likelihood' with state_noise='estimate'")
+        q_source = "estimated (innovation likelihood)" if est_q.any() else "settings"
 
         lo, hi = model.parameters.bounds
+        lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
         truth = data.metadata.get("true_values") or {}
         th_true = (np.array([truth[n] for n in names], dtype=float)
                    if names and all(n in truth for n in names) else None)
-
         keep_full = bool(self.smoother)
-        estimate_r = isinstance(self.measurement_noise, str) and self.measurement_noise == "estimate"
-        r_history = [sig.tolist()]
-        for _ in range(max(1, int(self.noise_passes)) if estimate_r else 1):
-            run = self._pass(sys, z0, P0, Q, np.diag(sig**2), data, lo, hi, keep_full)
-            if not estimate_r or run["diverged"] or run["n_done"] < 20:
-                break
-            # covariance matching: E[nu^2] = (H P- H^T)_jj + R_jj, past the initial transient
-            m0 = run["n_done"] // 10
-            nu2 = np.mean(run["innov"][m0:run["n_done"]] ** 2, axis=0)
-            hph = np.mean(run["s_diag"][m0:run["n_done"]], axis=0) - sig**2
-            new = np.sqrt(np.maximum(nu2 - hph, (1e-3 * sig) ** 2))
-            converged_r = np.max(np.abs(new / sig - 1)) < 0.02
-            sig = new
-            r_history.append(sig.tolist())
-            if converged_r:
-                run = self._pass(sys, z0, P0, Q, np.diag(sig**2), data, lo, hi, keep_full)
-                break
-        else:
-            if estimate_r:
-                run = self._pass(sys, z0, P0, Q, np.diag(sig**2), data, lo, hi, keep_full)
-        zs, Pdiag, Pth, innov, s_diag, nis = (run[x] for x in ("zs", "Pdiag", "Pth", "innov",
-                                                                "s_diag", "nis"))
-        loglik, n_clipped, diverged, n_done = (run[x] for x in ("loglik", "n_clipped", "diverged",
-                                                                 "n_done"))
-        Ps_f, zs_p, Ps_p, Cs = run["Ps_f"], run["zs_p"], run["Ps_p"], run["Cs"]
+
+        def run_with(sig_: np.ndarray, q_: np.ndarray, keep: bool) -> _Pass:
+            return self._run(sys, z0, P0, np.diag(q_ * dt), np.diag(sig_**2), data, lo, hi, keep)
+
         notes: list[str] = []
+        estimation: dict[str, Any] = {}
+        if (estimate_r or est_q.any()) and self.noise_method == "likelihood":
+            sig, q, run, estimation = self._maximise_likelihood(run_with, sig, floor, estimate_r,
+                                                                q, est_q, measured_state, dt, y)
+        elif estimate_r:
+            sig, run, estimation = self._match_covariance(run_with, sig, floor, q)
+        else:
+            run = None
+        if run is None or keep_full:
+            run = run_with(sig, q, keep_full)
+        r_history = estimation.pop("history", [sig.tolist()])
+        if estimate_r:
+            at_floor = [o for o, s, f in zip(outputs, sig, floor, strict=True) if s <= f * 1.0001]
+            estimation["at_floor"] = at_floor
+            if at_floor:
+                levels = ", ".join(f"{o} {f:.3g}" for o, f in zip(outputs, floor, strict=True)
+                                   if o in at_floor)
+                notes.append(
+                    f"measurement noise estimated at its floor ({levels}): the innovations are "
+                    "smaller than the filter's own predicted output spread (too much process "
+                    "noise given, or a noise floor set too high); estimate "
+                    "the process noise too (state_noise='estimate') or lower state_noise")
+        for i in estimation.get("q_at_upper", []):
+            notes.append(f"process noise on {sys.state_names[i]} estimated at its upper search "
+                         "bound: the model does not explain that state's measurements")
+
+        nis, n_clipped, diverged, n_done = run.nis, run.n_clipped, run.diverged, run.n_done
         if diverged:
             notes.append(f"{self.name} diverged: {diverged}; results are those of the last good "
                          "sample")
@@ -650,89 +1205,174 @@ class _AugmentedKalman(Estimator):
             raise DataError(f"the filter failed on the first sample: {diverged}",
                             source=str(data.metadata.get("source", "data")), field="data",
                             fix="check units, the measurement noise and the initial covariance")
+        zs, Pdiag, Pth, innov, S = run.zs, run.Pdiag, run.Pth, run.innov, run.S
         sl = slice(0, n_done)
         z_end = zs[n_done - 1]
         cov = _sym(Pth[n_done - 1]) if k else np.zeros((0, 0))
         theta = z_end[ns:ns + k]
-        mean_nis = float(np.mean(nis[sl]))
-        band = [chi2_quantile(0.025, n_done * ny) / n_done, chi2_quantile(0.975, n_done * ny) / n_done]
-        if mean_nis > 3 * ny or mean_nis < ny / 3:
-            notes.append(f"mean NIS {mean_nis:.3g} is far from its expected {ny} (95 % band "
-                         f"[{band[0]:.3g}, {band[1]:.3g}]): the noise settings or the model do not "
-                         "match the data, and the covariance is not reliable")
+        mean_nis = float(np.mean(nis))
+        band = list(chi2_mean_band(n_done, ny))
+        if not band[0] <= mean_nis <= band[1]:
+            side = "above" if mean_nis > band[1] else "below"
+            what = ("the filter is overconfident: innovations larger than predicted (model error, "
+                    "unmodelled process noise such as turbulence, or too little measurement noise)"
+                    if side == "above" else
+                    "the filter is underconfident: innovations smaller than predicted (too much "
+                    "process or measurement noise)")
+            notes.append(f"mean NIS {mean_nis:.3g} is {side} its 95 % chi-square band "
+                         f"[{band[0]:.3g}, {band[1]:.3g}] for {n_done} steps of {ny} outputs: "
+                         f"{what}; the covariance is not reliable")
         if n_clipped:
             notes.append(f"parameters were clipped to their bounds at {n_clipped} samples")
+        nees_info: dict[str, Any] = {}
+        if th_true is not None and k:
+            nees_th = _nees_batch(zs[sl, ns:ns + k] - th_true, Pth[sl])
+            nees_band = list(chi2_mean_band(1, k))
+            nees_info = {"nees_theta": float(nees_th[-1]), "nees_theta_history": nees_th,
+                         "nees_theta_band_95": nees_band,
+                         "true_values": dict(zip(names, th_true.tolist(), strict=True))}
+            if not nees_band[0] <= nees_th[-1] <= nees_band[1]:
+                notes.append(f"parameter NEES {nees_th[-1]:.3g} against the true values is outside "
+                             f"its 95 % chi-square band [{nees_band[0]:.3g}, {nees_band[1]:.3g}] "
+                             f"({k} parameters): the covariance does not describe the error")
         for msg in notes:
             warnings.warn(msg, EstimationWarning, stacklevel=2)
 
-        aug_names = sys.state_names + names + [f"bias_{o}" for o in data.output_names][:nb]
+        aug_names = sys.state_names + names + [f"bias_{o}" for o in outputs][:nb]
         info: dict[str, Any] = {
             "t": data.t[sl], "theta_history": zs[sl, ns:ns + k],
             "theta_std_history": np.sqrt(np.clip(Pdiag[sl, ns:ns + k], 0, None)),
             "state_history": zs[sl, :ns], "state_std_history": np.sqrt(np.clip(Pdiag[sl, :ns], 0,
                                                                                  None)),
-            "innovations": innov[sl], "innovation_std": np.sqrt(s_diag[sl]), "nis": nis[sl],
-            "mean_nis": mean_nis, "nis_band_95": band, "measurement_noise_std": sig.tolist(),
-            "measurement_noise_source": r_source, "measurement_noise_history": r_history,
-            "output_names": list(data.output_names),
-            "augmented_names": aug_names, "input_hold": hold, "settings": self.get_params(),
-            "n_samples": n_done, "affine_model": sys.affine,
+            "innovations": innov[sl],
+            "innovation_std": np.sqrt(np.clip(np.diagonal(S[sl], axis1=1, axis2=2), 0, None)),
+            "nis": nis, "mean_nis": mean_nis, "nis_band_95": band,
+            "measurement_noise_std": sig.tolist(), "measurement_noise_source": r_source,
+            "measurement_noise_history": r_history,
+            "measurement_noise_floor": floor.tolist() if estimate_r else None,
+            "process_noise": {n: float(v) for n, v, m in zip(sys.state_names, q[:ns],
+                                                            est_q | (q[:ns] > 0), strict=True) if m},
+            "process_noise_source": q_source, "noise_estimation": estimation,
+            "output_names": outputs, "augmented_names": aug_names, "input_hold": hold,
+            "settings": self.get_params(), "n_samples": n_done, "affine_model": sys.affine,
+            "jacobian_updates": sys.n_jacobian_updates,
         }
+        info.update(nees_info)
         if nb:
-            info["biases"] = dict(zip(data.output_names, z_end[ns + k:].tolist(), strict=True))
-            info["bias_std"] = dict(zip(data.output_names,
-                                        np.sqrt(Pdiag[n_done - 1, ns + k:]).tolist(), strict=True))
-        if th_true is not None and k:
-            nees_th = _nees_batch(zs[sl, ns:ns + k] - th_true, Pth[sl])
-            info["nees_theta"] = float(nees_th[-1])
-            info["nees_theta_history"] = nees_th
-            info["true_values"] = dict(zip(names, th_true.tolist(), strict=True))
+            info["biases"] = dict(zip(outputs, z_end[ns + k:].tolist(), strict=True))
+            info["bias_std"] = dict(zip(outputs, np.sqrt(Pdiag[n_done - 1, ns + k:]).tolist(),
+                                        strict=True))
         if keep_full and n_done > 1:
-            zsm, Psm = rts_smooth(zs[sl], Ps_f[sl], zs_p[1:n_done], Ps_p[1:n_done], Cs[:n_done - 1])
+            Qs = run.Qs if run.Qs is not None and run.Qs.ndim == 2 else (
+                run.Qs[:n_done - 1] if run.Qs is not None else np.zeros((L, L)))
+            zsm, Psm = rts_smooth(zs[sl], run.Pf[sl], run.F[:n_done - 1], run.d[:n_done - 1], Qs)
+            sd = np.sqrt(np.clip(np.diagonal(Psm, axis1=1, axis2=2), 0, None))
             info["smoothed_state_history"] = zsm[:, :ns]
             info["smoothed_theta_history"] = zsm[:, ns:ns + k]
-            info["smoothed_theta_std_history"] = np.sqrt(np.clip(
-                np.diagonal(Psm, axis1=1, axis2=2)[:, ns:ns + k], 0, None))
-            info["smoothed_state_std_history"] = np.sqrt(np.clip(
-                np.diagonal(Psm, axis1=1, axis2=2)[:, :ns], 0, None))
+            info["smoothed_theta_std_history"] = sd[:, ns:ns + k]
+            info["smoothed_state_std_history"] = sd[:, :ns]
         # plain lists: the result's JSON summary (to_dict/save) carries the histories as well
         info = {key: (v.tolist() if isinstance(v, np.ndarray) else v) for key, v in info.items()}
         units = model.parameters.units
         return EstimationResult(
             model_name=model.name or type(model).__name__, estimator_name=self.name or "kalman",
             parameter_names=names, theta=theta.copy(), covariance=cov,
-            units={n: units[n] for n in names}, cost=float(np.sum(nis[sl])),
-            log_likelihood=float(loglik), residuals=innov[sl], predicted=None,
+            units={n: units[n] for n in names}, cost=float(np.sum(nis)),
+            log_likelihood=float(run.loglik), residuals=innov[sl], predicted=None,
             converged=not diverged, n_iterations=n_done,
             message=diverged or f"filtered {n_done} samples; mean NIS {mean_nis:.3g} (expected {ny})",
             warnings=notes, info=info)
 
+    # -- noise estimation ------------------------------------------------------------------------
+    def _match_covariance(self, run_with, sig, floor, q):
+        """Covariance matching of the measurement noise (``noise_method="matching"``)."""
+        history = [sig.tolist()]
+        run = None
+        for _ in range(self.noise_passes or 6):
+            run = run_with(sig, q, False)
+            if run.diverged or run.n_done < 20:
+                break
+            # E[nu^2] = (H P- H^T)_jj + R_jj, past the initial transient
+            m0, n1 = run.n_done // 10, run.n_done
+            nu2 = np.mean(run.innov[m0:n1] ** 2, axis=0)
+            hph = np.mean(np.diagonal(run.S[m0:n1], axis1=1, axis2=2), axis=0) - sig**2
+            new = np.sqrt(np.maximum(nu2 - hph, floor**2))
+            settled = np.max(np.abs(new / sig - 1)) < 0.02
+            sig = new
+            history.append(sig.tolist())
+            run = None
+            if settled:
+                break
+        return sig, run, {"method": "matching", "passes": len(history) - 1, "history": history}
 
-def rts_smooth(zf: np.ndarray, Pf: np.ndarray, zp: np.ndarray, Pp: np.ndarray, C: np.ndarray
-               ) -> tuple[np.ndarray, np.ndarray]:
-    r"""Rauch-Tung-Striebel smoother for extended and unscented filters.
+    def _maximise_likelihood(self, run_with, sig, floor, estimate_r, q, est_q, measured_state,
+                             dt, y):
+        """Noise variances maximising the innovation log-likelihood (filter-error method)."""
+        import scipy.optimize
 
-    Parameters
-    ----------
-    zf, Pf
-        Filtered means ``(N, L)`` and covariances ``(N, L, L)``.
-    zp, Pp
-        Predicted means and covariances of samples ``1..N-1`` (``(N-1, L)``, ``(N-1, L, L)``).
-    C
-        Cross covariances :math:`C_k = \mathrm{Cov}(z_k, z_{k+1} | y_{0..k})`, ``(N-1, L, L)``
-        (:math:`P_k F_k^T` for the extended filter; the sigma-point cross covariance for the
-        unscented one).
+        ny = sig.size
+        r_idx = np.flatnonzero(np.ones(ny, dtype=bool) if estimate_r else np.zeros(ny, dtype=bool))
+        q_idx = np.flatnonzero(est_q)
+        # start: sensor variances as given; a process-noise intensity whose one-second
+        # accumulation equals the variance of the sensor of that state (or the smallest sensor)
+        by_state = {i: sig[j] ** 2 for i, j in measured_state.items()}
+        q_start = np.array([by_state.get(i, min(by_state.values(), default=1e-8) if by_state
+                                         else 1e-8) for i in q_idx])
+        q_start = np.where(q[q_idx] > 0, q[q_idx], q_start)
+        var_y = np.var(y, axis=0) + sig**2
+        x0 = np.r_[np.log(sig[r_idx] ** 2), np.log(q_start)]
+        lower = np.r_[np.log(floor[r_idx] ** 2), np.log(q_start) - 8 * math.log(10)]
+        upper = np.r_[np.log(4 * var_y[r_idx]), np.log(q_start) + 6 * math.log(10)]
+        x0 = np.clip(x0, lower, upper)
+        nr = r_idx.size
+        d = x0.size
+        best: dict[str, Any] = {"f": math.inf}
 
-    Returns
-    -------
-    (smoothed means, smoothed covariances)
-    """
-    zs, Ps = zf.copy(), Pf.copy()
-    for n in range(zf.shape[0] - 2, -1, -1):
-        G = _scaled_solve(Pp[n], C[n].T).T
-        zs[n] = zf[n] + G @ (zs[n + 1] - zp[n])
-        Ps[n] = _sym(Pf[n] + G @ (Ps[n + 1] - Pp[n]) @ G.T)
-    return zs, Ps
+        def unpack(p):
+            s, qq = sig.copy(), q.copy()
+            s[r_idx] = np.exp(0.5 * p[:nr])
+            qq[q_idx] = np.exp(p[nr:])
+            return s, qq
+
+        def objective(p):
+            p = np.clip(p, lower, upper)
+            s, qq = unpack(p)
+            run = run_with(s, qq, False)
+            if run.diverged or run.n_done < y.shape[0]:
+                return 1e300
+            val = -run.loglik
+            if val < best["f"]:
+                best.update(f=val, p=p.copy(), run=run)
+            return val
+
+        step = np.r_[np.full(nr, math.log(4.0)), np.full(d - nr, math.log(10.0))]
+        simplex = np.tile(x0, (d + 1, 1))
+        for i in range(d):        # one vertex per variance, a factor 2 (sensors) or 10 away
+            simplex[i + 1, i] += step[i] if x0[i] + step[i] <= upper[i] else -step[i]
+        simplex = np.clip(simplex, lower, upper)
+        maxfev = self.noise_passes or (40 * d + 40)
+        opt = scipy.optimize.minimize(objective, x0, method="Nelder-Mead",
+                                      bounds=list(zip(lower, upper, strict=True)),
+                                      options={"initial_simplex": simplex, "xatol": 0.02,
+                                               "fatol": 0.01, "maxfev": maxfev})
+        if "p" not in best:
+            raise DataError("the filter diverged for every noise level tried",
+                            field=self._field("measurement_noise"),
+                            fix="give the noise levels, or check units and the initial covariance")
+        p = best["p"]
+        sig, q = unpack(p)
+        at_upper = [int(i) for i, v, u in zip(q_idx, p[nr:], upper[nr:], strict=True)
+                    if v >= u - 0.05]
+        at_lower = [int(i) for i, v, lw in zip(q_idx, p[nr:], lower[nr:], strict=True)
+                    if v <= lw + 0.05]
+        for i in at_lower:              # at the bottom of the search: no process noise
+            q[i] = 0.0
+        est = {"method": "likelihood", "passes": int(opt.nfev), "log_likelihood": -best["f"],
+               "converged": bool(opt.success), "estimated_outputs": r_idx.tolist(),
+               "estimated_states": q_idx.tolist(), "q_at_upper": at_upper,
+               "q_at_lower": at_lower, "history": [sig.tolist()]}
+        run = best["run"] if not at_lower else None
+        return sig, q, run, est
 
 
 # ---------------------------------------------------------------------------------------------
@@ -741,36 +1381,13 @@ def rts_smooth(zf: np.ndarray, Pf: np.ndarray, zp: np.ndarray, Pp: np.ndarray, C
 
 
 class ExtendedKalman(_AugmentedKalman):
-    __doc__ = ("Extended Kalman filter (filterpy ``ExtendedKalmanFilter``) on the parameter-"
-               "augmented state; propagation through an overridden ``predict_x`` (exact "
-               "discretization of the current linearization, or RK4), analytic Jacobians.\n\n"
+    __doc__ = ("Extended Kalman filter (filterpy ``ExtendedKalmanFilter``, public ``predict``/"
+               "``update``) on the parameter-augmented state; exact mean propagation and "
+               "transition Jacobian (or RK4), analytic measurement Jacobian.\n\n"
                + (_AugmentedKalman.__doc__ or "").split("\n", 2)[2])
 
-    def _make_filter(self, sys, z0, P0, Q, R):
-        from filterpy.kalman import ExtendedKalmanFilter
-
-        class _EKF(ExtendedKalmanFilter):
-            """filterpy's EKF with aeframe's propagation: ``predict_x`` sets ``x`` and ``F``."""
-
-            def predict_x(self, u=0):
-                z, self.F = sys.propagate(self.x[:, 0], *u)
-                self.x = z[:, None]
-
-        f = _EKF(dim_x=sys.L, dim_z=R.shape[0])
-        f.x = z0[:, None].copy()
-        f.P, f.Q, f.R = P0.copy(), Q, R
-        f._sys = sys
-        return f
-
-    def _update(self, f, y, u):
-        f.update(y[:, None], lambda x, uu: f._sys.H(x[:, 0], uu),
-                 lambda x, uu: f._sys.h(x[:, 0], uu)[:, None], args=(u,), hx_args=(u,))
-
-    def _predict(self, f, u0, u1):
-        P = f.P.copy()
-        f.predict(u=(u0, u1))
-        f.P = _sym(f.P)
-        return P @ f.F.T
+    def _run(self, sys, z0, P0, Q, R, data, lo, hi, keep):
+        return run_ekf(sys, z0, P0, Q, R, data, lo, hi, keep)
 
 
 class UnscentedKalman(_AugmentedKalman):
@@ -788,62 +1405,22 @@ class UnscentedKalman(_AugmentedKalman):
                  state_noise: Any = 0.0, measurement_noise: Any = None, initial_std: Any = 0.5,
                  initial_state: str = "measured", initial_state_std: Any = None,
                  biases: bool = False, bias_std: Any = None, smoother: bool = False,
-                 noise_passes: int = 6, alpha: float = 1.0, beta: float = 2.0,
-                 kappa: float = 0.0) -> None:
+                 noise_passes: int | None = None, noise_method: str = "likelihood",
+                 noise_floor: Any = 0.1, jacobian_tol: float = 1e-4, alpha: float = 1.0,
+                 beta: float = 2.0, kappa: float = 0.0) -> None:
         super().__init__(propagation, parameter_noise, state_noise, measurement_noise,
                          initial_std, initial_state, initial_state_std, biases, bias_std, smoother,
-                         noise_passes)
+                         noise_passes, noise_method, noise_floor, jacobian_tol)
         self.alpha = alpha
         self.beta = beta
         self.kappa = kappa
 
-    def _make_filter(self, sys, z0, P0, Q, R):
-        from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter, unscented_transform
-
-        class _UKF(UnscentedKalmanFilter):
-            """filterpy's UKF with the sigma-point loops vectorized (same arithmetic)."""
-
-            def compute_process_sigmas(self, dt, fx=None, **fx_args):
-                sig = self.points_fn.sigma_points(self.x, self.P)
-                self._sig_in = sig
-                self.sigmas_f = sys.propagate_batch(sig, fx_args["u0"], fx_args["u1"])
-                self._sig_out = self.sigmas_f.copy()
-
-            def update(self, z, R=None, UT=None, hx=None, **hx_args):
-                R = self.R if R is None else R
-                self.sigmas_h = sys.h_batch(self.sigmas_f, hx_args["u"])
-                zp, self.S = unscented_transform(self.sigmas_h, self.Wm, self.Wc, R)
-                self.SI = np.linalg.inv(self.S)
-                Pxz = ((self.sigmas_f - self.x) * self.Wc[:, None]).T @ (self.sigmas_h - zp)
-                self.K = Pxz @ self.SI
-                self.y = z - zp
-                self.x = self.x + self.K @ self.y
-                self.P = self.P - self.K @ self.S @ self.K.T
-                self.z = np.array(z, copy=True)
-                self.x_post, self.P_post = self.x.copy(), self.P.copy()
-                self._log_likelihood = self._likelihood = self._mahalanobis = None
-
+    def _run(self, sys, z0, P0, Q, R, data, lo, hi, keep):
         L = sys.L
-        if not (self.alpha > 0 and L + self.alpha**2 * (L + self.kappa) - L > 0):
+        if not (self.alpha > 0 and self.alpha**2 * (L + self.kappa) > 0):
             raise InputError("sigma-point parameters give a non-positive spread",
                              field="ukf.alpha", fix="use alpha > 0 and kappa > -L")
-        pts = MerweScaledSigmaPoints(L, alpha=self.alpha, beta=self.beta, kappa=self.kappa)
-        f = _UKF(dim_x=L, dim_z=R.shape[0], dt=sys.dt, points=pts,
-                 fx=lambda z, dt, u0=None, u1=None: sys.propagate_batch(z[None], u0, u1)[0],
-                 hx=lambda z, u=None: sys.h_batch(z[None], u)[0])
-        f.x, f.P, f.Q, f.R = z0.copy(), P0.copy(), Q, R
-        # the first update needs sigma points of the initial distribution
-        f.sigmas_f = pts.sigma_points(f.x, f.P)
-        return f
-
-    def _update(self, f, y, u):
-        f.update(y, u=u)
-
-    def _predict(self, f, u0, u1):
-        x_prev = f.x.copy()
-        f.predict(u0=u0, u1=u1)        # also redraws sigmas_f from the prior, for the update
-        f.P = _sym(f.P)
-        return ((f._sig_in - x_prev) * f.Wc[:, None]).T @ (f._sig_out - f.x)
+        return run_ukf(sys, z0, P0, Q, R, data, lo, hi, keep, self.alpha, self.beta, self.kappa)
 
 
 # ---------------------------------------------------------------------------------------------
