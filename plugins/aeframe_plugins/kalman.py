@@ -47,6 +47,7 @@ truth) a parameter NEES outside its band is an :class:`~aeframe.errors.Estimatio
 
 from __future__ import annotations
 
+import functools
 import math
 import warnings
 from typing import Any
@@ -144,7 +145,7 @@ def expm_small(M: np.ndarray, degree: int | None = None, norm: float | None = No
     X2 = X @ X
     X3 = X2 @ X
     basis = np.empty((3,) + M.shape)
-    basis[0] = np.eye(M.shape[-1])
+    basis[0] = _eye(M.shape[-1])
     basis[1] = X
     basis[2] = X2
     groups = (coef @ basis.reshape(3, -1)).reshape((top + 1,) + M.shape)
@@ -156,10 +157,18 @@ def expm_small(M: np.ndarray, degree: int | None = None, norm: float | None = No
     return E
 
 
+@functools.lru_cache(maxsize=8)
 def _taylor_groups(degree: int) -> np.ndarray:
     """Taylor coefficients grouped in threes, ``(degree // 3 + 1, 3)``."""
     c = [1.0 / math.factorial(j) for j in range(degree + 1)] + [0.0, 0.0]
     return np.array([c[3 * i:3 * i + 3] for i in range(degree // 3 + 1)])
+
+
+@functools.lru_cache(maxsize=16)
+def _eye(n: int) -> np.ndarray:
+    e = np.eye(n)
+    e.flags.writeable = False
+    return e
 
 
 class AugmentedModel:
@@ -191,7 +200,7 @@ class AugmentedModel:
     """
 
     def __init__(self, model: Model, out_idx: list[int], hold: str, dt: float, n_bias: int,
-                 propagation: str, jacobian_tol: float = 1e-4) -> None:
+                 propagation: str, jacobian_tol: float = 1e-3) -> None:
         self.model = model
         self.theta0 = np.asarray(model.theta0, dtype=float)
         ss = model.statespace()
@@ -228,7 +237,18 @@ class AugmentedModel:
         self._flat_jac = (np.concatenate([m.reshape(self.k, -1) for m in self.jac], axis=1)
                           if self.k else np.zeros((0, self._flat_base.size)))
         self._last: tuple = (None, None)
-        self._eye_b = np.eye(self.nb)
+        self._cd: tuple = (None, None)
+        ny, ns_, nu_, k_ = self.ny, self.ns, self.nu, self.k
+        self._nc = ny * ns_
+        self._flat_cd0 = np.r_[self.base[2].ravel(), self.base[3].ravel()]
+        self._flat_dcd = np.concatenate([self.jac[2].reshape(k_, -1), self.jac[3].reshape(k_, -1)],
+                                        axis=1)
+        self._dC2 = self.jac[2].reshape(k_ * ny, ns_)
+        self._dD2 = self.jac[3].reshape(k_ * ny, nu_)
+        self._H0 = np.zeros((ny, self.L))
+        if self.nb:
+            self._H0[:, self.L - self.nb:] = np.eye(self.nb)
+        self._IL = np.eye(self.L)
         # discretization: M = h [[A, B], [0, 0]], exp(M) = [[Phi_h, Gamma_h], [0, I]], computed as
         # D exp(D^-1 M D) D^-1 with D the power-of-two balancing of M at theta_0 (an exact
         # similarity for every theta): the modal rows' large entries no longer set the norm, so
@@ -287,11 +307,25 @@ class AugmentedModel:
         return dA, dB, dC[:, self.out_idx], dD[:, self.out_idx]
 
     # -- measurement -------------------------------------------------------------------------
+    def _CD(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``C, D`` (measured outputs) at one ``theta``, cached for the step's h and H."""
+        key = theta.tobytes()
+        if key == self._cd[0]:
+            return self._cd[1]
+        if self.affine:
+            flat = self._flat_cd0 + (theta - self.theta0) @ self._flat_dcd
+            out = (flat[:self._nc].reshape(self.ny, self.ns), flat[self._nc:].reshape(self.ny, self.nu))
+        else:
+            _, _, C, D = self.matrices(theta)
+            out = (C, D)
+        self._cd = (key, out)
+        return out
+
     def h(self, z: np.ndarray, u: np.ndarray) -> np.ndarray:
         """Predicted measurement ``C x + D u + b``."""
         z = z.reshape(-1)
         ns, k = self.ns, self.k
-        _, _, C, D = self.matrices(z[ns:ns + k])
+        C, D = self._CD(z[ns:ns + k])
         y = C @ z[:ns] + D @ u
         return y + z[ns + k:] if self.nb else y
 
@@ -299,15 +333,16 @@ class AugmentedModel:
         """Measurement Jacobian ``[C, sum_k (dC_k x + dD_k u) e_k^T, I]``."""
         z = z.reshape(-1)
         ns, k = self.ns, self.k
-        x, th = z[:ns], z[ns:ns + k]
-        _, _, C, _ = self.matrices(th)
-        out = np.zeros((C.shape[0], self.L))
+        th = z[ns:ns + k]
+        C, _ = self._CD(th)
+        out = self._H0.copy()
         out[:, :ns] = C
         if k:
-            _, _, dC, dD = self.derivatives(th)
-            out[:, ns:ns + k] = (dC @ x + dD @ u).T
-        if self.nb:
-            out[:, ns + k:] = self._eye_b
+            if self.affine:
+                out[:, ns:ns + k] = (self._dC2 @ z[:ns] + self._dD2 @ u).reshape(k, self.ny).T
+            else:
+                _, _, dC, dD = self.derivatives(th)
+                out[:, ns:ns + k] = (dC @ z[:ns] + dD @ u).T
         return out
 
     def h_batch(self, Z: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -371,12 +406,18 @@ class AugmentedModel:
             dMb = np.zeros((k, m, m))
             dMb[:, :ns, :ns], dMb[:, :ns, ns:] = dA * h, dB * h
             dMb *= self._ratio
+        # the derivative is linear in the direction: scaled to a small norm, the block's norm is
+        # that of M and the series needs no squarings
+        dn = np.max(np.sum(np.abs(dMb), axis=1), axis=1)
+        c = np.where(dn > 0, 1e-3 * max(self._norm0, 1e-3) / np.where(dn > 0, dn, 1.0), 1.0)
         blk = np.zeros((k, 2 * m, 2 * m))
         blk[:, :m, :m] = Mb
         blk[:, m:, m:] = Mb
-        blk[:, :m, m:] = dMb
-        dE = expm_small(blk)[:, :ns, m:] / self._ratio[:ns]
+        blk[:, :m, m:] = dMb * c[:, None, None]
+        nrm = float(np.max(np.sum(np.abs(Mb), axis=0))) * (1 + 1e-3)
+        dE = expm_small(blk, norm=nrm)[:, :ns, m:] / (self._ratio[:ns] * c[:, None, None])
         self._dE = (np.ascontiguousarray(dE[:, :, :ns]), np.ascontiguousarray(dE[:, :, ns:]))
+        self._dE2 = (self._dE[0].reshape(k * ns, ns), self._dE[1].reshape(k * ns, nu))
         dM = dMb / self._ratio
         self._dnorm = np.max(np.sum(np.abs(dM[:, :ns]), axis=1), axis=1)
         self._anchor = np.array(theta, dtype=float)
@@ -403,24 +444,25 @@ class AugmentedModel:
         z = z.reshape(-1)
         ns, k = self.ns, self.k
         x, th = z[:ns], z[ns:ns + k]
-        F = np.eye(self.L)
+        F = self._IL.copy()
         zn = z.copy()
         if self.propagation == "expm":
             Phi, Gam = self.step_matrices(th)
             if k:
-                dPhi, dGam = self.step_derivatives(th)
+                self.step_derivatives(th)
+                dPhi, dGam = self._dE2
             if self.hold == "zoh":
                 xn = Phi @ x + Gam @ u0
                 F[:ns, :ns] = Phi
                 if k:
-                    F[:ns, ns:ns + k] = (dPhi @ x + dGam @ u0).T
+                    F[:ns, ns:ns + k] = (dPhi @ x + dGam @ u0).reshape(k, ns).T
             else:                                   # two half steps: u0, then u1
                 xm = Phi @ x + Gam @ u0
                 xn = Phi @ xm + Gam @ u1
                 F[:ns, :ns] = Phi @ Phi
                 if k:
-                    F[:ns, ns:ns + k] = ((dPhi @ xm + dGam @ u1).T
-                                         + Phi @ (dPhi @ x + dGam @ u0).T)
+                    F[:ns, ns:ns + k] = ((dPhi @ xm + dGam @ u1).reshape(k, ns).T
+                                         + Phi @ (dPhi @ x + dGam @ u0).reshape(k, ns).T)
         else:
             A, B, _, _ = self.matrices(th)
             xn = x
@@ -681,6 +723,8 @@ class _Pass:
         self.d = np.zeros((max(N - 1, 0), L)) if keep else None
         self.Qs: np.ndarray | None = None
         self.n_clipped = 0
+        self.ns = ns
+        self.bounds: tuple[np.ndarray, np.ndarray] | None = None
         self.diverged = ""
         self.n_done = 0
         self.nis = self.logdet = None
@@ -696,18 +740,25 @@ class _Pass:
                                               f"t = {t[n_valid]:g} s")
             n = self.n_done = n_valid
         self.nis, self.logdet = nis[:n], logdet[:n]
+        k = self.Pth.shape[1]
+        if k and self.bounds is not None:
+            self.n_clipped = _count_on_bounds(self.zs[:n, self.ns:self.ns + k], *self.bounds)
         m = self.innov.shape[1]
         self.loglik = (-0.5 * float(np.sum(self.nis) + np.sum(self.logdet)
                                     + n * m * math.log(2 * math.pi)) if n else -math.inf)
         return self
 
 
-def _clip_theta(x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> bool:
+def _clip_theta(x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> None:
     """Clip the parameter part ``x`` (a view into the filter's state) to its bounds in place."""
-    if (x < lo).any() or (x > hi).any():
-        np.clip(x, lo, hi, out=x)
-        return True
-    return False
+    np.clip(x, lo, hi, out=x)
+
+
+def _count_on_bounds(theta: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> int:
+    """Steps at which a parameter sat on a bound (where the clipping put it)."""
+    if theta.size == 0:
+        return 0
+    return int(np.count_nonzero(np.any((theta == lo) | (theta == hi), axis=1)))
 
 
 def run_ekf(sys: AugmentedModel, z0: np.ndarray, P0: np.ndarray, Q: np.ndarray, R: np.ndarray,
@@ -725,6 +776,7 @@ def run_ekf(sys: AugmentedModel, z0: np.ndarray, P0: np.ndarray, Q: np.ndarray, 
     N, ny = y.shape
     ns, k, L = sys.ns, sys.k, sys.L
     run = _Pass(N, L, ns, k, ny, keep)
+    run.bounds = (lo, hi)
     f = ExtendedKalmanFilter(dim_x=L, dim_z=ny)
     f.x = z0[:, None].copy()
     f.P = P0.copy()
@@ -743,8 +795,8 @@ def run_ekf(sys: AugmentedModel, z0: np.ndarray, P0: np.ndarray, Q: np.ndarray, 
             run.diverged = f"filter failed at t = {t[n]:g} s ({exc})"
             break
         x, P = f.x, f.P
-        if k and _clip_theta(x[thk, 0], lo, hi):
-            run.n_clipped += 1
+        if k:
+            _clip_theta(x[thk, 0], lo, hi)
         if not (math.isfinite(float(np.trace(P))) and np.isfinite(x).all()):
             run.diverged = f"non-finite state or covariance at t = {t[n]:g} s"
             break
@@ -820,6 +872,7 @@ def run_ukf(sys: AugmentedModel, z0: np.ndarray, P0: np.ndarray, Q: np.ndarray, 
     N, ny = y.shape
     ns, k, L = sys.ns, sys.k, sys.L
     run = _Pass(N, L, ns, k, ny, keep)
+    run.bounds = (lo, hi)
     pts = MerweScaledSigmaPoints(L, alpha=alpha, beta=beta, kappa=kappa)
     fmap = _PointMap(lambda s, u0, u1: sys.propagate_batch(s[None], u0, u1)[0])
     hmap = _PointMap(lambda s, uu: sys.h_batch(s[None], uu)[0])
@@ -845,8 +898,8 @@ def run_ukf(sys: AugmentedModel, z0: np.ndarray, P0: np.ndarray, Q: np.ndarray, 
             break
         f.P = _sym(f.P)
         x, P = f.x, f.P
-        if k and _clip_theta(x[thk], lo, hi):
-            run.n_clipped += 1
+        if k:
+            _clip_theta(x[thk], lo, hi)
         if not (math.isfinite(float(np.trace(P))) and np.isfinite(x).all()):
             run.diverged = f"non-finite state or covariance at t = {t[n]:g} s"
             break
@@ -968,7 +1021,7 @@ class _AugmentedKalman(Estimator):
         into ``info``.
     jacobian_tol
         ``"expm"`` propagation: parameter movement (``h sum_k |dtheta_k| ||[dA_k, dB_k]||_1``)
-        after which the discretization's parameter derivatives are re-evaluated (default 1e-4;
+        after which the discretization's parameter derivatives are re-evaluated (default 1e-3;
         0: at every step). The mean propagation is exact regardless.
     """
 
@@ -979,7 +1032,7 @@ class _AugmentedKalman(Estimator):
                  initial_state: str = "measured", initial_state_std: Any = None,
                  biases: bool = False, bias_std: Any = None, smoother: bool = False,
                  noise_passes: int | None = None, noise_method: str = "likelihood",
-                 noise_floor: Any = 0.1, jacobian_tol: float = 1e-4) -> None:
+                 noise_floor: Any = 0.1, jacobian_tol: float = 1e-3) -> None:
         self.propagation = propagation
         self.parameter_noise = parameter_noise
         self.state_noise = state_noise
@@ -1017,7 +1070,7 @@ class _AugmentedKalman(Estimator):
         if not (isinstance(tol, int | float) and math.isfinite(tol) and tol >= 0):
             raise InputError(f"jacobian_tol must be a finite number >= 0, got {tol!r}",
                              field=self._field("jacobian_tol"),
-                             fix="use e.g. 1e-4 (default), or 0 to re-evaluate at every step")
+                             fix="use e.g. 1e-3 (default), or 0 to re-evaluate at every step")
         if self.noise_passes is not None and not (isinstance(self.noise_passes, int)
                                                   and self.noise_passes >= 1):
             raise InputError(f"noise_passes must be a positive integer, got {self.noise_passes!r}",
@@ -1406,7 +1459,7 @@ class UnscentedKalman(_AugmentedKalman):
                  initial_state: str = "measured", initial_state_std: Any = None,
                  biases: bool = False, bias_std: Any = None, smoother: bool = False,
                  noise_passes: int | None = None, noise_method: str = "likelihood",
-                 noise_floor: Any = 0.1, jacobian_tol: float = 1e-4, alpha: float = 1.0,
+                 noise_floor: Any = 0.1, jacobian_tol: float = 1e-3, alpha: float = 1.0,
                  beta: float = 2.0, kappa: float = 0.0) -> None:
         super().__init__(propagation, parameter_noise, state_noise, measurement_noise,
                          initial_std, initial_state, initial_state_std, biases, bias_std, smoother,
