@@ -138,7 +138,7 @@ def expm_small(M: np.ndarray, degree: int | None = None, norm: float | None = No
     X = M / 2.0**s if s else M
     if degree is None:
         xn = nrm / 2.0**s
-        degree = next((d for d in (6, 9) if xn ** (d + 1) / math.factorial(d + 1) < 1e-16), 12)
+        degree = 6 if xn < _DEGREE_6 else 9 if xn < _DEGREE_9 else 12
     top = degree // 3
     coef = _taylor_groups(degree)
     # sum_j X^j/j! = sum_i (X^3)^i (c_3i I + c_3i+1 X + c_3i+2 X^2)
@@ -155,6 +155,11 @@ def expm_small(M: np.ndarray, degree: int | None = None, norm: float | None = No
     for _ in range(s):
         E = E @ E
     return E
+
+
+#: largest norms for which degrees 6 and 9 truncate below 1e-16: x^(d+1)/(d+1)! < 1e-16
+_DEGREE_6 = (1e-16 * math.factorial(7)) ** (1 / 7)
+_DEGREE_9 = (1e-16 * math.factorial(10)) ** (1 / 10)
 
 
 @functools.lru_cache(maxsize=8)
@@ -734,6 +739,10 @@ class _Pass:
         """Innovation statistics of the completed steps (batched); a step whose innovation
         covariance is not positive definite ends the pass there."""
         n = self.n_done
+        finite = np.isfinite(self.zs[:n]).all(axis=1) & np.isfinite(self.Pdiag[:n]).all(axis=1)
+        if not finite.all():
+            n = self.n_done = int(np.argmin(finite))
+            self.diverged = f"non-finite state or covariance at t = {t[n]:g} s"
         nis, logdet, n_valid = innovation_statistics(self.innov[:n], self.S[:n])
         if n_valid < n:
             self.diverged = self.diverged or (f"innovation covariance not positive definite at "
@@ -797,9 +806,6 @@ def run_ekf(sys: AugmentedModel, z0: np.ndarray, P0: np.ndarray, Q: np.ndarray, 
         x, P = f.x, f.P
         if k:
             _clip_theta(x[thk, 0], lo, hi)
-        if not (math.isfinite(float(np.trace(P))) and np.isfinite(x).all()):
-            run.diverged = f"non-finite state or covariance at t = {t[n]:g} s"
-            break
         zs[n] = x[:, 0]
         Pdiag[n] = P.diagonal()
         Pth[n] = P[thk, thk]
@@ -836,29 +842,53 @@ class _PointMap:
     def __init__(self, single) -> None:
         self.single = single
         self.pts = np.zeros((0, 0))
-        self.out = np.zeros((0, 0))
+        self.rows: list[np.ndarray] = []
+        self.keys: list[float] = []
+        self.tols: list[float] = []
+        self.args: tuple = ()
         self.i = 0
-        self.key = np.zeros(0)
-        self.tol = np.zeros(0)
         self.w = np.zeros(0)
 
-    def prepare(self, pts: np.ndarray, out: np.ndarray, *args) -> None:
+    def prepare(self, pts: np.ndarray, out: np.ndarray, *args: Any) -> None:
         if self.w.size != pts.shape[1]:
             self.w = np.random.default_rng(0).standard_normal(pts.shape[1])
-        self.pts, self.out, self.args, self.i = pts, out, args, 0
-        self.key = pts @ self.w
-        self.tol = 1e-9 * (np.abs(pts) @ np.abs(self.w)) + 1e-300
+        self.pts, self.rows, self.args, self.i = pts, list(out), args, 0
+        self.keys = (pts @ self.w).tolist()
+        self.tols = (1e-9 * (np.abs(pts) @ np.abs(self.w)) + 1e-300).tolist()
 
     def __call__(self, s: np.ndarray, *_: Any, **__: Any) -> np.ndarray:
         i = self.i
-        self.i += 1
+        self.i = i + 1
         v = float(s @ self.w)
-        if i < self.key.size and abs(v - self.key[i]) <= self.tol[i]:
-            return self.out[i]
-        j = int(np.argmin(np.abs(self.key - v))) if self.key.size else -1
-        if j >= 0 and abs(v - self.key[j]) <= self.tol[j] and np.array_equal(s, self.pts[j]):
-            return self.out[j]
+        if i < len(self.keys) and abs(v - self.keys[i]) <= self.tols[i]:
+            return self.rows[i]
+        for j, (key, tol) in enumerate(zip(self.keys, self.tols, strict=True)):
+            if abs(v - key) <= tol and np.array_equal(s, self.pts[j]):
+                return self.rows[j]
         return self.single(s, *self.args)
+
+
+class _CachedPoints:
+    """``MerweScaledSigmaPoints`` that remembers its last ``sigma_points(x, P)``: the batched
+    propagation needs the sigma points filterpy's ``predict()`` draws from the same ``x, P``, and
+    Cholesky factorizing twice per step is the unscented filter's largest cost after its loops.
+    Everything else is the wrapped object's (``Wm``, ``Wc``, ``num_sigmas``)."""
+
+    def __init__(self, points: Any) -> None:
+        self.points = points
+        self.Wm, self.Wc = points.Wm, points.Wc
+        self._last: tuple = (None, None, None)
+
+    def num_sigmas(self) -> int:
+        return self.points.num_sigmas()
+
+    def sigma_points(self, x: np.ndarray, P: np.ndarray) -> np.ndarray:
+        lx, lP, sig = self._last
+        if lx is not None and np.array_equal(x, lx) and np.array_equal(P, lP):
+            return sig.copy()
+        sig = self.points.sigma_points(x, P)
+        self._last = (np.array(x, copy=True), np.array(P, copy=True), sig)
+        return sig.copy()
 
 
 def run_ukf(sys: AugmentedModel, z0: np.ndarray, P0: np.ndarray, Q: np.ndarray, R: np.ndarray,
@@ -873,7 +903,7 @@ def run_ukf(sys: AugmentedModel, z0: np.ndarray, P0: np.ndarray, Q: np.ndarray, 
     ns, k, L = sys.ns, sys.k, sys.L
     run = _Pass(N, L, ns, k, ny, keep)
     run.bounds = (lo, hi)
-    pts = MerweScaledSigmaPoints(L, alpha=alpha, beta=beta, kappa=kappa)
+    pts = _CachedPoints(MerweScaledSigmaPoints(L, alpha=alpha, beta=beta, kappa=kappa))
     fmap = _PointMap(lambda s, u0, u1: sys.propagate_batch(s[None], u0, u1)[0])
     hmap = _PointMap(lambda s, uu: sys.h_batch(s[None], uu)[0])
     f = UnscentedKalmanFilter(dim_x=L, dim_z=ny, dt=sys.dt, hx=hmap, fx=fmap, points=pts)
