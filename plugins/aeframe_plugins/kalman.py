@@ -239,15 +239,15 @@ class AugmentedModel:
         self._slices = [(int(e - n), int(e), m.shape) for e, n, m in zip(ends, sizes, self.base,
                                                                          strict=True)]
         self._flat_base = np.concatenate([m.ravel() for m in self.base])
-        self._flat_jac = (np.concatenate([m.reshape(self.k, -1) for m in self.jac], axis=1)
+        self._flat_jac = (np.concatenate([m.reshape(self.k, m[0].size) for m in self.jac], axis=1)
                           if self.k else np.zeros((0, self._flat_base.size)))
         self._last: tuple = (None, None)
         self._cd: tuple = (None, None)
         ny, ns_, nu_, k_ = self.ny, self.ns, self.nu, self.k
         self._nc = ny * ns_
         self._flat_cd0 = np.r_[self.base[2].ravel(), self.base[3].ravel()]
-        self._flat_dcd = np.concatenate([self.jac[2].reshape(k_, -1), self.jac[3].reshape(k_, -1)],
-                                        axis=1)
+        self._flat_dcd = np.concatenate([self.jac[2].reshape(k_, ny * ns_),
+                                         self.jac[3].reshape(k_, ny * nu_)], axis=1)
         self._dC2 = self.jac[2].reshape(k_ * ny, ns_)
         self._dD2 = self.jac[3].reshape(k_ * ny, nu_)
         self._H0 = np.zeros((ny, self.L))
@@ -267,7 +267,7 @@ class AugmentedModel:
         self._Mb0 = (M0 * self._ratio).ravel()
         dMb = np.zeros((self.k, m, m))
         dMb[:, :ns, :ns], dMb[:, :ns, ns:] = jac[0] * h, jac[1] * h
-        self._dMb = (dMb * self._ratio).reshape(self.k, -1)
+        self._dMb = (dMb * self._ratio).reshape(self.k, m * m)
         # bound of the balanced state block's 1-norm: ||Mb0|| + sum_k |dtheta_k| ||dMb_k||
         blk = self._Mb0.reshape(m, m)[:ns, :ns]
         self._norm0 = float(np.max(np.sum(np.abs(blk), axis=0)))
