@@ -209,3 +209,103 @@ def test_statespace_jacobian_against_finite_differences(tiny):
         for j, m in enumerate("ABCD"):
             fd = (np.asarray(getattr(sp, m)) - np.asarray(getattr(sm, m))) / (2 * h)
             np.testing.assert_allclose(jac[j][k], fd, rtol=1e-6, atol=1e-7 * max(1.0, np.abs(fd).max()))
+
+
+# ---------------------------------------------------------------------------------------------
+# filterpy's public interface, exact discretization
+# ---------------------------------------------------------------------------------------------
+
+
+def test_kalman_uses_filterpy_through_its_public_interface_only():
+    """No filterpy class is subclassed, no method overridden, no private attribute touched."""
+    import ast
+    import inspect
+
+    import aeframe_plugins.kalman as kalman
+
+    tree = ast.parse(inspect.getsource(kalman))
+    bases = {ast.unparse(b) for node in ast.walk(tree) if isinstance(node, ast.ClassDef)
+             for b in node.bases}
+    assert not bases & {"ExtendedKalmanFilter", "UnscentedKalmanFilter", "KalmanFilter"}, bases
+    names = {n.attr for n in ast.walk(tree) if isinstance(n, ast.Attribute)}
+    for private in ("predict_x", "compute_process_sigmas", "_log_likelihood", "_likelihood",
+                    "_mahalanobis", "cross_variance", "_I", "_dt"):
+        assert private not in names, private
+
+
+@pytest.mark.parametrize("hold", ["zoh", "zoh-mid"])
+@pytest.mark.parametrize("free", [None, ["Cm_alpha", "omega_1", "zeta_2"]])
+def test_transition_jacobian_is_exact(record, hold, free):
+    """The parameter block of F is the exact derivative of the exact propagation (Van Loan blocks
+    of the exponential), for affine and non-affine parameters: central differences agree to
+    1e-6 (the local linearization used before was only O(dt^2) accurate)."""
+    ac, _ = record
+    model = (aeframe.get_model("full", ac, free=free) if free else _start(ac, 1.1)[0])
+    rng = np.random.default_rng(1)
+    sys = AugmentedModel(model, [0, 1, 2], hold, 0.02, 0, "expm", jacobian_tol=0.0)
+    z = np.r_[1e-2 * rng.standard_normal(sys.ns), model.theta0 * 1.05]
+    u0, u1 = np.array([0.01]), np.array([-0.02])
+    _, F = sys.propagate(z, u0, u1)
+    ns, k = sys.ns, sys.k
+
+    def central(i, h):
+        zp, zm = z.copy(), z.copy()
+        zp[i] += h
+        zm[i] -= h
+        return (sys.propagate(zp, u0, u1)[0] - sys.propagate(zm, u0, u1)[0])[:ns] / (2 * h)
+
+    for i in range(ns, ns + k):
+        h = 1e-3 * max(abs(z[i]), 1e-2)
+        fd = (4 * central(i, h / 2) - central(i, h)) / 3          # Richardson: O(h^4)
+        np.testing.assert_allclose(F[:ns, i], fd, rtol=1e-6, atol=1e-7 * np.max(np.abs(fd)))
+
+
+def test_balanced_step_matrices_match_scipy_expm():
+    """C2's full model (modal rows with entries ~1e3): the balanced series equals
+    scipy.linalg.expm of the unbalanced hold-interval matrix."""
+    import scipy.linalg
+
+    model = aeframe.get_model("full", "c2")
+    sys = AugmentedModel(model, [0, 1, 2], "zoh-mid", 0.01, 0, "expm")
+    for f in (1.0, 1.3, 0.6):
+        th = model.theta0 * f
+        Phi, Gam = sys.step_matrices(th)
+        A, B, _, _ = sys.matrices(th)
+        ns, nu = B.shape
+        M = np.zeros((ns + nu, ns + nu))
+        M[:ns, :ns], M[:ns, ns:] = A * 0.005, B * 0.005
+        E = scipy.linalg.expm(M)
+        np.testing.assert_allclose(Phi, E[:ns, :ns], rtol=1e-12, atol=1e-13)
+        np.testing.assert_allclose(Gam, E[:ns, ns:], rtol=1e-12, atol=1e-13 * np.abs(E[:ns, ns:]).max())
+
+
+def test_cached_derivatives_change_the_estimate_by_a_negligible_fraction_of_its_std(record):
+    ac, data = record
+    a = _fit("ekf", _start(ac)[0], data)
+    b = _fit("ekf", _start(ac)[0], data, jacobian_tol=0.0)
+    assert b.info["jacobian_updates"] >= data.n_samples - 1 > a.info["jacobian_updates"]
+    sd = np.sqrt(np.diag(b.covariance))
+    assert np.all(np.abs(a.theta - b.theta) < 1e-3 * sd)
+    np.testing.assert_allclose(np.sqrt(np.diag(a.covariance)), sd, rtol=1e-3)
+
+
+def test_turbulence_without_process_noise_is_flagged_and_estimating_it_is_honest(tiny):
+    """Dryden turbulence as unmodelled process noise: a white-noise filter is overconfident and
+    says so (mean NIS above its band); with the process noise estimated, the NIS is inside its
+    band and the truth inside 3 std."""
+    data = aeframe.get_datasource("simulated-time", aircraft=tiny, model="rigid", sample_rate=12.5,
+                                  noise_std=NOISE, turbulence={"sigma": 0.5, "length": 300.0},
+                                  seed=701).load()
+    truth = aeframe.get_model("rigid", tiny).theta0
+    with pytest.warns(aeframe.EstimationWarning, match="above its 95 % chi-square band"):
+        white = aeframe.get_estimator("ekf", initial_std=0.3).fit(aeframe.get_model("rigid", tiny),
+                                                                  data)
+    est = _fit("ekf", aeframe.get_model("rigid", tiny), data, initial_std=0.3,
+               state_noise="estimate")
+    lo, hi = est.info["nis_band_95"]
+    assert white.info["mean_nis"] > 10 * hi
+    assert lo <= est.info["mean_nis"] <= hi
+    assert est.info["process_noise_source"].startswith("estimated")
+    z = (est.theta - truth) / np.sqrt(np.diag(est.covariance))
+    assert np.all(np.abs(z) < 3), z
+    assert not any("NIS" in w for w in est.warnings)

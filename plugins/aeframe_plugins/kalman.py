@@ -1266,7 +1266,8 @@ class _AugmentedKalman(Estimator):
             run = run_with(sig, q, keep_full)
         r_history = estimation.pop("history", [sig.tolist()])
         if estimate_r:
-            at_floor = [o for o, s, f in zip(outputs, sig, floor, strict=True) if s <= f * 1.0001]
+            # on the floor to the optimizer's tolerance (0.05 in log variance)
+            at_floor = [o for o, s, f in zip(outputs, sig, floor, strict=True) if s <= f * 1.026]
             estimation["at_floor"] = at_floor
             if at_floor:
                 levels = ", ".join(f"{o} {f:.3g}" for o, f in zip(outputs, floor, strict=True)
@@ -1396,16 +1397,18 @@ class _AugmentedKalman(Estimator):
         ny = sig.size
         r_idx = np.flatnonzero(np.ones(ny, dtype=bool) if estimate_r else np.zeros(ny, dtype=bool))
         q_idx = np.flatnonzero(est_q)
-        # start: sensor variances as given; a process-noise intensity whose one-second
-        # accumulation equals the variance of the sensor of that state (or the smallest sensor)
-        by_state = {i: sig[j] ** 2 for i, j in measured_state.items()}
-        q_start = np.array([by_state.get(i, min(by_state.values(), default=1e-8) if by_state
-                                         else 1e-8) for i in q_idx])
+        # start: sensor variances as given; a process-noise intensity of a tenth of the
+        # sample-to-sample variance rate of the state's measurement, var(dy)/dt (an upper scale:
+        # dy holds the dynamics as well), searched mostly downwards from there
+        rate = np.var(np.diff(y, axis=0), axis=0) / dt if y.shape[0] > 1 else sig**2 / dt
+        by_state = {i: max(0.1 * rate[j], 1e-3 * sig[j] ** 2 / dt) for i, j in measured_state.items()}
+        fallback = min(by_state.values()) if by_state else 1e-8
+        q_start = np.array([by_state.get(i, fallback) for i in q_idx])
         q_start = np.where(q[q_idx] > 0, q[q_idx], q_start)
         var_y = np.var(y, axis=0) + sig**2
         x0 = np.r_[np.log(sig[r_idx] ** 2), np.log(q_start)]
-        lower = np.r_[np.log(floor[r_idx] ** 2), np.log(q_start) - 8 * math.log(10)]
-        upper = np.r_[np.log(4 * var_y[r_idx]), np.log(q_start) + 6 * math.log(10)]
+        lower = np.r_[np.log(floor[r_idx] ** 2), np.log(q_start) - 10 * math.log(10)]
+        upper = np.r_[np.log(4 * var_y[r_idx]), np.log(q_start) + 3 * math.log(10)]
         x0 = np.clip(x0, lower, upper)
         nr = r_idx.size
         d = x0.size
@@ -1428,16 +1431,18 @@ class _AugmentedKalman(Estimator):
                 best.update(f=val, p=p.copy(), run=run)
             return val
 
-        step = np.r_[np.full(nr, math.log(4.0)), np.full(d - nr, math.log(10.0))]
+        # one vertex per variance: a factor 2 in std up (sensors), a factor 10 down (process)
+        step = np.r_[np.full(nr, math.log(4.0)), np.full(d - nr, -math.log(10.0))]
         simplex = np.tile(x0, (d + 1, 1))
-        for i in range(d):        # one vertex per variance, a factor 2 (sensors) or 10 away
-            simplex[i + 1, i] += step[i] if x0[i] + step[i] <= upper[i] else -step[i]
+        for i in range(d):
+            inside = lower[i] <= x0[i] + step[i] <= upper[i]
+            simplex[i + 1, i] += step[i] if inside else -step[i]
         simplex = np.clip(simplex, lower, upper)
         maxfev = self.noise_passes or (40 * d + 40)
         opt = scipy.optimize.minimize(objective, x0, method="Nelder-Mead",
                                       bounds=list(zip(lower, upper, strict=True)),
-                                      options={"initial_simplex": simplex, "xatol": 0.02,
-                                               "fatol": 0.01, "maxfev": maxfev})
+                                      options={"initial_simplex": simplex, "xatol": 0.05,
+                                               "fatol": 0.05, "maxfev": maxfev})
         if "p" not in best:
             raise DataError("the filter diverged for every noise level tried",
                             field=self._field("measurement_noise"),
