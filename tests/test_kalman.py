@@ -309,3 +309,34 @@ def test_turbulence_without_process_noise_is_flagged_and_estimating_it_is_honest
     z = (est.theta - truth) / np.sqrt(np.diag(est.covariance))
     assert np.all(np.abs(z) < 3), z
     assert not any("NIS" in w for w in est.warnings)
+
+
+@pytest.mark.slow
+def test_turbulence_monte_carlo_nees_with_estimated_process_noise():
+    """16 seeded records with Dryden turbulence (sigma 0.5 m/s, L 300 m) as unmodelled process
+    noise: the white-noise filter's parameter NEES averages hundreds of times its chi-square band
+    and every run is flagged; with the process noise estimated the NEES averaged over the runs
+    lies inside the band of the mean of 16 chi2(6)."""
+    from aeframe_plugins.kalman import chi2_mean_band
+    from conftest import TINY_SPEC, aircraft_toml
+
+    ac = aeframe.parse_aircraft(aircraft_toml(TINY_SPEC), source="tiny.toml")
+    truth = aeframe.get_model("rigid", ac).theta0
+    runs = 16
+    nees = {"white": [], "estimate": []}
+    flagged = 0
+    for seed in range(runs):
+        data = aeframe.get_datasource("simulated-time", aircraft=ac, model="rigid",
+                                      sample_rate=12.5, noise_std=NOISE,
+                                      turbulence={"sigma": 0.5, "length": 300.0},
+                                      seed=700 + seed).load()
+        for key, settings in (("white", {}), ("estimate", {"state_noise": "estimate"})):
+            r = _fit("ekf", aeframe.get_model("rigid", ac), data, initial_std=0.3, **settings)
+            e = r.theta - truth
+            nees[key].append(float(e @ np.linalg.solve(r.covariance, e)))
+            if key == "white":
+                flagged += any("above its 95 % chi-square band" in w for w in r.warnings)
+    lo, hi = chi2_mean_band(runs, truth.size)
+    assert np.mean(nees["white"]) > 100 * hi
+    assert flagged == runs
+    assert lo < np.mean(nees["estimate"]) < hi, (np.mean(nees["estimate"]), lo, hi)

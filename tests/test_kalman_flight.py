@@ -1,0 +1,87 @@
+"""ekf noise handling on the recorded HFB-320 flight test (skipped when the shared recordings are
+absent). The issue's case: with process noise given and the measurement noise estimated, the q and
+a_z noise estimates used to fall to ~1e-20 with a mean NIS below its band and no warning."""
+
+from __future__ import annotations
+
+import importlib.util
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import aeframe
+
+
+def _flight_dir() -> Path | None:
+    """``shared/data/flight`` beside the repository or one of its parents (worktrees)."""
+    for parent in Path(__file__).resolve().parents:
+        cand = parent / "shared" / "data" / "flight"
+        if (cand / "hfb320_1_10.asc").is_file():
+            return cand
+    return None
+
+
+FLIGHT = _flight_dir()
+pytestmark = pytest.mark.skipif(FLIGHT is None, reason="flight data absent")
+
+
+@pytest.fixture(scope="module")
+def example():
+    path = Path(__file__).resolve().parents[1] / "examples" / "recorded_flight.py"
+    spec = importlib.util.spec_from_file_location("example_recorded_flight_kalman", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="module")
+def record(example):
+    return example.load(FLIGHT)
+
+
+def _fit(example, data, **settings):
+    with warnings.catch_warnings(record=True) as rec:
+        warnings.simplefilter("always", aeframe.EstimationWarning)
+        r = aeframe.get_estimator("ekf", biases=True, measurement_noise="estimate",
+                                  **settings).fit(example.model(), data)
+    return r, [str(w.message) for w in rec]
+
+
+@pytest.mark.parametrize("method", ["matching", "likelihood"])
+def test_too_much_given_process_noise_no_longer_collapses_silently(example, record, method):
+    """The issue's recipe with ten times the example's process noise: every estimated sensor
+    noise stays at or above its floor (a tenth of the third-difference estimate of the record's
+    white noise), an estimate on its floor is named in a warning, and the mean NIS outside its
+    chi-square band is a warning too."""
+    from aeframe_plugins.kalman import difference_noise_std
+
+    r, caught = _fit(example, record, state_noise={"alpha": 1e-4, "q": 1e-3}, noise_method=method)
+    sig = np.array(r.info["measurement_noise_std"])
+    floor = 0.1 * difference_noise_std(record.outputs)
+    np.testing.assert_allclose(r.info["measurement_noise_floor"], floor, rtol=1e-12)
+    assert np.all(sig >= floor * (1 - 1e-12))
+    lo, hi = r.info["nis_band_95"]
+    assert not lo <= r.info["mean_nis"] <= hi
+    assert any("chi-square band" in w for w in caught)
+    at_floor = r.info["noise_estimation"]["at_floor"]
+    assert at_floor and all(any(o in w and "floor" in w for w in caught) for o in at_floor)
+    assert r.warnings == caught
+
+
+@pytest.mark.slow
+def test_process_noise_estimated_with_the_sensor_noise(example, record):
+    """Filter-error estimation of both: the q and a_z sensor noise stay well above their floors,
+    the process-noise intensities are positive, and the mean NIS lies inside its band."""
+    r, caught = _fit(example, record, state_noise="estimate")
+    sig = dict(zip(r.info["output_names"], r.info["measurement_noise_std"], strict=True))
+    floor = dict(zip(r.info["output_names"], r.info["measurement_noise_floor"], strict=True))
+    for o in ("q", "a_z"):
+        assert sig[o] > 3 * floor[o], (o, sig[o], floor[o])
+    assert all(v > 0 for v in r.info["process_noise"].values())
+    lo, hi = r.info["nis_band_95"]
+    assert lo <= r.info["mean_nis"] <= hi
+    assert not any("chi-square band" in w for w in caught)
+    for o in r.info["noise_estimation"]["at_floor"]:       # named, if any
+        assert any(o in w and "floor" in w for w in caught)
