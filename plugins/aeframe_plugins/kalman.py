@@ -248,8 +248,8 @@ class AugmentedModel:
         self._flat_cd0 = np.r_[self.base[2].ravel(), self.base[3].ravel()]
         self._flat_dcd = np.concatenate([self.jac[2].reshape(k_, ny * ns_),
                                          self.jac[3].reshape(k_, ny * nu_)], axis=1)
-        self._dC2 = self.jac[2].reshape(k_ * ny, ns_)
-        self._dD2 = self.jac[3].reshape(k_ * ny, nu_)
+        self._dCD2 = np.concatenate([self.jac[2].reshape(k_ * ny, ns_),
+                                     self.jac[3].reshape(k_ * ny, nu_)], axis=1)
         self._H0 = np.zeros((ny, self.L))
         if self.nb:
             self._H0[:, self.L - self.nb:] = np.eye(self.nb)
@@ -273,7 +273,7 @@ class AugmentedModel:
         self._norm0 = float(np.max(np.sum(np.abs(blk), axis=0)))
         self._dnorm_b = (np.max(np.sum(np.abs(self._dMb.reshape(self.k, m, m)[:, :ns, :ns]), axis=1),
                                 axis=1) if self.k else np.zeros(0))
-        self._E: tuple = (None, None)
+        self._E: tuple = (None, None, None)
         self._anchor: np.ndarray | None = None
         self._dE: tuple[np.ndarray, np.ndarray] = (np.zeros((0, ns, ns)), np.zeros((0, ns, nu)))
         self._dnorm = np.zeros(self.k)
@@ -344,7 +344,7 @@ class AugmentedModel:
         out[:, :ns] = C
         if k:
             if self.affine:
-                out[:, ns:ns + k] = (self._dC2 @ z[:ns] + self._dD2 @ u).reshape(k, self.ny).T
+                out[:, ns:ns + k] = (self._dCD2 @ np.concatenate((z[:ns], u))).reshape(k, self.ny).T
             else:
                 _, _, dC, dD = self.derivatives(th)
                 out[:, ns:ns + k] = (dC @ z[:ns] + dD @ u).T
@@ -384,7 +384,7 @@ class AugmentedModel:
         E = expm_small(Mb, norm=nrm)
         E = E[:ns] / self._ratio[:ns]
         out = (E[:, :ns], E[:, ns:])
-        self._E = (key, out)
+        self._E = (key, out, E)
         return out
 
     def step_derivatives(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -422,7 +422,7 @@ class AugmentedModel:
         nrm = float(np.max(np.sum(np.abs(Mb), axis=0))) * (1 + 1e-3)
         dE = expm_small(blk, norm=nrm)[:, :ns, m:] / (self._ratio[:ns] * c[:, None, None])
         self._dE = (np.ascontiguousarray(dE[:, :, :ns]), np.ascontiguousarray(dE[:, :, ns:]))
-        self._dE2 = (self._dE[0].reshape(k * ns, ns), self._dE[1].reshape(k * ns, nu))
+        self._W = np.ascontiguousarray(dE).reshape(k * ns, m)
         dM = dMb / self._ratio
         self._dnorm = np.max(np.sum(np.abs(dM[:, :ns]), axis=1), axis=1)
         self._anchor = np.array(theta, dtype=float)
@@ -430,8 +430,8 @@ class AugmentedModel:
         return self._dE
 
     # -- propagation ---------------------------------------------------------------------------
-    def propagate(self, z: np.ndarray, u0: np.ndarray, u1: np.ndarray
-                  ) -> tuple[np.ndarray, np.ndarray]:
+    def propagate(self, z: np.ndarray, u0: np.ndarray, u1: np.ndarray,
+                  F_out: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """Mean propagation over one sample interval and the transition Jacobian ``F``.
 
         Parameters
@@ -440,6 +440,9 @@ class AugmentedModel:
             Augmented state at ``t_n``.
         u0, u1
             Input samples at ``t_n`` and ``t_n+1``.
+        F_out
+            Optional ``(L, L)`` buffer for ``F`` (identity outside the model-state rows, as left
+            by a previous call), reused instead of a new array.
 
         Returns
         -------
@@ -449,26 +452,30 @@ class AugmentedModel:
         z = z.reshape(-1)
         ns, k = self.ns, self.k
         x, th = z[:ns], z[ns:ns + k]
-        F = self._IL.copy()
         zn = z.copy()
         if self.propagation == "expm":
-            Phi, Gam = self.step_matrices(th)
+            F = self._IL.copy() if F_out is None else F_out
+            Phi, _ = self.step_matrices(th)
+            Eh = self._E[2]                           # [Phi_h, Gamma_h]
             if k:
                 self.step_derivatives(th)
-                dPhi, dGam = self._dE2
+                W = self._W                           # [dPhi_k, dGamma_k] stacked over k
+            a = np.concatenate((x, u0))
             if self.hold == "zoh":
-                xn = Phi @ x + Gam @ u0
+                xn = Eh @ a
                 F[:ns, :ns] = Phi
                 if k:
-                    F[:ns, ns:ns + k] = (dPhi @ x + dGam @ u0).reshape(k, ns).T
+                    F[:ns, ns:ns + k] = (W @ a).reshape(k, ns).T
             else:                                   # two half steps: u0, then u1
-                xm = Phi @ x + Gam @ u0
-                xn = Phi @ xm + Gam @ u1
+                xm = Eh @ a
+                b = np.concatenate((xm, u1))
+                xn = Eh @ b
                 F[:ns, :ns] = Phi @ Phi
                 if k:
-                    F[:ns, ns:ns + k] = ((dPhi @ xm + dGam @ u1).reshape(k, ns).T
-                                         + Phi @ (dPhi @ x + dGam @ u0).reshape(k, ns).T)
+                    F[:ns, ns:ns + k] = ((W @ b).reshape(k, ns).T
+                                         + Phi @ (W @ a).reshape(k, ns).T)
         else:
+            F = self._IL.copy()
             A, B, _, _ = self.matrices(th)
             xn = x
             for h, uu in self._intervals(u0, u1):
@@ -796,6 +803,7 @@ def run_ekf(sys: AugmentedModel, z0: np.ndarray, P0: np.ndarray, Q: np.ndarray, 
     hj, hx = sys.H, (lambda x, uu: sys.h(x, uu)[:, None])
     thk = slice(ns, ns + k)
     zs, Pdiag, Pth, innov, S = run.zs, run.Pdiag, run.Pth, run.innov, run.S
+    F_buf = np.eye(L)                # F reused from step to step when no smoother keeps it
     n = 0
     for n in range(N):
         try:
@@ -815,7 +823,7 @@ def run_ekf(sys: AugmentedModel, z0: np.ndarray, P0: np.ndarray, Q: np.ndarray, 
             run.Pf[n] = P
         if n < N - 1:
             try:
-                zn, F = sys.propagate(x[:, 0], u[n], u[n + 1])
+                zn, F = sys.propagate(x[:, 0], u[n], u[n + 1], F_out=None if keep else F_buf)
             except (np.linalg.LinAlgError, ValueError) as exc:
                 run.diverged = f"prediction failed at t = {t[n]:g} s ({exc})"
                 break
