@@ -297,9 +297,13 @@ def test_turbulence_without_process_noise_is_flagged_and_estimating_it_is_honest
                                   noise_std=NOISE, turbulence={"sigma": 0.5, "length": 300.0},
                                   seed=701).load()
     truth = aeframe.get_model("rigid", tiny).theta0
-    with pytest.warns(aeframe.EstimationWarning, match="above its 95 % chi-square band"):
+    with warnings.catch_warnings(record=True) as rec:
+        warnings.simplefilter("always", aeframe.EstimationWarning)
         white = aeframe.get_estimator("ekf", initial_std=0.3).fit(aeframe.get_model("rigid", tiny),
                                                                   data)
+    caught = [str(w.message) for w in rec]
+    assert any("NIS" in w and "above its 95 % chi-square band" in w for w in caught), caught
+    assert any("parameter NEES" in w for w in caught), caught          # truth is known here
     est = _fit("ekf", aeframe.get_model("rigid", tiny), data, initial_std=0.3,
                state_noise="estimate")
     lo, hi = est.info["nis_band_95"]
