@@ -1027,7 +1027,7 @@ class _AugmentedKalman(Estimator):
     noise_method
         How estimated noise is found: ``"likelihood"`` (default) maximises the innovation
         log-likelihood :math:`-\tfrac12\sum_n(\nu_n^T S_n^{-1}\nu_n + \log\det S_n)` over the
-        log-variances marked for estimation (Nelder-Mead, one filter pass per evaluation: the
+        log-variances marked for estimation (L-BFGS-B, one filter pass per evaluation: the
         filter-error method, which separates process from measurement noise through the
         innovations' whole time structure); ``"matching"``: measurement noise only, by
         covariance matching :math:`R_{jj} = \overline{\nu_j^2} - \overline{(HP^-H^T)_{jj}}`
@@ -1439,18 +1439,14 @@ class _AugmentedKalman(Estimator):
                 best.update(f=val, p=p.copy(), run=run)
             return val
 
-        # one vertex per variance: a factor 2 in std up (sensors), a factor 10 down (process)
-        step = np.r_[np.full(nr, math.log(4.0)), np.full(d - nr, -math.log(10.0))]
-        simplex = np.tile(x0, (d + 1, 1))
-        for i in range(d):
-            inside = lower[i] <= x0[i] + step[i] <= upper[i]
-            simplex[i + 1, i] += step[i] if inside else -step[i]
-        simplex = np.clip(simplex, lower, upper)
         maxfev = self.noise_passes or (40 * d + 40)
-        opt = scipy.optimize.minimize(objective, x0, method="Nelder-Mead",
+        # L-BFGS-B on the log-variances with forward-difference gradients (d + 1 passes per
+        # gradient): the likelihood is smooth in them, and it needs fewer passes than a simplex
+        # search (measured: 90-145 against 155-175 for five variances)
+        opt = scipy.optimize.minimize(objective, x0, method="L-BFGS-B",
                                       bounds=list(zip(lower, upper, strict=True)),
-                                      options={"initial_simplex": simplex, "xatol": 0.05,
-                                               "fatol": 0.05, "maxfev": maxfev})
+                                      options={"eps": 1e-4, "ftol": 1e-7, "gtol": 1e-3,
+                                               "maxfun": maxfev})
         if "p" not in best:
             raise DataError("the filter diverged for every noise level tried",
                             field=self._field("measurement_noise"),
