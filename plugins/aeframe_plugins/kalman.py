@@ -766,8 +766,10 @@ class _Pass:
 
 
 def _clip_theta(x: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> None:
-    """Clip the parameter part ``x`` (a view into the filter's state) to its bounds in place."""
-    np.clip(x, lo, hi, out=x)
+    """Clip the parameter part ``x`` (a view into the filter's state) to its bounds in place
+    (the two ufuncs: ``np.clip``'s wrapper costs more than the clipping)."""
+    np.maximum(x, lo, out=x)
+    np.minimum(x, hi, out=x)
 
 
 def _count_on_bounds(theta: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> int:
