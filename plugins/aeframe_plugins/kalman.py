@@ -787,6 +787,26 @@ def run_ekf(sys: AugmentedModel, z0: np.ndarray, P0: np.ndarray, Q: np.ndarray, 
     ``F z + B u`` with ``F`` the transition Jacobian and the control term carrying the rest,
     ``B u = z_next - F z`` (``B`` selects the model states): filterpy's public interface, and its
     covariance prediction ``F P F^T + Q`` is the extended filter's.
+
+    Parameters
+    ----------
+    sys
+        The augmented model.
+    z0, P0
+        Initial augmented state and covariance.
+    Q, R
+        Discrete process-noise and measurement-noise covariances.
+    data
+        The record (outputs in ``sys``'s measured order).
+    lo, hi
+        Parameter bounds (the state's parameters are clipped to them after each update).
+    keep
+        Keep every filtered covariance and transition (for the smoother).
+
+    Returns
+    -------
+    _Pass
+        Histories, innovations and their covariances, NIS, log-likelihood, divergence message.
     """
     from filterpy.kalman import ExtendedKalmanFilter
 
@@ -905,7 +925,12 @@ def run_ukf(sys: AugmentedModel, z0: np.ndarray, P0: np.ndarray, Q: np.ndarray, 
             data: TimeSeriesData, lo: np.ndarray, hi: np.ndarray, keep: bool = False,
             alpha: float = 1.0, beta: float = 2.0, kappa: float = 0.0) -> _Pass:
     """One unscented-Kalman pass with filterpy's ``UnscentedKalmanFilter`` and
-    ``MerweScaledSigmaPoints`` (``predict()``/``update(z)`` with ``fx``/``hx``)."""
+    ``MerweScaledSigmaPoints`` (``predict()``/``update(z)`` with ``fx``/``hx``).
+
+    Parameters are those of :func:`run_ekf`, and ``alpha, beta, kappa`` of the sigma points.
+    With ``keep`` the statistical linearization of every prediction is kept for the smoother
+    (see :func:`rts_smooth`).
+    """
     from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
 
     y, u, t = data.outputs, data.inputs, data.t
@@ -1001,6 +1026,9 @@ def _estimate_flags(spec: Any, names: list[str], what: str) -> tuple[Any, np.nda
             else:
                 numeric[key] = v
         return numeric, mask
+    if isinstance(spec, list | tuple) and any(isinstance(v, str) for v in spec):
+        raise InputError(f"{what} mixes numbers and names in a sequence", field=what,
+                         fix="use a dict by name for per-state 'estimate' entries")
     return spec, mask
 
 
