@@ -344,3 +344,78 @@ def test_turbulence_monte_carlo_nees_with_estimated_process_noise():
     assert np.mean(nees["white"]) > 100 * hi
     assert flagged == runs
     assert lo < np.mean(nees["estimate"]) < hi, (np.mean(nees["estimate"]), lo, hi)
+
+
+# ---------------------------------------------------------------------------------------------
+# model structure: constant and measured inputs, delays, channel checks
+# ---------------------------------------------------------------------------------------------
+HFB = "examples/aircraft/hfb320.toml"
+
+
+@pytest.fixture(scope="module")
+def longitudinal_record():
+    return aeframe.get_datasource(
+        "simulated-time", aircraft=HFB, model="rigid",
+        model_options={"rigid_body": "longitudinal"},
+        values={"Cx_alpha": 0.3, "Cz_V": -0.3, "Cm_V": 0.05, "Cx_V": -0.05}, sample_rate=20,
+        input={"kind": "3211", "amplitude": 0.02, "unit_time": 1.0, "delay": 1.0, "rest": 3.0},
+        noise_snr=30, seed=2).load()
+
+
+def test_constant_and_measured_inputs_are_supplied_and_propagated_exactly(longitudinal_record):
+    """A model with measured V, theta and an offset Cm_0 (constant input): the record's V and
+    theta channels become inputs, const is a column of ones, and one mid-interval step is the
+    two half steps u_n, u_n+1 of scipy's exponential of the model's own state space."""
+    import scipy.linalg
+
+    from aeframe_plugins.kalman import as_time_data
+
+    data = longitudinal_record
+    model = aeframe.get_model("rigid", HFB, rigid_body="longitudinal",
+                              measured_inputs=["V", "theta"], biases=["Cm_0"])
+    d, out_idx = as_time_data(data, model)
+    assert d.input_names == model.input_names == ["delta", "V", "theta", "const"]
+    assert d.output_names == ["alpha", "q", "a_z", "a_x"]       # V, theta used as inputs
+    np.testing.assert_array_equal(d.inputs[:, 1], data.outputs[:, data.output_names.index("V")])
+    np.testing.assert_array_equal(d.inputs[:, 2],
+                                  data.outputs[:, data.output_names.index("theta")])
+    np.testing.assert_array_equal(d.inputs[:, 3], 1.0)
+
+    sys = AugmentedModel(model, out_idx, "zoh-mid", d.dt, 0, "expm")
+    th = model.theta0 * 1.05
+    th[model.free_names.index("Cm_0")] = 2e-3
+    rng = np.random.default_rng(3)
+    x = 1e-2 * rng.standard_normal(sys.ns)
+    n = 40
+    u0, u1 = d.inputs[n], d.inputs[n + 1]
+    zn, _ = sys.propagate(np.r_[x, th], u0, u1)
+    ss = model.statespace(th)
+    ns, nu = ss.B.shape
+    M = np.zeros((ns + nu, ns + nu))
+    M[:ns, :ns], M[:ns, ns:] = ss.A * d.dt / 2, ss.B * d.dt / 2
+    E = scipy.linalg.expm(M)
+    Phi, Gam = E[:ns, :ns], E[:ns, ns:]
+    ref = Phi @ (Phi @ x + Gam @ u0) + Gam @ u1
+    np.testing.assert_allclose(zn[:ns], ref, rtol=1e-10, atol=1e-13)
+    np.testing.assert_array_equal(zn[ns:], th)                   # parameters constant
+
+
+def test_model_structure_errors(longitudinal_record):
+    data = longitudinal_record
+    lon = aeframe.get_model("rigid", HFB, rigid_body="longitudinal")
+    delayed = aeframe.get_model("rigid", HFB, rigid_body="longitudinal", delays=["delta"])
+    with pytest.raises(InputError, match="input delays") as exc:
+        aeframe.get_estimator("ekf").fit(delayed, data)
+    assert exc.value.field == "delays"
+    # a channel the model neither predicts nor takes as an input is an error, never dropped
+    extra = aeframe.TimeSeriesData(data.t, data.inputs, np.c_[data.outputs, data.outputs[:, :1]],
+                                   data.input_names, [*data.output_names, "beta"],
+                                   metadata=dict(data.metadata))
+    with pytest.raises(DataError, match=r"\['beta'\] are not outputs"):
+        aeframe.get_estimator("ukf").fit(lon, extra)
+    with pytest.raises(InputError, match="needs a model object"):
+        aeframe.get_estimator("ekf").fit("rigid", data)
+    with pytest.raises(InputError, match="propagation"):
+        aeframe.get_estimator("ekf", propagation="euler").check_settings()
+    with pytest.raises(InputError, match="noise_method"):
+        aeframe.get_estimator("ukf", noise_method="bogus").check_settings()
