@@ -1344,6 +1344,11 @@ class _AugmentedKalman(Estimator):
                     "smaller than the filter's own predicted output spread (too much process "
                     "noise given, or a noise floor set too high); estimate "
                     "the process noise too (state_noise='estimate') or lower state_noise")
+        if estimation.get("method") == "likelihood" and not estimation.get("converged", True):
+            notes.append(f"the noise likelihood search stopped after {estimation['passes']} "
+                         "filter passes without converging: the noise levels (and the parameters "
+                         "filtered with them) may be far from the optimum; "
+                         "noise_method='matching' is the robust alternative without process noise")
         for i in estimation.get("q_at_upper", []):
             notes.append(f"process noise on {sys.state_names[i]} estimated at its upper search "
                          "bound: the model does not explain that state's measurements")
