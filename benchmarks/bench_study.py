@@ -18,6 +18,13 @@ replicates each) runs on: the serial executor (the in-process baseline), a local
   wall seconds -- on a shared machine a scaling ratio below 2 with ``cores_busy`` well below 2
   means the cores were taken by other work, not that the pool did not run in parallel.
 
+* ``netcdf_writers`` (with ``--netcdf``): the same jobs run serially in this process with
+  ``run_job`` and the ``.nc`` written (a) whole by h5netcdf for every job (the writer before
+  issue 11), (b) by ``aeframe.inference.adapter.netcdf_bytes`` (h5netcdf for the first file of a
+  layout, later files filled into it with h5py), and (c) without netCDF: jobs/s, ms per job
+  and per ``.nc``, the ratio (b)/(a), and that every file (b) wrote reads back with
+  ``arviz.from_netcdf`` to the values of (a).
+
 Timings are wall-clock on a possibly shared machine: compare ratios measured in the same run.
 """
 
@@ -66,6 +73,70 @@ def time_executor(spec: study.StudySpec, make, root: Path, name: str) -> dict:
     return {"executor": ex.describe(), "jobs": res.n_run, "startup_s": startup,
             "jobs_s": jobs_s, "jobs_per_minute": 60.0 * res.n_run / jobs_s,
             "cpu_s": cpu, "cores_busy": cpu / (startup + jobs_s)}
+
+
+def _whole_h5netcdf(obj) -> bytes:
+    """The writer before issue 11: every file written whole by h5netcdf."""
+    from aeframe.inference.adapter import as_inference_data, save_netcdf
+    with tempfile.TemporaryDirectory() as tmp:
+        return save_netcdf(as_inference_data(obj), Path(tmp) / "result.nc").read_bytes()
+
+
+def netcdf_writers(spec: study.StudySpec, root: Path) -> dict:
+    """Serial ``run_job`` throughput with each netCDF writer, in this process, interleaved."""
+    import dataclasses
+
+    import arviz as az
+    import numpy as np
+
+    from aeframe.inference import adapter
+    from aeframe.studies.runner import run_job
+    jobs = study.expand_jobs(spec)
+    fast = adapter.netcdf_bytes
+    run_job(jobs[0])                       # imports and caches outside the timings
+    variants = {"h5netcdf_whole": (_whole_h5netcdf, jobs),
+                "template_fill": (fast, jobs),
+                "no_netcdf": (fast, [dataclasses.replace(j, netcdf=False) for j in jobs])}
+    times: dict[str, list[float]] = {k: [] for k in variants}
+    files: dict[str, list[bytes]] = {k: [] for k in variants}
+    for i in range(len(jobs)):             # interleaved: load changes hit all three alike
+        for name, (writer, js) in variants.items():
+            adapter.netcdf_bytes = writer
+            try:
+                t0 = time.perf_counter()
+                out = run_job(js[i])
+                times[name].append(time.perf_counter() - t0)
+            finally:
+                adapter.netcdf_bytes = fast
+            assert out["status"] == "ok", out.get("message")
+            if out["netcdf_bytes"] is not None:
+                files[name].append(out["netcdf_bytes"])
+    # every template-filled file reads back (arviz) to the values h5netcdf wrote whole
+    for k, (a, b) in enumerate(zip(files["template_fill"], files["h5netcdf_whole"], strict=True)):
+        pa, pb = root / f"fill{k}.nc", root / f"whole{k}.nc"
+        pa.write_bytes(a)
+        pb.write_bytes(b)
+        ia, ib = az.from_netcdf(str(pa)), az.from_netcdf(str(pb))
+        assert ia.groups() == ib.groups()
+        for g in ia.groups():
+            da, db = getattr(ia, g), getattr(ib, g)
+            assert set(da.variables) == set(db.variables)
+            for v in da.variables:
+                assert np.array_equal(da[v].values, db[v].values), (g, v)
+    res = {}
+    for name in variants:
+        t = np.asarray(times[name])
+        res[name] = {"jobs": len(t), "jobs_per_s": len(t) / t.sum(),
+                     "median_ms_per_job": 1e3 * float(np.median(t)),
+                     "mean_nc_bytes": float(np.mean([len(b) for b in files[name]]))
+                     if files[name] else 0.0}
+    base = res["no_netcdf"]["median_ms_per_job"]
+    for name in ("h5netcdf_whole", "template_fill"):
+        res[name]["median_ms_per_nc"] = res[name]["median_ms_per_job"] - base
+    res["template_over_whole_jobs_per_s"] = (res["template_fill"]["jobs_per_s"]
+                                             / res["h5netcdf_whole"]["jobs_per_s"])
+    res["files_read_back_equal"] = len(files["template_fill"])
+    return res
 
 
 def _free_port() -> int:
@@ -120,6 +191,8 @@ def main() -> None:
     ap.add_argument("--replicates", type=int, default=30, help="replicates per condition")
     ap.add_argument("--netcdf", action="store_true", help="also write the netCDF files")
     ap.add_argument("--no-dask", action="store_true", help="skip the Dask executor")
+    ap.add_argument("--writers-only", action="store_true",
+                    help="with --netcdf: only the netCDF writer comparison, no executors")
     ap.add_argument("--out", default=None, help="write the JSON here as well")
     args = ap.parse_args()
     spec = make_spec(args.replicates, args.netcdf)
@@ -130,6 +203,14 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp, warnings.catch_warnings():
         warnings.simplefilter("ignore")
         root = Path(tmp)
+        if args.netcdf:
+            (root / "writers").mkdir()
+            out["netcdf_writers"] = netcdf_writers(spec, root / "writers")
+            out["loadavg_after_writers"] = list(os.getloadavg())
+        if args.writers_only:
+            out["loadavg_end"] = list(os.getloadavg())
+            print(json.dumps(out, indent=2))
+            return
         r = out["results"]
         r["serial"] = time_executor(spec, SerialExecutor, root, "serial")
         r["local-1"] = time_executor(spec, lambda: LocalExecutor(workers=1), root, "local1")

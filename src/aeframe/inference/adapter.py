@@ -42,8 +42,10 @@ Layout of aeframe's InferenceData
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
+import os
 import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -220,6 +222,122 @@ def save_netcdf(obj: Any, path: str | Path) -> Path:
             warnings.filterwarnings("ignore", category=FutureWarning)
             idata.to_netcdf(str(tmp), engine="h5netcdf")
     return atomic_write(path, write)
+
+
+def _group_dataset(idata: Any, group: str) -> Any:
+    """The ``xarray.Dataset`` of one group, for either arviz line."""
+    node = idata[group]
+    return node.to_dataset() if _is_datatree(node) else node
+
+
+def _layout(idata: Any) -> tuple:
+    """What fixes an InferenceData's HDF5 layout: per group the variables (name, dims, shape,
+    dtype) and attr names, and the root attr names. Values are not part of it."""
+    def attr_key(attrs: Mapping[str, Any]) -> tuple:
+        return tuple(sorted((k, type(v).__name__) for k, v in attrs.items()))
+    out = []
+    for g in groups(idata):
+        ds = _group_dataset(idata, g)
+        out.append((g, tuple((str(k), v.dims, v.shape, v.dtype.str)
+                             for k, v in sorted(ds.variables.items())), attr_key(ds.attrs)))
+    return tuple(out), attr_key(dict(getattr(idata, "attrs", None) or {}))
+
+
+def _contents(idata: Any) -> tuple[dict[str, np.ndarray], dict[str, dict[str, Any]]]:
+    """The values by HDF5 path (``posterior/Cm_q``) and the attrs by group path (``""`` = root)."""
+    values: dict[str, np.ndarray] = {}
+    attrs: dict[str, dict[str, Any]] = {"": dict(getattr(idata, "attrs", None) or {})}
+    for g in groups(idata):
+        ds = _group_dataset(idata, g)
+        for name, var in ds.variables.items():
+            vals = var.values
+            # xarray stores str coords as variable-length strings
+            values[f"{g}/{name}"] = vals.astype(object) if vals.dtype.kind == "U" else vals
+        attrs[g] = dict(ds.attrs)
+    return values, attrs
+
+
+def _same(a: Any, b: Any) -> bool:
+    if isinstance(a, np.ndarray) or isinstance(b, np.ndarray):
+        return isinstance(a, np.ndarray) and isinstance(b, np.ndarray) and a.shape == b.shape \
+            and bool(np.all(a == b))
+    return type(a) is type(b) and a == b
+
+
+@dataclass
+class _Template:
+    """An h5netcdf-written file image and the values and attrs it holds."""
+
+    image: bytes
+    values: dict[str, np.ndarray]
+    attrs: dict[str, dict[str, Any]]
+
+
+#: templates by layout, per process (a study has a few layouts: one per model x estimator);
+#: bounded so a long-lived process does not grow without limit
+_TEMPLATES: dict[tuple, _Template] = {}
+_MAX_TEMPLATES = 32
+_IMAGE_IDS = itertools.count()
+
+
+def _fill_template(t: _Template, values: Mapping[str, np.ndarray],
+                   attrs: Mapping[str, Mapping[str, Any]]) -> bytes:
+    """The template's file with ``values`` and ``attrs`` where they differ from its own.
+
+    Datasets are overwritten in place (same shape and dtype: the layout says so) and attrs are
+    set through h5netcdf's own attribute encoder, so the file reads back as what h5netcdf writes;
+    only where HDF5 places the bytes differs."""
+    import h5py
+    from h5netcdf.attrs import Attributes
+    # an in-memory (core driver) copy of the image: no file, no Python file-object callbacks
+    fapl = h5py.h5p.create(h5py.h5p.FILE_ACCESS)
+    fapl.set_fapl_core(backing_store=False)
+    fapl.set_file_image(t.image)
+    # a name of its own: HDF5 identifies open files by name, and threads may fill at once
+    name = f"aeframe-{os.getpid()}-{next(_IMAGE_IDS)}.nc".encode()
+    fid = h5py.h5f.open(name, h5py.h5f.ACC_RDWR, fapl=fapl)
+    with h5py.File(fid) as f:
+        for path, vals in values.items():
+            if not _same(vals, t.values[path]):
+                f[path][...] = vals
+        for g, new in attrs.items():
+            old = t.attrs[g]
+            changed = [k for k, v in new.items() if not _same(v, old[k])]
+            if changed:
+                enc = Attributes((f[g] if g else f).attrs, lambda dtype: None, h5py)
+                for k in changed:
+                    enc[k] = new[k]
+        f.flush()
+        return fid.get_file_image()
+
+
+def netcdf_bytes(obj: Any) -> bytes:
+    """The InferenceData of ``obj`` as the bytes of a netCDF (HDF5) file, what
+    :func:`save_netcdf` writes, readable by ``arviz.from_netcdf``.
+
+    h5netcdf's cost is per variable and group (dimension scales, attribute bookkeeping: ~100 ms
+    for a 6-parameter posterior), not per byte. The first InferenceData of a layout
+    (:func:`_layout`: groups, variables, shapes, dtypes, attr names and types) is written with
+    h5netcdf and kept as a template; later ones of the same layout copy it and overwrite, with
+    h5py, the values and attrs that differ. Studies write hundreds of files of a few layouts.
+    """
+    import tempfile
+    idata = as_inference_data(obj)
+    key = _layout(idata)
+    values, attrs = _contents(idata)
+    t = _TEMPLATES.get(key)
+    if t is not None:
+        try:
+            return _fill_template(t, values, attrs)
+        except (KeyError, TypeError, ValueError, OSError):
+            # a layout this does not cover (a container it cannot fill in place): write it whole
+            _TEMPLATES.pop(key, None)
+    with tempfile.TemporaryDirectory() as tmp:
+        image = save_netcdf(idata, Path(tmp) / "result.nc").read_bytes()
+    if len(_TEMPLATES) >= _MAX_TEMPLATES:
+        _TEMPLATES.pop(next(iter(_TEMPLATES)))
+    _TEMPLATES[key] = _Template(image, values, attrs)
+    return image
 
 
 def load_netcdf(path: str | Path) -> Any:
@@ -488,6 +606,7 @@ __all__ = [
     "build_inference_data",
     "as_inference_data",
     "save_netcdf",
+    "netcdf_bytes",
     "load_netcdf",
     "groups",
     "has_group",

@@ -161,10 +161,9 @@ def _netcdf_bytes(result: Any, truth: Mapping[str, float], eq4: Mapping[str, flo
     file tens of MB; refit a single job with :mod:`aeframe.inference` when they are wanted).
     """
     import importlib.util
-    import tempfile
     if importlib.util.find_spec("aeframe.inference") is None:
         return None, "aeframe.inference is not available: netCDF not written"
-    from ..inference.adapter import save_netcdf
+    from ..inference.adapter import netcdf_bytes
     from ..inference.results import result_to_inference_data
     if getattr(result, "idata", None) is not None:
         idata = result.idata
@@ -172,9 +171,8 @@ def _netcdf_bytes(result: Any, truth: Mapping[str, float], eq4: Mapping[str, flo
         idata = result_to_inference_data(result, n_chains=4, n_draws=max(4, draws // 4),
                                          seed=seed, true_values=dict(truth),
                                          eq4_prediction=dict(eq4))
-    with tempfile.TemporaryDirectory() as tmp:
-        path = save_netcdf(idata, Path(tmp) / "result.nc")
-        return path.read_bytes(), ""
+    # the first file of each layout is written by h5netcdf, later ones fill it in (~10x faster)
+    return netcdf_bytes(idata), ""
 
 
 @dataclass
