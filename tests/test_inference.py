@@ -388,3 +388,47 @@ def test_comparison_input_errors(c3_laplace, toy_mcmc):
     bare = inference.build_inference_data({"Cz_alpha": np.zeros((1, 10))})
     with pytest.raises(InputError, match="log_likelihood"):
         inference.loo(bare)
+
+
+def _idata_of(seed: int, names=("a", "b"), n_draws: int = 50):
+    from aeframe.core.data import FrequencyResponseData
+    rng = np.random.default_rng(seed)
+    omega = np.linspace(0.5, 10.0, 7)
+    data = FrequencyResponseData(omega=omega * (1 + seed), response=rng.standard_normal((7, 2, 1))
+                                 + 1j * rng.standard_normal((7, 2, 1)),
+                                 output_names=[f"y{seed}", "q"], input_names=["delta"])
+    post = {n: rng.standard_normal((4, n_draws)) for n in names}
+    post[names[0]][0, 0] = np.nan          # a NaN survives (NaN != NaN must still be written)
+    attrs = {"model": "toy", "estimator": f"est-{seed}" * (seed + 1), "converged": seed % 2 == 0,
+             "log_likelihood_at_estimate": float(rng.standard_normal()),
+             "true_values": {"a": float(seed), "b": [1, 2, seed]}}
+    return inference.build_inference_data(post, observed=data, attrs=attrs)
+
+
+def test_netcdf_bytes_later_files_of_a_layout_read_back_as_written_whole(tmp_path):
+    """netcdf_bytes fills later files of a layout into the first (h5netcdf-written) one: what
+    ``arviz.from_netcdf`` reads from them must equal the InferenceData and what h5netcdf writes
+    whole (values, dtypes, variable attrs, group and root attrs)."""
+    az = pytest.importorskip("arviz")
+    from aeframe.inference import adapter
+    adapter._TEMPLATES.clear()
+    cases = [_idata_of(0), _idata_of(1), _idata_of(2), _idata_of(3, names=("a", "b", "c")),
+             _idata_of(4, n_draws=60), _idata_of(5)]
+    for k, idata in enumerate(cases):
+        fast = tmp_path / f"fast{k}.nc"
+        fast.write_bytes(inference.netcdf_bytes(idata))
+        whole = inference.save_netcdf(idata, tmp_path / f"whole{k}.nc")
+        a, b = az.from_netcdf(str(fast)), az.from_netcdf(str(whole))
+        assert inference.groups(a) == inference.groups(b) == inference.groups(idata)
+        for g in inference.groups(idata):
+            da, db, di = a[g], b[g], idata[g]
+            assert set(da.variables) == set(db.variables) == set(di.variables)
+            for v in di.variables:
+                np.testing.assert_array_equal(da[v].values, di[v].values)
+                assert da[v].dtype == db[v].dtype and da[v].attrs == db[v].attrs
+            assert dict(da.attrs) == {k2: v2 for k2, v2 in di.attrs.items()}
+        assert dict(a.attrs) == dict(b.attrs)
+        assert inference.get_attrs(inference.load_netcdf(fast))["true_values"] == \
+            {"a": float(k), "b": [1, 2, k]}
+    # layouts: (a, b, 50 draws) x3 share one, the 3-parameter and 60-draw files make their own
+    assert len(adapter._TEMPLATES) == 3

@@ -442,6 +442,7 @@ def test_summary_statistics_and_eq4(small_spec, tmp_path, tiny1_spec):
 @pytest.mark.slow
 def test_netcdf_per_job_and_resume_checks_it(tmp_path, ac_path):
     inference = pytest.importorskip("aeframe.inference")
+    az = pytest.importorskip("arviz")
     text = SMALL.format(ac=ac_path.name).replace("netcdf = false", "netcdf = true\nnetcdf_draws = 400") \
         .replace("replicates = 3", "replicates = 1").replace("frequency_scale = [1.0, 0.7]",
                                                              "frequency_scale = [1.0]")
@@ -458,6 +459,10 @@ def test_netcdf_per_job_and_resume_checks_it(tmp_path, ac_path):
             sd = rec["result"]["std"][n]
             assert abs(d.mean() - rec["result"]["estimates"][n]) < 5 * sd / math.sqrt(400)
         assert inference.get_attrs(idata)["true_values"] == rec["truth"]
+        # what a plain arviz user gets (files after a layout's first are filled into it)
+        plain = az.from_netcdf(str(out / "jobs" / rec["netcdf"]))
+        for n, d in draws.items():
+            np.testing.assert_array_equal(plain.posterior[n].values, np.reshape(d, (4, -1)))
     (out / "jobs" / f"{jobs[0].id}.nc").unlink()       # an incomplete result is redone
     res = _run(spec, out, resume=True)
     assert res.n_run == 1 and (out / "jobs" / f"{jobs[0].id}.nc").exists()
