@@ -46,6 +46,7 @@ import itertools
 import json
 import math
 import os
+import threading
 import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -278,6 +279,7 @@ class _Template:
 _TEMPLATES: dict[tuple, _Template] = {}
 _MAX_TEMPLATES = 32
 _IMAGE_IDS = itertools.count()
+_TEMPLATES_LOCK = threading.Lock()
 
 
 def _fill_template(t: _Template, values: Mapping[str, np.ndarray],
@@ -334,9 +336,10 @@ def netcdf_bytes(obj: Any) -> bytes:
             _TEMPLATES.pop(key, None)
     with tempfile.TemporaryDirectory() as tmp:
         image = save_netcdf(idata, Path(tmp) / "result.nc").read_bytes()
-    if len(_TEMPLATES) >= _MAX_TEMPLATES:
-        _TEMPLATES.pop(next(iter(_TEMPLATES)))
-    _TEMPLATES[key] = _Template(image, values, attrs)
+    with _TEMPLATES_LOCK:                # threaded executors share the module
+        if len(_TEMPLATES) >= _MAX_TEMPLATES:
+            _TEMPLATES.pop(next(iter(_TEMPLATES)))
+        _TEMPLATES[key] = _Template(image, values, attrs)
     return image
 
 
