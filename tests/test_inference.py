@@ -405,6 +405,12 @@ def _idata_of(seed: int, names=("a", "b"), n_draws: int = 50):
     return inference.build_inference_data(post, observed=data, attrs=attrs)
 
 
+def _same_attrs(x, y) -> bool:
+    """Attribute dicts equal, values compared as arrays (netCDF attrs read back as numpy arrays,
+    e.g. empty ones under arviz 1.x, where ``==`` of the dicts is ambiguous)."""
+    return set(x) == set(y) and all(np.array_equal(np.asarray(x[k]), np.asarray(y[k])) for k in x)
+
+
 def test_netcdf_bytes_later_files_of_a_layout_read_back_as_written_whole(tmp_path):
     """netcdf_bytes fills later files of a layout into the first (h5netcdf-written) one: what
     ``arviz.from_netcdf`` reads from them must equal the InferenceData and what h5netcdf writes
@@ -425,9 +431,9 @@ def test_netcdf_bytes_later_files_of_a_layout_read_back_as_written_whole(tmp_pat
             assert set(da.variables) == set(db.variables) == set(di.variables)
             for v in di.variables:
                 np.testing.assert_array_equal(da[v].values, di[v].values)
-                assert da[v].dtype == db[v].dtype and da[v].attrs == db[v].attrs
-            assert dict(da.attrs) == {k2: v2 for k2, v2 in di.attrs.items()}
-        assert dict(a.attrs) == dict(b.attrs)
+                assert da[v].dtype == db[v].dtype and _same_attrs(da[v].attrs, db[v].attrs)
+            assert _same_attrs(dict(da.attrs), dict(di.attrs))
+        assert _same_attrs(dict(a.attrs), dict(b.attrs))
         assert inference.get_attrs(inference.load_netcdf(fast))["true_values"] == \
             {"a": float(k), "b": [1, 2, k]}
     # layouts: (a, b, 50 draws) x3 share one, the 3-parameter and 60-draw files make their own
