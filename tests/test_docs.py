@@ -11,8 +11,9 @@ from pathlib import Path
 
 import pytest
 
+from conftest import FLIGHT
+
 ROOT = Path(__file__).resolve().parents[1]
-FLIGHT = ROOT.parent / "shared" / "data" / "flight"
 
 
 @pytest.mark.slow

@@ -21,13 +21,9 @@ from aeframe.cli.fit import toml_assignment  # noqa: E402
 from aeframe.core.errors import DataError, InputError  # noqa: E402
 from aeframe.inference import validation  # noqa: E402
 from aeframe.studies import fitting  # noqa: E402
+from conftest import FLIGHT  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
-# the shared recordings sit beside the project checkout (../shared); from a worktree one level
-# further down, the first such folder above the tests is used
-FLIGHT = next((p / "shared" / "data" / "flight" for p in Path(__file__).resolve().parents[1:4]
-               if (p / "shared" / "data" / "flight").is_dir()),
-              Path(__file__).resolve().parents[2] / "shared" / "data" / "flight")
 HFB = FLIGHT / "hfb320_1_10.asc"
 ATTAS = FLIGHT / "fAttasElv1.mat"
 

@@ -12,19 +12,10 @@ import numpy as np
 import pytest
 
 import aeframe
+from conftest import FLIGHT
 
-
-def _flight_dir() -> Path | None:
-    """``shared/data/flight`` beside the repository or one of its parents (worktrees)."""
-    for parent in Path(__file__).resolve().parents:
-        cand = parent / "shared" / "data" / "flight"
-        if (cand / "hfb320_1_10.asc").is_file():
-            return cand
-    return None
-
-
-FLIGHT = _flight_dir()
-pytestmark = pytest.mark.skipif(FLIGHT is None, reason="flight data absent")
+pytestmark = pytest.mark.skipif(not (FLIGHT / "hfb320_1_10.asc").is_file(),
+                                reason="flight data absent")
 
 
 @pytest.fixture(scope="module")

@@ -25,20 +25,12 @@ import scipy.signal
 import aeframe
 from aeframe.core.errors import DataError, EstimationWarning, InputError
 from aeframe.core.parameters import Parameter, ParameterSet
+from aeframe.inference.covariance import autocovariance, coloured_middle, hac_middle
 from aeframe.lti.statespace import StateSpace
 from aeframe.testing import check_estimator
-from aeframe_plugins.tdmle import (
-    TimeDomainMLE,
-    autocovariance,
-    choose_lag,
-    coloured_middle,
-    hac_middle,
-    whiteness,
-)
+from aeframe_plugins.tdmle import TimeDomainMLE, choose_lag, whiteness
+from conftest import FLIGHT
 
-# ../shared/data/flight beside the project (found from any worktree depth)
-FLIGHT = next((p / "shared" / "data" / "flight" for p in Path(__file__).resolve().parents
-               if (p / "shared" / "data" / "flight").is_dir()), Path("/nonexistent"))
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
 

@@ -27,7 +27,8 @@ propagates into the reported bounds of :math:`\theta`).
 Coloured residuals (Morelli & Klein): with the residual autocovariance
 :math:`\hat R_{vv}(k)` the estimate's covariance is
 :math:`M^{-1}\big[\sum_{i,j} S_i^T R^{-1}\hat R_{vv}(i-j)R^{-1}S_j\big]M^{-1}`; see
-:class:`TimeDomainMLE` for the settings and :func:`coloured_middle` for the computation.
+:class:`TimeDomainMLE` for the settings and
+:func:`aeframe.inference.covariance.coloured_middle` for the computation.
 """
 
 from __future__ import annotations
@@ -47,6 +48,7 @@ from aeframe.core.errors import DataError, EstimationWarning, InputError
 from aeframe.core.estimator import Estimator
 from aeframe.core.model import Model
 from aeframe.core.result import EstimationResult
+from aeframe.inference.covariance import autocovariance, coloured_middle, hac_middle
 from aeframe.lti import discrete
 
 COVARIANCES = ("auto", "white", "coloured", "colored", "sandwich")
@@ -62,42 +64,6 @@ DELAY_PREFIX = "delay_"
 # ---------------------------------------------------------------------------------------------
 
 
-def autocovariance(residuals: Sequence[np.ndarray], max_lag: int) -> np.ndarray:
-    r"""Pooled sample autocovariance matrices of residual records.
-
-    .. math::
-
-        \hat C(k) = \frac{1}{\sum_r N_r}\sum_r\sum_{l=0}^{N_r-1-k} v_{r,l+k}\,v_{r,l}^T,
-        \qquad k = 0..K
-
-    (the biased ``1/N`` estimate, positive semi-definite as a sequence; records are not joined).
-    :math:`\hat C(k)_{ab}` estimates :math:`E[v_{l+k,a} v_{l,b}]`, and :math:`\hat C(-k) =
-    \hat C(k)^T`.
-
-    Parameters
-    ----------
-    residuals
-        One ``(N_r, p)`` array per record.
-    max_lag
-        ``K``.
-
-    Returns
-    -------
-    numpy.ndarray
-        ``(K + 1, p, p)``.
-    """
-    p = residuals[0].shape[1]
-    out = np.zeros((max_lag + 1, p, p))
-    total = 0
-    for v in residuals:
-        N = v.shape[0]
-        L = scipy.fft.next_fast_len(N + max_lag + 1)
-        V = scipy.fft.rfft(v, L, axis=0)
-        cc = scipy.fft.irfft(V[:, :, None] * np.conj(V[:, None, :]), L, axis=0)
-        k = min(max_lag, N - 1)
-        out[:k + 1] += cc[:k + 1]
-        total += N
-    return out / total
 
 
 def choose_lag(rho: np.ndarray, n_total: int, z: float = 3.0, min_window: int = 10
@@ -153,67 +119,8 @@ def choose_lag(rho: np.ndarray, n_total: int, z: float = 3.0, min_window: int = 
     return Kmax, False
 
 
-def coloured_middle(G: np.ndarray, C: np.ndarray) -> np.ndarray:
-    r"""The Morelli-Klein middle matrix :math:`\sum_{i,j} G_i^T \hat C(i-j) G_j` of one record.
-
-    With :math:`G_i = R^{-1}S_i` (``(p, k)`` per sample) and the autocovariances
-    :math:`\hat C(m)`, :math:`|m| \le K` (``C[m]`` for ``m >= 0``, :math:`\hat C(-m) = \hat
-    C(m)^T`), the double sum is :math:`\sum_j Z_j^T G_j` with the convolution
-    :math:`Z_j = \sum_{|m|\le K}\hat C(m)\,G_{j-m}`, evaluated by FFT (zero-padded to at least
-    ``N + K`` so the circular convolution is the linear one). Cost
-    :math:`O(pk\,N\log N)` instead of :math:`O(K N p^2 k)` for the literal sum.
-
-    Parameters
-    ----------
-    G
-        ``(N, p, k)``.
-    C
-        ``(K + 1, p, p)`` from :func:`autocovariance`.
-
-    Returns
-    -------
-    numpy.ndarray
-        ``(k, k)``, symmetrized.
-    """
-    N, p, k = G.shape
-    K = C.shape[0] - 1
-    L = scipy.fft.next_fast_len(N + K + 1)
-    h = np.zeros((L, p, p))
-    h[:K + 1] = C
-    if K:
-        h[L - K:] = np.swapaxes(C[1:][::-1], 1, 2)        # C(-m) = C(m)^T at index L - m
-    H = scipy.fft.rfft(h, axis=0)
-    Gf = scipy.fft.rfft(G, L, axis=0)
-    Z = scipy.fft.irfft(H @ Gf, L, axis=0)[:N]
-    mid = np.einsum("jap,jaq->pq", Z, G)
-    return 0.5 * (mid + mid.T)
 
 
-def hac_middle(g: np.ndarray, K: int) -> np.ndarray:
-    r"""Newey-West score covariance :math:`\sum_{|i-j| \le K} w_{i-j}\, g_i g_j^T`,
-    :math:`w_k = 1 - |k|/(K+1)` (Bartlett), of per-sample scores ``g (N, k)``.
-
-    Evaluated in the frequency domain: with :math:`\hat g(f)` the zero-padded DFT (length
-    :math:`L \ge N + K`) and :math:`W(f) = \sum_{|k|\le K} w_k e^{2\pi i f k/L}` (the Fejér
-    kernel, :math:`\ge 0`, so the result is positive semi-definite),
-    :math:`\frac1L\sum_f W(f)\,\hat g(f)\hat g(f)^H`.
-    """
-    N, k = g.shape
-    L = scipy.fft.next_fast_len(N + K + 1)
-    lags = np.arange(-K, K + 1)
-    w = 1.0 - np.abs(lags) / (K + 1.0)
-    wl = np.zeros(L)
-    wl[lags % L] = w
-    W = np.real(scipy.fft.fft(wl))          # symmetric weights: real spectrum
-    gf = scipy.fft.rfft(g, L, axis=0)       # (F, k)
-    F = gf.shape[0]
-    c = np.full(F, 2.0)
-    c[0] = 1.0
-    if L % 2 == 0:
-        c[-1] = 1.0
-    wf = c * W[:F] / L
-    out = np.real(np.einsum("f,fp,fq->pq", wf, gf, np.conj(gf)))
-    return 0.5 * (out + out.T)
 
 
 def whiteness(residuals: Sequence[np.ndarray], lags: int) -> dict[str, np.ndarray]:

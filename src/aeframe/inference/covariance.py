@@ -45,8 +45,10 @@ All functions are plain numpy and vectorized over observations; a loop runs over
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 
 import numpy as np
+import scipy.fft
 
 from ..core.errors import InputError
 
@@ -93,13 +95,7 @@ def score_covariance(scores: np.ndarray, max_lag: int = 0) -> np.ndarray:
         raise InputError(f"scores must be (n_obs, k), got shape {g.shape}", field="scores",
                          fix="one row per observation")
     n = g.shape[0]
-    max_lag = int(min(max(max_lag, 0), n - 1))
-    w = bartlett(max_lag)
-    B = g.T @ g
-    for lag in range(1, max_lag + 1):
-        c = g[:-lag].T @ g[lag:]
-        B = B + w[lag] * (c + c.T)
-    return 0.5 * (B + B.T)
+    return hac_middle(g, int(min(max(max_lag, 0), n - 1)))
 
 
 def stationary_score_covariance(weighted_sensitivities: np.ndarray, residuals: np.ndarray,
@@ -121,13 +117,7 @@ def stationary_score_covariance(weighted_sensitivities: np.ndarray, residuals: n
         raise InputError(f"shapes {G.shape} and {v.shape} do not match (need (n, n_out, k) and "
                          "(n, n_out))", field="residuals", fix="pass R^-1 S and the residuals")
     n = v.shape[0]
-    max_lag = int(min(max(max_lag, 0), n - 1))
-    B = np.einsum("iyk,yz,izl->kl", G, v.T @ v / n, G)
-    for lag in range(1, max_lag + 1):
-        R = v[:-lag].T @ v[lag:] / n                     # R_vv(lag) = E[v_i v_{i+lag}^T]
-        c = np.einsum("iyk,yz,izl->kl", G[:-lag], R, G[lag:])
-        B = B + c + c.T
-    return 0.5 * (B + B.T)
+    return coloured_middle(G, autocovariance([v], int(min(max(max_lag, 0), n - 1))))
 
 
 def frequency_scores(weighted_sensitivities: np.ndarray, residuals: np.ndarray) -> np.ndarray:
@@ -214,6 +204,109 @@ def default_max_lag(n: int) -> int:
     return int(max(1, min(n - 1, math.ceil(4.0 * (n / 100.0) ** (2.0 / 9.0)))))
 
 
-__all__ = ["COVARIANCE_MODES", "autocorrelation", "bartlett", "default_max_lag",
+
+def autocovariance(residuals: Sequence[np.ndarray], max_lag: int) -> np.ndarray:
+    r"""Pooled sample autocovariance matrices of residual records.
+
+    .. math::
+
+        \hat C(k) = \frac{1}{\sum_r N_r}\sum_r\sum_{l=0}^{N_r-1-k} v_{r,l+k}\,v_{r,l}^T,
+        \qquad k = 0..K
+
+    (the biased ``1/N`` estimate, positive semi-definite as a sequence; records are not joined).
+    :math:`\hat C(k)_{ab}` estimates :math:`E[v_{l+k,a} v_{l,b}]`, and :math:`\hat C(-k) =
+    \hat C(k)^T`.
+
+    Parameters
+    ----------
+    residuals
+        One ``(N_r, p)`` array per record.
+    max_lag
+        ``K``.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(K + 1, p, p)``.
+    """
+    p = residuals[0].shape[1]
+    out = np.zeros((max_lag + 1, p, p))
+    total = 0
+    for v in residuals:
+        N = v.shape[0]
+        L = scipy.fft.next_fast_len(N + max_lag + 1)
+        V = scipy.fft.rfft(v, L, axis=0)
+        cc = scipy.fft.irfft(V[:, :, None] * np.conj(V[:, None, :]), L, axis=0)
+        k = min(max_lag, N - 1)
+        out[:k + 1] += cc[:k + 1]
+        total += N
+    return out / total
+
+
+def coloured_middle(G: np.ndarray, C: np.ndarray) -> np.ndarray:
+    r"""The Morelli-Klein middle matrix :math:`\sum_{i,j} G_i^T \hat C(i-j) G_j` of one record.
+
+    With :math:`G_i = R^{-1}S_i` (``(p, k)`` per sample) and the autocovariances
+    :math:`\hat C(m)`, :math:`|m| \le K` (``C[m]`` for ``m >= 0``, :math:`\hat C(-m) = \hat
+    C(m)^T`), the double sum is :math:`\sum_j Z_j^T G_j` with the convolution
+    :math:`Z_j = \sum_{|m|\le K}\hat C(m)\,G_{j-m}`, evaluated by FFT (zero-padded to at least
+    ``N + K`` so the circular convolution is the linear one). Cost
+    :math:`O(pk\,N\log N)` instead of :math:`O(K N p^2 k)` for the literal sum.
+
+    Parameters
+    ----------
+    G
+        ``(N, p, k)``.
+    C
+        ``(K + 1, p, p)`` from :func:`autocovariance`.
+
+    Returns
+    -------
+    numpy.ndarray
+        ``(k, k)``, symmetrized.
+    """
+    N, p, k = G.shape
+    K = C.shape[0] - 1
+    L = scipy.fft.next_fast_len(N + K + 1)
+    h = np.zeros((L, p, p))
+    h[:K + 1] = C
+    if K:
+        h[L - K:] = np.swapaxes(C[1:][::-1], 1, 2)        # C(-m) = C(m)^T at index L - m
+    H = scipy.fft.rfft(h, axis=0)
+    Gf = scipy.fft.rfft(G, L, axis=0)
+    Z = scipy.fft.irfft(H @ Gf, L, axis=0)[:N]
+    mid = np.einsum("jap,jaq->pq", Z, G)
+    return 0.5 * (mid + mid.T)
+
+
+def hac_middle(g: np.ndarray, K: int) -> np.ndarray:
+    r"""Newey-West score covariance :math:`\sum_{|i-j| \le K} w_{i-j}\, g_i g_j^T`,
+    :math:`w_k = 1 - |k|/(K+1)` (Bartlett), of per-sample scores ``g (N, k)``.
+
+    Evaluated in the frequency domain: with :math:`\hat g(f)` the zero-padded DFT (length
+    :math:`L \ge N + K`) and :math:`W(f) = \sum_{|k|\le K} w_k e^{2\pi i f k/L}` (the Fejér
+    kernel, :math:`\ge 0`, so the result is positive semi-definite),
+    :math:`\frac1L\sum_f W(f)\,\hat g(f)\hat g(f)^H`.
+    """
+    N, k = g.shape
+    L = scipy.fft.next_fast_len(N + K + 1)
+    lags = np.arange(-K, K + 1)
+    w = 1.0 - np.abs(lags) / (K + 1.0)
+    wl = np.zeros(L)
+    wl[lags % L] = w
+    W = np.real(scipy.fft.fft(wl))          # symmetric weights: real spectrum
+    gf = scipy.fft.rfft(g, L, axis=0)       # (F, k)
+    F = gf.shape[0]
+    c = np.full(F, 2.0)
+    c[0] = 1.0
+    if L % 2 == 0:
+        c[-1] = 1.0
+    wf = c * W[:F] / L
+    out = np.real(np.einsum("f,fp,fq->pq", wf, gf, np.conj(gf)))
+    return 0.5 * (out + out.T)
+
+
+__all__ = ["COVARIANCE_MODES", "autocorrelation", "autocovariance", "bartlett", "coloured_middle",
+           "default_max_lag", "hac_middle",
            "frequency_scores", "smoothed_frequency_meat", "sandwich", "score_covariance",
            "stationary_score_covariance"]
