@@ -415,19 +415,9 @@ def _parse_aircraft(text: str, source: str) -> Aircraft:
             derivatives[d] = _number(der[d], f"derivatives.{d}", err)
 
     modes_doc = doc.get("modes", [])
-    if not isinstance(modes_doc, list) or not all(isinstance(m, dict) for m in modes_doc):
-        raise err("must be an array of tables", "modes", "write each mode as a [[modes]] table")
-    n = len(modes_doc)
+    n = len(modes_doc) if isinstance(modes_doc, list) else 0
     modes = []
-    for i, md in enumerate(modes_doc, start=1):
-        pre = f"modes[{i}]"
-        extra = set(md) - _MODE_KEYS
-        if extra:
-            raise err(f"unknown key(s) {sorted(extra)}", f"{pre}.{sorted(extra)[0]}",
-                      f"allowed mode keys are {sorted(_MODE_KEYS)}")
-        for k in _MODE_KEYS - {"name"}:
-            if k not in md:
-                raise err("missing", f"{pre}.{k}", f"add {k} to mode {i}")
+    for i, pre, md in _tables(modes_doc, "modes", "mode", _MODE_KEYS, _MODE_KEYS - {"name"}, err):
         omega = _quantity(md["omega"], "angular_rate", True, f"{pre}.omega", err)
         mass = _quantity(md["generalized_mass"], "inertia", True, f"{pre}.generalized_mass", err)
         zeta = _number(md["zeta"], f"{pre}.zeta", err)
@@ -483,19 +473,30 @@ def _parse_aircraft(text: str, source: str) -> Aircraft:
     return ac
 
 
-def _parse_sensors(doc: Any, n: int, err) -> list[Sensor]:
+def _tables(doc: Any, section: str, item: str, allowed: set[str], required: set[str] | tuple,
+            err) -> list[tuple[int, str, dict]]:
+    """The ``[[section]]`` tables of an aircraft file as ``(number, "section[number]", table)``,
+    each checked for unknown and missing keys (named errors with the fix)."""
     if not isinstance(doc, list) or not all(isinstance(m, dict) for m in doc):
-        raise err("must be an array of tables", "sensors", "write each sensor as a [[sensors]] table")
-    out: list[Sensor] = []
-    for i, sd in enumerate(doc, start=1):
-        pre = f"sensors[{i}]"
-        extra = set(sd) - _SENSOR_KEYS
+        raise err("must be an array of tables", section,
+                  f"write each {item} as a [[{section}]] table")
+    out = []
+    for i, table in enumerate(doc, start=1):
+        pre = f"{section}[{i}]"
+        extra = set(table) - allowed
         if extra:
             raise err(f"unknown key(s) {sorted(extra)}", f"{pre}.{sorted(extra)[0]}",
-                      f"allowed sensor keys are {sorted(_SENSOR_KEYS)}")
-        for k in ("name", "kind", "x"):
-            if k not in sd:
-                raise err("missing", f"{pre}.{k}", f"add {k} to sensor {i}")
+                      f"allowed {item} keys are {sorted(allowed)}")
+        for k in required:
+            if k not in table:
+                raise err("missing", f"{pre}.{k}", f"add {k} to {item} {i}")
+        out.append((i, pre, table))
+    return out
+
+
+def _parse_sensors(doc: Any, n: int, err) -> list[Sensor]:
+    out: list[Sensor] = []
+    for _i, pre, sd in _tables(doc, "sensors", "sensor", _SENSOR_KEYS, ("name", "kind", "x"), err):
         name, kind = sd["name"], sd["kind"]
         if not isinstance(name, str) or not name or "@" in name:
             raise err(f"sensor name {name!r} must be a non-empty string without '@'",
