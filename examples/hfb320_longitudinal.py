@@ -53,17 +53,21 @@ def load(data_dir: Path) -> aeframe.TimeSeriesData:
                                   trim_duration=1.0, band=BAND).load()
 
 
-def model():
+def model(dynamic_pressure: str = "measured"):
+    """The record's airspeed changes by 8 % (105-113 m/s): the aerodynamic terms follow the
+    recorded dynamic pressure (``"constant"``, the plain linearization, makes the moment
+    derivatives ~4 % too large here; docs/aircraft_file.md)."""
     return aeframe.get_model("rigid", AIRCRAFT, rigid_body="longitudinal", fixed=list(FIXED),
-                             values=FIXED)
+                             values=FIXED, dynamic_pressure=dynamic_pressure)
 
 
 def validate(result, data) -> dict[str, dict[str, float]]:
     """Fly the fitted model through the recorded elevator from trim; per-channel metrics."""
     m = model()
     ss = m.statespace(result.theta)
-    sim = signals.simulate_flight(ss.A, ss.B, ss.C, ss.D, data.inputs[:, :1], data.dt,
-                                  hold="zoh-mid")
+    # the model's inputs from the record: the elevator and the dynamic-pressure products
+    u = data.with_model_inputs(ss.input_names).inputs
+    sim = signals.simulate_flight(ss.A, ss.B, ss.C, ss.D, u, data.dt, hold="zoh-mid")
     out = {}
     for j, name in enumerate(data.output_names):
         y, yh = data.outputs[:, j], sim["y"][:, ss.output_names.index(name)]
@@ -84,8 +88,9 @@ def run(data_dir: Path, out: Path | None = None, ekf: bool = True) -> dict:
         warnings.simplefilter("always", aeframe.EstimationWarning)
         results["fd-mle"] = aeframe.get_estimator("fd-mle").fit(model(), data)
         if ekf:
-            results["ekf"] = aeframe.get_estimator("ekf", biases=True,
-                                                   measurement_noise="estimate").fit(model(), data)
+            # (the filter with the dynamic pressure constant: docs/aircraft_file.md)
+            results["ekf"] = aeframe.get_estimator(
+                "ekf", biases=True, measurement_noise="estimate").fit(model("constant"), data)
     names = results["fd-mle"].parameter_names
     head = f"{'parameter':<10}" + "".join(f"{k:>22}" for k in results) + f"{'book (output error)':>24}"
     print("\n" + head + "\n" + "-" * len(head))
@@ -94,6 +99,9 @@ def run(data_dir: Path, out: Path | None = None, ekf: bool = True) -> dict:
                                    for r in results.values())
         if n in BOOK:
             row += f"{BOOK[n][0]:13.3f} ± {BOOK[n][1]:7.3f}"
+            if n == "Cm_q":
+                row += "  (book: q c/2V0 at 104.67 m/s; x 105.98/104.67 = "\
+                       f"{BOOK[n][0] * 105.98 / 104.67:.2f} at the trim speed)"
         print(row)
     fd = results["fd-mle"]
     cd0 = -model().system().structure.cx_trim          # drag at trim from the thrust balance

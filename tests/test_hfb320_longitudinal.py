@@ -2,12 +2,17 @@
 absent), against the textbook's output-error estimates of the same record.
 
 Reference (R. V. Jategaonkar, *Flight Vehicle System Identification*, the book's four-state
-output-error model of hfb320_1_10 with lift/drag coefficients depending on V and thrust from
-the record; white-noise Cramér-Rao bounds): Cm_alpha -1.002 +- 0.009, Cm_q -27.06 +- 0.68,
-Cm_delta -1.437 +- 0.017. Cm's derivatives correspond one to one (same alpha, same q c/2V).
-The tolerance is two combined standard errors (the book's and the estimator's own reported
-bound): the two are independent fits of different model structures (nonlinear vs linearized
-about the trim, measured vs constant thrust) to the same data, see docs/aircraft_file.md.
+nonlinear output-error model of hfb320_1_10, lift/drag depending on alpha and V, thrust from the
+record; white-noise Cramér-Rao bounds): Cm_alpha -1.002 +- 0.009, Cm_q -27.06 +- 0.68,
+Cm_delta -1.437 +- 0.017, reproduced here by an independent implementation of that model
+(tests/hfb320_book.py). Cm's derivatives correspond one to one, Cm_q with the book's
+normalization q c/2V0 at V0 = 104.67 m/s against aeframe's at the trim speed 105.98 m/s
+(a factor 105.98/104.67 on the book's value).
+
+The record's airspeed changes by 8 % (105-113 m/s): with the dynamic pressure held at the trim
+(the linearization) the moment derivatives come out ~4 % too large -- the same on a noise-free
+simulation of the book's own model, so it is the model structure, not the data;
+``dynamic_pressure="measured"`` removes it.
 """
 
 from __future__ import annotations
@@ -18,34 +23,43 @@ import numpy as np
 import pytest
 
 import aeframe
+import hfb320_book as book
 from conftest import FLIGHT
 
 RECORD = FLIGHT / "hfb320_1_10.asc"
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "aircraft"
 BOOK = {"Cm_alpha": (-1.002, 0.009), "Cm_q": (-27.06, 0.68), "Cm_delta": (-1.437, 0.017)}
+#: the book's q c/2V0 (V0 = 104.67 m/s) against aeframe's q c/2V at the trim 105.98 m/s
+NORM = {"Cm_alpha": 1.0, "Cm_q": 105.98 / 104.67, "Cm_delta": 1.0}
 #: the book's lift model has no pitch-rate or elevator term
 FIXED = {"Cz_q": 0.0, "Cz_delta": 0.0}
 
 pytestmark = pytest.mark.skipif(not RECORD.is_file(), reason="flight data absent")
 
 
-def _data():
-    return aeframe.get_datasource("flight-file", path=RECORD,
+def _data(path=RECORD):
+    return aeframe.get_datasource("flight-file", path=path,
                                   channels=EXAMPLES / "hfb320_channels.toml",
                                   aircraft=EXAMPLES / "hfb320.toml", trim="initial",
                                   band=(0.1, 8.0)).load()
 
 
-def _model():
+def _model(dynamic_pressure="measured"):
     return aeframe.get_model("rigid", EXAMPLES / "hfb320.toml", rigid_body="longitudinal",
-                             fixed=list(FIXED), values=FIXED)
+                             fixed=list(FIXED), values=FIXED, dynamic_pressure=dynamic_pressure)
+
+
+def _book(name):
+    ref, se = BOOK[name]
+    return ref * NORM[name], se * NORM[name]
 
 
 def _agrees(res):
     # against the book's white bounds with the estimator's white bound (the colour-corrected
     # std, the default on recorded data, is larger and would make the check looser)
     std = res.std_crb or res.std
-    for n, (ref, se) in BOOK.items():
+    for n in BOOK:
+        ref, se = _book(n)
         assert abs(res.estimates[n] - ref) < 2 * np.hypot(se, std[n]), \
             f"{n}: {res.estimates[n]:.4f} +- {std[n]:.4f} vs book {ref} +- {se}"
         assert std[n] < 0.1 * abs(ref), n
@@ -54,7 +68,7 @@ def _agrees(res):
 
 def test_record_reads_all_longitudinal_channels():
     data = _data()
-    assert data.output_names == ["alpha", "q", "a_z", "V", "theta", "a_x"]
+    assert data.output_names == ["alpha", "q", "a_z", "V", "theta", "a_x", "q_dot"]
     trim = data.metadata["trim"]
     assert trim["V"] == pytest.approx(105.98, abs=0.01)            # the aircraft file's airspeed
     assert trim["a_z"] == pytest.approx(-np.cos(0.1027), abs=0.01)   # -g cos(theta), in g
@@ -72,34 +86,78 @@ def test_ekf_longitudinal_matches_the_book():
     """The EKF without process noise, with output biases: time-domain output error in effect.
     The sensor noise by innovation-covariance matching (the innovation-likelihood search, the
     default since the kalman merge, drives R too small on this six-output record: see
-    docs/time_domain.md)."""
+    docs/time_domain.md). With the dynamic pressure held constant: measured, the filter's
+    estimates move away from the book (Cm_q -25.6 +- 0.7, Cm_delta -1.388 +- 0.018, while
+    td-mle's move towards it; not understood yet, see docs/aircraft_file.md)."""
     res = aeframe.get_estimator("ekf", biases=True, measurement_noise="estimate",
-                                noise_method="matching").fit(_model(), _data())
+                                noise_method="matching").fit(_model("constant"), _data())
     _agrees(res)
 
 
 def test_tdmle_longitudinal_matches_the_book_and_fdmle():
-    """Time-domain output error (initial state and output biases estimated, colour-corrected
-    bounds) on the whole record: within one combined standard error of the book on the moment
-    derivatives, and in agreement with fd-mle on the same record within their combined s.e.
-
-    On the white-noise bounds alone the same estimates are 2-3 combined s.e. from the book
-    (Cm_alpha -1.036 +- 0.009, Cm_q -29.0 +- 0.7, Cm_delta -1.519 +- 0.019): the residuals are
-    coloured (model structure: linear vs the book's nonlinear model, constant thrust), and the
-    estimates move by more than the white bound with the input hold and the nuisance
-    parameters estimated (docs/aircraft_file.md), so the white bound is not the uncertainty."""
+    """Time-domain output error (initial state and output biases estimated), dynamic pressure
+    from the recorded speed, on the whole record: within 1.5 combined white-noise standard
+    errors of the book (measured: Cm_alpha -0.7, Cm_q -0.8, Cm_delta -1.2; with the dynamic
+    pressure constant -3.3, -1.9, -3.8), and in agreement with fd-mle on the same record within
+    their combined colour-corrected s.e."""
     data = _data()
     td = aeframe.get_estimator("td-mle").fit(_model(), data)
     assert td.converged
-    for n, (ref, se) in BOOK.items():
-        assert abs(td.estimates[n] - ref) < np.hypot(se, td.std[n]), \
-            f"{n}: {td.estimates[n]:.4f} +- {td.std[n]:.4f} vs book {ref} +- {se}"
-        assert td.std[n] < 0.15 * abs(ref), n
+    white = td.info["std_crb"]
+    for n in BOOK:
+        ref, se = _book(n)
+        assert abs(td.estimates[n] - ref) < 1.5 * np.hypot(se, white[n]), \
+            f"{n}: {td.estimates[n]:.4f} +- {white[n]:.4f} vs book {ref:.4f} +- {se}"
+        assert white[n] < 1.2 * se, n           # the same information as the book's fit
+        assert td.std[n] >= white[n], n          # the colour correction never shrinks it
     assert any("not white" in w for w in td.warnings)      # and it says its residuals are coloured
+    const = aeframe.get_estimator("td-mle").fit(_model("constant"), data)
+    for n in ("Cm_alpha", "Cm_delta"):     # the linearization's q̄ is the record's largest error
+        ref, se = _book(n)
+        assert abs(const.estimates[n] - ref) > 3 * np.hypot(se, const.info["std_crb"][n]), n
     fd = aeframe.get_estimator("fd-mle").fit(_model(), data)
     assert fd.covariance_kind == "coloured"                 # both report colour-corrected bounds
     for n in BOOK:
         assert abs(td.estimates[n] - fd.estimates[n]) < np.hypot(td.std[n], fd.std[n]), n
+
+
+@pytest.mark.slow
+def test_independent_implementation_reproduces_the_book():
+    """tests/hfb320_book.py, the book's nonlinear model fitted by scipy, gives the book's
+    numbers (to a tenth of their standard errors): the reference is what the book says."""
+    _, Z, U = book.load(RECORD)
+    p, se = book.fit(Z, U)
+    for n, k in (("Cm_alpha", "CMAL"), ("Cm_q", "CMQ"), ("Cm_delta", "CMDE")):
+        i = book.NAMES.index(k)
+        assert p[i] == pytest.approx(BOOK[n][0], abs=0.1 * BOOK[n][1]), n
+        assert se[i] == pytest.approx(BOOK[n][1], rel=0.05), n
+
+
+def test_dynamic_pressure_is_the_linear_models_bias(tmp_path, monkeypatch):
+    """A noise-free record simulated by the book's nonlinear model (its published estimates,
+    the recorded elevator and thrust; q made non-dimensional with the instantaneous speed, as
+    aeframe does, instead of the book's constant V0): the linear model with the dynamic
+    pressure constant misses the moment derivatives by 3-5 book standard errors (the
+    linearization's neglected q̄ variation over 105-113 m/s), with it measured by less than
+    half of one. (With the book's V0 normalization Cm_q differs by 0.9 s.e.: a difference of
+    definition, the q term scaling with V^2 instead of V.)"""
+    monkeypatch.setattr(book, "Q_NORM", None)
+    raw = np.loadtxt(RECORD)
+    _, _, U = book.load(RECORD)
+    # (with q c/2V, Cm_q means the same in both models: no normalization factor)
+    p = np.array([0.11778, -0.05177, 0.23495, -0.20450, 0.36341, 3.21170, 0.13439, -0.01390,
+                  BOOK["Cm_alpha"][0], BOOK["Cm_q"][0], BOOK["Cm_delta"][0]])
+    raw[:, [4, 5, 6, 7, 8, 9, 10]] = book.simulate(p, U)
+    path = tmp_path / "hfb320_book_model.asc"
+    np.savetxt(path, raw, fmt="%.10g")
+    data = _data(path)
+    truth = {"Cm_alpha": p[8], "Cm_q": p[9], "Cm_delta": p[10]}
+    miss = {}
+    for dp in ("constant", "measured"):
+        res = aeframe.get_estimator("td-mle", covariance="white").fit(_model(dp), data)
+        miss[dp] = {n: (res.estimates[n] - truth[n]) / _book(n)[1] for n in BOOK}
+    assert all(abs(v) < 0.5 for v in miss["measured"].values()), miss
+    assert abs(miss["constant"]["Cm_alpha"]) > 3 and abs(miss["constant"]["Cm_delta"]) > 3, miss
 
 
 def test_tutorial_script_validates_the_fit(capsys):

@@ -78,7 +78,7 @@ def test_longitudinal_matches_nonlinear_small_amplitude(thrust, sigma, gamma0):
     ac = aeframe.parse_aircraft(aircraft_toml(spec), source="lon.toml")
     ss = aeframe.get_model("rigid", ac, rigid_body="longitudinal").statespace()
     assert ss.state_names == ["alpha", "q", "V", "theta"]
-    assert ss.output_names == ["alpha", "q", "a_z", "V", "theta", "a_x"]
+    assert ss.output_names == ["alpha", "q", "a_z", "V", "theta", "a_x", "q_dot"]
     rhs, x0, trim = _nonlinear(spec, thrust, sigma, gamma0)
     amp = 2e-4
     t = np.linspace(0.0, 30.0, 3001)
@@ -91,8 +91,9 @@ def test_longitudinal_matches_nonlinear_small_amplitude(thrust, sigma, gamma0):
     X = sol.y.T
     _, az0, ax0 = rhs(x0, 0.0, trim)
     acc = np.array([rhs(x, delta(tt), trim)[1:] for x, tt in zip(X, t, strict=True)])
+    qd = np.array([rhs(x, delta(tt), trim)[0][3] for x, tt in zip(X, t, strict=True)])
     nl = {"V": X[:, 0] - x0[0], "alpha": X[:, 1], "theta": X[:, 2] - gamma0, "q": X[:, 3],
-          "a_z": acc[:, 0] - az0, "a_x": acc[:, 1] - ax0}
+          "a_z": acc[:, 0] - az0, "a_x": acc[:, 1] - ax0, "q_dot": qd}
     _, y, _ = scipy.signal.lsim((ss.A, ss.B, ss.C, ss.D), delta(t), t)
     for j, name in enumerate(ss.output_names):
         peak = np.max(np.abs(nl[name]))
@@ -463,3 +464,85 @@ def test_simulated_frequency_data_leave_out_the_constant_input():
         res = aeframe.get_estimator("fd-mle").fit(model, data)
     for n in aeframe.RIGID_DERIVATIVES:
         assert res.estimates[n] == pytest.approx(model.aircraft.derivatives[n], rel=1e-8)
+
+
+def test_measured_dynamic_pressure_carries_the_speed_change():
+    """A large elevator pulse (speed changes by several per cent, attitude by tens of degrees):
+    with the dynamic pressure measured (the products (s - 1) x taken from the nonlinear run, as
+    from a record) the linear model follows the short-period channels of SPEC.md's nonlinear
+    equations more closely than the constant-dynamic-pressure linearization (what is left is
+    the other second-order terms: gravity at large attitude changes, the rotation of the
+    forces with alpha). The HFB-320 tests check it on the book's nonlinear model."""
+    spec = lon_spec()
+    rhs, x0, trim = _nonlinear(spec, 0.0, 0.0, 0.0)
+    t = np.linspace(0.0, 20.0, 2001)
+
+    def delta(tt):
+        return 0.1 * np.sin(np.pi * tt / 2.0) * (tt < 4.0)
+
+    sol = scipy.integrate.solve_ivp(lambda tt, x: rhs(x, delta(tt), trim)[0], (0, 20), x0,
+                                    t_eval=t, rtol=1e-10, atol=1e-12, max_step=0.01)
+    X = sol.y.T
+    V0 = x0[0]
+    dV, alpha, q = X[:, 0] - V0, X[:, 1], X[:, 3]
+    assert np.ptp(dV) / V0 > 0.03                      # a real speed change
+    qd_nl = np.array([rhs(x, delta(tt), trim)[0][3] for x, tt in zip(X, t, strict=True)])
+    nl = {"alpha": alpha, "q": q, "q_dot": qd_nl}
+    err = {}
+    for dp in ("constant", "measured"):
+        m = aeframe.get_model("rigid", lon_aircraft(), rigid_body="longitudinal",
+                              dynamic_pressure=dp)
+        ss = m.statespace()
+        r = (V0 + dV) / V0
+        series = {"alpha": alpha, "q": q, "delta": delta(t)}
+        cols = [delta(t)]
+        for name in ss.input_names[1:]:
+            scale, _, var = name.partition("*")
+            cols.append(((r**2 if scale == "qbar" else r) - 1.0) * series[var])
+        _, y, _ = scipy.signal.lsim((ss.A, ss.B, ss.C, ss.D), np.column_stack(cols), t)
+        err[dp] = {k: float(np.max(np.abs(y[:, ss.output_names.index(k)] - v)) / np.max(np.abs(v)))
+                   for k, v in nl.items()}
+    for k in nl:
+        assert err["measured"][k] < 0.7 * err["constant"][k], (k, err)
+    assert err["constant"]["q_dot"] > 0.03, err         # the effect is not negligible here
+
+
+def test_measured_dynamic_pressure_columns_by_hand():
+    """The scheduled inputs' columns: each row's coefficient of the recorded variable (forces
+    and moments with qbar, their q_hat terms and the alpha row with qbar/V)."""
+    ac = lon_aircraft()
+    m = aeframe.get_model("rigid", ac, rigid_body="longitudinal", dynamic_pressure="measured")
+    ss = m.statespace()
+    assert ss.input_names == ["delta", "qbar*alpha", "qbar*delta", "qbar/V*alpha", "qbar/V*q",
+                              "qbar/V*delta"]
+    d = ac.derivatives
+    V0, rho, S, c, mass, Iy, g = 100.0, 1.2, 50.0, 3.0, 20000.0, 1.5e5, 9.81
+    assert (ac.airspeed, ac.density, ac.wing_area, ac.chord) == (V0, rho, S, c)
+    assert (ac.mass, ac.pitch_inertia) == (mass, Iy)
+    qbar = 0.5 * rho * V0**2
+    kz, km, kx, tau = qbar * S / (mass * V0), qbar * S * c / Iy, qbar * S / mass, c / (2 * V0)
+    col = {n: ss.input_names.index(n) for n in ss.input_names}
+    ia, iq, iv = 0, 1, ss.state_names.index("V")
+    np.testing.assert_allclose(ss.B[iq, [col["qbar*alpha"], col["qbar/V*q"], col["qbar*delta"]]],
+                               km * np.array([d["Cm_alpha"], tau * d["Cm_q"], d["Cm_delta"]]),
+                               rtol=1e-12)
+    np.testing.assert_allclose(ss.B[ia, [col["qbar/V*alpha"], col["qbar/V*delta"]]],
+                               kz * np.array([d["Cz_alpha"], d["Cz_delta"]]), rtol=1e-12)
+    assert ss.B[ia, col["qbar/V*q"]] == 0.0 and ss.B[ia, col["qbar*alpha"]] == 0.0
+    np.testing.assert_allclose(ss.B[iv, [col["qbar*alpha"], col["qbar*delta"]]],
+                               kx * np.array([d["Cx_alpha"], d["Cx_delta"]]), rtol=1e-12)
+    # a_z (g, stability axes at alpha0 = 0 here): the force over m g, scaled with qbar
+    iz = ss.output_names.index("a_z")
+    np.testing.assert_allclose(
+        ss.D[iz, [col["qbar*alpha"], col["qbar/V*q"], col["qbar*delta"]]],
+        qbar * S / (mass * g) * np.array([d["Cz_alpha"], tau * d["Cz_q"], d["Cz_delta"]]),
+        rtol=1e-12)
+    # the constant model is the measured one with the scheduled inputs at zero
+    ref = aeframe.get_model("rigid", ac, rigid_body="longitudinal").statespace()
+    np.testing.assert_array_equal(ss.A, ref.A)
+    np.testing.assert_array_equal(ss.B[:, :1], ref.B)
+
+
+def test_measured_dynamic_pressure_option_errors(tmp_path):
+    with pytest.raises(ParameterError, match="dynamic_pressure"):
+        aeframe.get_model("rigid", lon_aircraft(), dynamic_pressure="varying")

@@ -366,18 +366,11 @@ class TimeDomainMLE(Estimator):
                 raise DataError(f"{where} is {type(d).__name__}; td-mle needs time histories",
                                 field="data", fix="load data with simulated-time or flight-file")
             src = str(d.metadata.get("source", where))
-            # the model's constant inputs (offsets, biases: columns of ones) and measured-variable
-            # inputs recorded as output channels (V, theta) come from the record as the other
-            # estimators take them; anything else missing is the error below
+            # the model's constant inputs (offsets, biases: columns of ones), measured-variable
+            # inputs recorded as output channels (V, theta) and dynamic-pressure products come
+            # from the record as the other estimators take them (a named error when missing)
             constant = list(getattr(model, "constant_inputs", []) or [])
-            missing = [u for u in model.input_names if u not in d.input_names
-                       and u not in constant and u not in d.output_names]
-            if not missing:
-                d = d.with_model_inputs(model.input_names, constant)
-            if missing:
-                raise DataError(f"the record has no input channel(s) {missing} the model needs "
-                                f"(it has {d.input_names})", source=src, field="input_names",
-                                fix="record or map every model input")
+            d = d.with_model_inputs(model.input_names, constant)
             outs = [o for o in d.output_names if o in model.output_names]
             if not outs:
                 raise DataError(f"the record's outputs {d.output_names} share none with the model's "

@@ -80,7 +80,8 @@ class SimulatedTime(DataSource):
     values
         Override aircraft quantities by parameter name.
     outputs
-        Output channels to record (default all the model's).
+        Output channels to record (default all the model's but ``q_dot``, which records
+        derive from the gyro rather than measure: ask for it by name).
     """
 
     def __init__(self, aircraft: Aircraft | str = "c2", model: str = "full",
@@ -159,7 +160,8 @@ class SimulatedTime(DataSource):
         if self.noise_std is not None or self.noise_snr is not None:
             y, std = signals.sensor_noise(y, rng, names, self.noise_std, self.noise_snr)
             std = np.maximum(std, 0.0)
-        outs = list(self.outputs) if self.outputs is not None else names
+        outs = list(self.outputs) if self.outputs is not None else [
+            n for n in names if n != "q_dot"]
         bad = [o for o in outs if o not in names]
         if bad:
             raise InputError(f"unknown output(s) {bad}", field="outputs", fix=f"choose from {names}")
@@ -206,10 +208,11 @@ CHANNELS: dict[str, tuple[str, str]] = {
     "V": ("speed", "m/s"),
     "theta": ("angle", "rad"),
     "a_x": ("acceleration", "g"),
+    "q_dot": ("angular_acceleration", "rad/s^2"),
 }
 INPUT_CHANNELS = INPUT_NAMES
 #: recorded outputs; V and theta also serve as measured-variable inputs of models that ask
-OUTPUT_CHANNELS = (*OUTPUT_NAMES, "V", "theta", "a_x")
+OUTPUT_CHANNELS = (*OUTPUT_NAMES, "V", "theta", "a_x", "q_dot")
 #: sensor channels ``<kind>@<sensor name>`` (see ``[[sensors]]`` in docs/aircraft_file.md)
 SENSOR_BASES = ("a_z", "alpha", "q")
 
@@ -226,10 +229,10 @@ _RATE_UNITS = {k: v for k, v in UNITS["angular_rate"].items() if k != "Hz"}
 
 CHANNEL_MAP_DOC = (
     "a channel map is {channel: column} or {channel: {column = ..., unit = ..., scale = ...}} "
-    "with channels time, delta, alpha, q, a_z, V, theta, a_x (and sensor channels such as "
+    "with channels time, delta, alpha, q, a_z, V, theta, a_x, q_dot (and sensor channels such as "
     "a_z@nose); column is a 1-based column number or a name "
     "(CSV header, NPZ/MAT variable); unit as recorded (deg, rad, deg/s, rad/s, m/s^2, ft/s^2, g, "
-    "s, ms); scale multiplies after the unit conversion (e.g. -1 to flip a sign)")
+    "rad/s^2, deg/s^2, s, ms); scale multiplies after the unit conversion (e.g. -1 to flip a sign)")
 
 
 def _known_channel(ch: str) -> tuple[str, str]:

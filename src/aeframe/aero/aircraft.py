@@ -61,7 +61,7 @@ EXTRA_DERIVATIVES = ("Cx_alpha", "Cx_delta", "Cx_V", "Cz_V", "Cm_V", "Cx_0", "Cz
 SENSOR_KINDS = {"accelerometer": "a_z", "vane": "alpha", "gyro": "q"}
 _SENSOR_KEYS = {"name", "kind", "x", "phi", "slope"}
 #: keys of the aircraft file's [model] table: default options of every model of this aircraft
-MODEL_KEYS = ("rigid_body", "measured_inputs", "biases", "delays")
+MODEL_KEYS = ("rigid_body", "measured_inputs", "biases", "delays", "dynamic_pressure")
 _MODE_SCALARS = ("Cz_eta", "Cz_etadot", "Cm_eta", "Cm_etadot", "C_alpha", "C_q", "C_delta")
 _MODE_KEYS = {"name", "omega", "zeta", "generalized_mass", *_MODE_SCALARS, "C_eta", "C_etadot"}
 

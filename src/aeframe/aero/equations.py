@@ -60,8 +60,13 @@ RIGID_BODY_OPTIONS = ("short-period", "longitudinal")
 LONGITUDINAL_STATES = ("V", "theta")
 LONGITUDINAL_DERIVATIVES = ("Cx_alpha", "Cx_delta", "Cx_V", "Cz_V", "Cm_V")
 OFFSETS = ("Cz_0", "Cm_0", "Cx_0")
+#: ``dynamic_pressure="measured"``: known inputs (s(t) - 1)·x(t) of the recorded alpha, q and
+#: elevator, s = qbar/qbar_0 ("qbar*") or (qbar/V)/(qbar/V)_0 = V/V_0 ("qbar/V*"), carrying the
+#: aerodynamic terms' scaling with the recorded speed (see assemble_structure)
+SCHEDULED_INPUTS = ("qbar*alpha", "qbar*delta", "qbar/V*alpha", "qbar/V*q", "qbar/V*delta")
 CONSTANT_INPUT = "const"
-_UNITS = {"alpha": "rad", "q": "rad/s", "a_z": "g", "V": "m/s", "theta": "rad", "a_x": "g"}
+_UNITS = {"alpha": "rad", "q": "rad/s", "a_z": "g", "V": "m/s", "theta": "rad", "a_x": "g",
+          "q_dot": "rad/s^2"}
 
 
 @dataclass
@@ -78,6 +83,7 @@ class Structure:
 
     rigid_body: str = "short-period"
     measured: tuple[str, ...] = ()
+    scheduled: bool = False      # aerodynamic terms scaled by the recorded dynamic pressure
     airspeed: float = 1.0
     gravity: float = 9.80665
     gamma0: float = 0.0          # trim flight-path angle = trim pitch attitude in stability axes
@@ -307,7 +313,9 @@ def assemble_structure(sys: ModalSystem) -> StateSpace:
     :math:`= (V_0/g)(\dot\alpha - q) + \sin\gamma_0\,\Delta\theta`, then ``V``, ``theta``,
     ``a_x`` :math:`= (\dot{\Delta V} + g\cos\gamma_0\Delta\theta)/g` (the accelerometers'
     specific forces, rotated from stability to body axes by the trim angle of attack
-    :math:`\alpha_0`), then one output per sensor at station :math:`x` (m, forward of the c.g.),
+    :math:`\alpha_0`), ``q_dot`` (rad/s², the pitch acceleration: the :math:`\dot q` row, as
+    flight-test records derive it from the gyro), then one output per sensor at station
+    :math:`x` (m, forward of the c.g.),
     mode shapes :math:`\phi_i(x)` positive down, slopes :math:`\phi'_i = d\phi_i/dx`:
 
     * accelerometer ``a_z@name``: :math:`a_z - x\dot q/g + \sum_i \phi_i\ddot\eta_i/g`;
@@ -315,6 +323,15 @@ def assemble_structure(sys: ModalSystem) -> StateSpace:
       \sum_i \phi_i\dot\eta_i/V_0` (local nose-down slope, and the relative wind of the
       station's own plunge velocity; quasi-static modes contribute their slope only);
     * gyro ``q@name``: :math:`q - \sum_i \phi'_i\dot\eta_i`.
+
+    Dynamic pressure measured (``Structure.scheduled``): the aerodynamic terms of the recorded
+    variables scale with the recorded speed as in the aircraft, to the products the
+    linearization neglects: known inputs :data:`SCHEDULED_INPUTS`
+    :math:`(s(t) - 1)\,x(t)`, :math:`x \in \{\alpha, q, \delta\}` recorded, with
+    :math:`s = \bar q/\bar q_0 = (V/V_0)^2` for a force or moment (``qbar*``) and
+    :math:`s = V/V_0` for a :math:`\hat q = qc/2V` term of one and for the
+    :math:`\dot\alpha` row (force over :math:`V`; ``qbar/V*``), each on its row's
+    coefficient of :math:`x`.
 
     Offsets ``Cz_0, Cm_0, Cx_0`` and output biases ``bias_<output>`` are the columns of the
     constant input ``const``; measured variables (``V``, ``theta``) are removed from the states
@@ -333,16 +350,18 @@ def assemble_structure(sys: ModalSystem) -> StateSpace:
     dtype = np.result_type(base.A, *[np.asarray(v) for v in c.values()],
                            *[np.asarray(v) for v in st.biases.values()], st.static, float)
     nx = ns + (2 if lon else 0)
-    nu = 2 if st.has_constant_input else 1
+    n_sched = len(SCHEDULED_INPUTS) if st.scheduled else 0
+    jqa, jqd, jva, jvq, jvd = range(1, 6)       # columns of SCHEDULED_INPUTS
+    nu = 1 + n_sched + (1 if st.has_constant_input else 0)
     A = np.zeros((nx, nx), dtype=dtype)
     B = np.zeros((nx, nu), dtype=dtype)
     A[:ns, :ns] = base.A
     B[:ns, :1] = base.B
     if st.has_constant_input:
         if "Cz_0" in st.offsets:
-            B[0, 1] = sys.kz * c["Cz_0"]
+            B[0, -1] = sys.kz * c["Cz_0"]
         if "Cm_0" in st.offsets:
-            B[1, 1] = sys.km * c["Cm_0"]
+            B[1, -1] = sys.km * c["Cm_0"]
     V0, g = st.airspeed, st.gravity
     names = list(base.state_names)
     if lon:
@@ -357,7 +376,16 @@ def assemble_structure(sys: ModalSystem) -> StateSpace:
         A[ith, 1] = 1.0
         B[iv, 0] = st.kx * c["Cx_delta"]
         if "Cx_0" in st.offsets:
-            B[iv, 1] = st.kx * c["Cx_0"]
+            B[iv, -1] = st.kx * c["Cx_0"]
+    if st.scheduled:
+        # the products (s - 1) x that the linearization neglects, x the recorded alpha, q and
+        # elevator, on each row's aerodynamic coefficients of x (the kinematic 1 of q in the
+        # alpha row excluded). A force or moment scales with qbar, its q_hat = q c/2V term with
+        # qbar/V; the alpha row (force / V) with qbar/V, its q_hat term not at all. Products
+        # with the elastic states are not recorded and stay neglected.
+        for row in (1, *((iv,) if lon else ()), *(2 + n + i for i in range(n))):
+            B[row, jqa], B[row, jvq], B[row, jqd] = A[row, 0], A[row, 1], B[row, 0]
+        B[0, jva], B[0, jvd] = A[0, 0], B[0, 0]
     rows_c, rows_d, out = [], [], []
 
     def unit(i):
@@ -368,6 +396,10 @@ def assemble_structure(sys: ModalSystem) -> StateSpace:
     u_g = sys.u_over_g
     az_c = u_g * A[0] - u_g * unit(1)
     az_d = u_g * B[0]
+    if st.scheduled:        # the accelerometer sees the force itself: qbar, not qbar/V
+        az_d = az_d.copy()
+        az_d[[jva, jvd]] = 0.0
+        az_d[jqa], az_d[jqd], az_d[jvq] = u_g * A[0, 0], u_g * B[0, 0], u_g * (A[0, 1] - 1.0)
     if lon:
         az_c = az_c + np.sin(st.gamma0) * unit(ith)
         ax_c = (A[iv] + g * np.cos(st.gamma0) * unit(ith)) / g
@@ -383,7 +415,7 @@ def assemble_structure(sys: ModalSystem) -> StateSpace:
         rows_d.append(dr)
     if lon:
         for nm, cr, dr in (("V", unit(iv), zero_d), ("theta", unit(ith), zero_d),
-                           ("a_x", ax_c, ax_d)):
+                           ("a_x", ax_c, ax_d), ("q_dot", A[1].copy(), B[1].copy())):
             out.append(nm)
             rows_c.append(cr)
             rows_d.append(dr)
@@ -428,7 +460,7 @@ def assemble_structure(sys: ModalSystem) -> StateSpace:
     C = np.array(rows_c, dtype=dtype).reshape(len(out), nx)
     D = np.array(rows_d, dtype=dtype).reshape(len(out), nu)
     for o, b in st.biases.items():
-        D[out.index(o), 1] += b
+        D[out.index(o), -1] += b
     inputs, in_units = ["delta"], ["rad"]
     # measured variables: their columns move from the state part to the input part
     extra_b, extra_d = [], []
@@ -440,6 +472,10 @@ def assemble_structure(sys: ModalSystem) -> StateSpace:
         drop.append(j)
         inputs.append(m)
         in_units.append(_UNITS[m])
+    if st.scheduled:
+        inputs += list(SCHEDULED_INPUTS)
+        in_units += [_UNITS[x.split("*")[1]] if x.split("*")[1] in _UNITS else "rad"
+                     for x in SCHEDULED_INPUTS]
     if st.has_constant_input:
         inputs.append(CONSTANT_INPUT)
         in_units.append("1")
@@ -460,7 +496,7 @@ def assemble_structure(sys: ModalSystem) -> StateSpace:
 
 def structure_for(aircraft: Aircraft, values: Mapping[str, complex | np.ndarray], *, rigid_body: str,
                   measured: Sequence[str] = (), offsets: Sequence[str] = (),
-                  biases: Sequence[str] = ()) -> Structure | None:
+                  biases: Sequence[str] = (), scheduled: bool = False) -> Structure | None:
     """The :class:`Structure` of a model of ``aircraft``; ``None`` for the plain short period
     (no sensors, offsets or biases), which keeps today's matrices exactly.
 
@@ -468,7 +504,8 @@ def structure_for(aircraft: Aircraft, values: Mapping[str, complex | np.ndarray]
     missing ones come from the aircraft (derivatives default 0, biases 0).
     """
     ac = aircraft
-    if rigid_body == "short-period" and not (measured or offsets or biases or ac.sensors):
+    if rigid_body == "short-period" and not (measured or offsets or biases or ac.sensors
+                                             or scheduled):
         return None
     qbar_s = ac.dynamic_pressure * ac.wing_area
     m, g = ac.mass, ac.gravity
@@ -477,7 +514,8 @@ def structure_for(aircraft: Aircraft, values: Mapping[str, complex | np.ndarray]
             for k in (*LONGITUDINAL_DERIVATIVES, *OFFSETS)}
     n = ac.n_modes
     return Structure(
-        rigid_body=rigid_body, measured=tuple(measured), airspeed=ac.airspeed, gravity=g,
+        rigid_body=rigid_body, measured=tuple(measured), scheduled=bool(scheduled),
+        airspeed=ac.airspeed, gravity=g,
         gamma0=ac.flight_path_angle, alpha0=ac.angle_of_attack, kx=qbar_s / m,
         cz_trim=(ac.thrust * math.sin(sigma) - m * g * math.cos(ac.flight_path_angle)) / qbar_s,
         cx_trim=(m * g * math.sin(ac.flight_path_angle) - ac.thrust * math.cos(sigma)) / qbar_s,

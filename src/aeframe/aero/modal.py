@@ -55,7 +55,8 @@ def _parse_modes(spec: Iterable[int] | None, n: int, option: str) -> list[int]:
     return out
 
 
-_OUTPUT_UNIT = {"alpha": "rad", "q": "rad/s", "a_z": "g", "V": "m/s", "theta": "rad", "a_x": "g"}
+_OUTPUT_UNIT = {"alpha": "rad", "q": "rad/s", "a_z": "g", "V": "m/s", "theta": "rad", "a_x": "g",
+                "q_dot": "rad/s^2"}
 
 
 def _option(given: Any, defaults: Mapping[str, Any], key: str, default: Any) -> Any:
@@ -119,8 +120,20 @@ class ModalModel(Model):
         ``True`` (every recorded input) or a list of input names: a time delay
         ``delay_<input>`` (s, free, bounds ``[-1, 1]``) on that input, ``e^{-j omega tau}`` in
         the frequency response (:meth:`~aeframe.core.model.Model.input_delays`).
+    dynamic_pressure
+        ``"constant"`` (default: the aerodynamic terms at the trim's dynamic pressure, the
+        linearization) or ``"measured"``: every aerodynamic force and moment term of the
+        recorded variables scales with the record's dynamic pressure, as in the aircraft
+        (SIDPAC/FVSysID fit nonlinear models for this). The model stays linear: the
+        linearization's neglected products :math:`(\bar q(t)/\bar q_0 - 1) x(t)` of the
+        recorded ``alpha``, ``q`` and elevator enter as known inputs
+        (:data:`~aeframe.aero.equations.SCHEDULED_INPUTS`, computed from the recorded ``V`` by
+        :meth:`~aeframe.core.data.TimeSeriesData.with_model_inputs`), with the coefficients of
+        those variables; the record needs ``V``. Use it when the airspeed changes by more than
+        a few per cent over the manoeuvre (docs/aircraft_file.md: 4 % on the Cm derivatives of
+        the HFB-320 record, whose speed varies 105-113 m/s).
 
-    Options the aircraft file's ``[model]`` table gives are the defaults of these four.
+    Options the aircraft file's ``[model]`` table gives are the defaults of these five.
     """
 
     share_linearization = True     # assemble() depends on the attributes and parameters only
@@ -132,7 +145,8 @@ class ModalModel(Model):
                  bounds: Mapping[str, tuple[float, float]] | None = None,
                  rigid_body: str | None = None, measured_inputs: Iterable[str] | None = None,
                  biases: bool | Iterable[str] | None = None,
-                 delays: bool | Iterable[str] | None = None) -> None:
+                 delays: bool | Iterable[str] | None = None,
+                 dynamic_pressure: str | None = None) -> None:
         self.aircraft = load_aircraft(aircraft)
         n = self.aircraft.n_modes
         defaults = self.aircraft.model_options
@@ -150,6 +164,10 @@ class ModalModel(Model):
             raise ParameterError("measured inputs enter the longitudinal equations",
                                  field="measured_inputs", fix='add rigid_body="longitudinal"')
         self.measured_inputs = [m for m in LONGITUDINAL_STATES if m in measured]
+        self.dynamic_pressure = _option(dynamic_pressure, defaults, "dynamic_pressure", "constant")
+        if self.dynamic_pressure not in ("constant", "measured"):
+            raise ParameterError(f"unknown dynamic_pressure {self.dynamic_pressure!r}",
+                                 field="dynamic_pressure", fix='use "constant" or "measured"')
         self.dynamic_modes = sorted(_parse_modes(dynamic, n, "dynamic"))
         self.residualized_modes = sorted(_parse_modes(residualized, n, "residualized"))
         both = set(self.dynamic_modes) & set(self.residualized_modes)
@@ -305,7 +323,8 @@ class ModalModel(Model):
         """The reduced :class:`~aeframe.aero.equations.ModalSystem` this model assembles."""
         st = structure_for(self.aircraft, values or {}, rigid_body=self.rigid_body,
                            measured=self.measured_inputs, offsets=self.offsets,
-                           biases=self.bias_outputs)
+                           biases=self.bias_outputs,
+                           scheduled=self.dynamic_pressure == "measured")
         sys = modal_system(self.aircraft, values, st)
         retained = sorted(self.dynamic_modes + self.residualized_modes)
         sub = sys.subset(retained)
@@ -329,7 +348,8 @@ class ModalModel(Model):
     def structured(self) -> bool:
         """Whether this model needs more than the plain short period (Eqs. 1, 2 and 5)."""
         return bool(self.rigid_body != "short-period" or self.measured_inputs or self.offsets
-                    or self.bias_outputs or self.aircraft.sensors)
+                    or self.bias_outputs or self.aircraft.sensors
+                    or self.dynamic_pressure == "measured")
 
     def flexibility_index(self) -> np.ndarray:
         """F of every aircraft mode (Eq. 4) at the current parameter values."""
@@ -350,6 +370,8 @@ class ModalModel(Model):
         extra = [f"rigid body: {self.rigid_body}"]
         if self.measured_inputs:
             extra.append(f"measured inputs: {self.measured_inputs}")
+        if self.dynamic_pressure == "measured":
+            extra.append("dynamic pressure: measured")
         return super().describe() + "\n" + "; ".join(extra)
 
     def __repr__(self) -> str:

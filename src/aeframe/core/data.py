@@ -248,6 +248,12 @@ class FrequencyResponseData:
                    None if input_units is None else list(input_units), noise_std, meta)
 
 
+def _is_scheduled(name: str) -> bool:
+    """Whether an input name is a dynamic-pressure product (``"qbar*alpha"``, ``"qbar/V*q"``)."""
+    scale, star, var = name.partition("*")
+    return bool(star) and scale in ("qbar", "qbar/V") and var in ("alpha", "q", "delta")
+
+
 @dataclass
 class TimeSeriesData:
     """Sampled time histories (flight-test records or simulations).
@@ -378,12 +384,14 @@ class TimeSeriesData:
             return self
         src = str(self.metadata.get("source", "time-series data"))
         missing = [n for n in names if n not in self.input_names and n not in constant
-                   and n not in self.output_names]
+                   and n not in self.output_names and not _is_scheduled(n)]
         if missing:
-            raise DataError(f"the model's input(s) {missing} are not in the record (inputs "
-                            f"{self.input_names})", source=src, field="input_names",
-                            fix="map the recorded channel(s) (flight-file channels V, theta, "
-                                "...) or drop them from the model's measured_inputs")
+            raise DataError(f"the record has no input channel(s) {missing} the model needs "
+                            f"(its inputs are {self.input_names}, outputs {self.output_names})",
+                            source=src, field="input_names",
+                            fix="map or rename the recorded channel(s) (flight-file channels "
+                                "delta, V, theta, ...) or drop them from the model's "
+                                "measured_inputs")
         cols, units = [], []
         for n in names:
             if n in self.input_names:
@@ -394,12 +402,36 @@ class TimeSeriesData:
                 j = self.output_names.index(n)
                 cols.append(self.outputs[:, j])
                 units.append((self.output_units or [""] * len(self.output_names))[j])
+            elif _is_scheduled(n):
+                cols.append(self._scheduled_input(n, src))
+                units.append("rad/s" if n.endswith("*q") else "rad")
             else:
                 cols.append(np.ones(self.t.size))
                 units.append("1")
         return TimeSeriesData(self.t, np.column_stack(cols), self.outputs, names,
                               self.output_names, units, self.output_units, self.noise_std,
                               dict(self.metadata))
+
+    def _scheduled_input(self, name: str, src: str) -> np.ndarray:
+        """``(s(t) - 1) x(t)`` of a scheduled input ``"qbar*x"`` (s = q̄/q̄_0 = (V/V_0)^2) or
+        ``"qbar/V*x"`` (s = V/V_0), from the recorded V (trim added back), density constant."""
+        scale, _, var = name.partition("*")
+        trim = self.metadata.get("trim") or {}
+        if "V" not in self.output_names or "V" not in trim:
+            raise DataError(f"the model's input '{name}' (dynamic_pressure=\"measured\") needs "
+                            "the recorded airspeed V of a trimmed record", source=src,
+                            field="channels.V",
+                            fix="map the airspeed channel V and load with trim='initial' or "
+                                "'mean', or use dynamic_pressure=\"constant\"")
+        series = {**dict(zip(self.input_names, self.inputs.T, strict=True)),
+                  **dict(zip(self.output_names, self.outputs.T, strict=True))}
+        if var not in series:
+            raise DataError(f"the model's input '{name}' needs the recorded channel '{var}'",
+                            source=src, field=f"channels.{var}", fix=f"map the channel {var}")
+        v0 = float(trim["V"])
+        ratio = 1.0 + series["V"] / v0
+        s = ratio**2 if scale == "qbar" else ratio
+        return (s - 1.0) * series[var]
 
     def select_outputs(self, names: list[str]) -> TimeSeriesData:
         """The same record restricted (and reordered) to the named outputs."""

@@ -23,6 +23,7 @@ UNITS: dict[str, dict[str, float]] = {
     "density": {"kg/m^3": 1.0, "slug/ft^3": SLUG / FT**3},
     "angular_rate": {"rad/s": 1.0, "deg/s": math.pi / 180.0, "Hz": 2.0 * math.pi},
     "acceleration": {"m/s^2": 1.0, "ft/s^2": FT, "g": G0},
+    "angular_acceleration": {"rad/s^2": 1.0, "deg/s^2": math.pi / 180.0},
     "angle": {"rad": 1.0, "deg": math.pi / 180.0},
     "force": {"N": 1.0, "kN": 1e3, "lbf": LB * G0},
     "pressure": {"Pa": 1.0, "kPa": 1e3, "lbf/ft^2": LB * G0 / FT**2, "psf": LB * G0 / FT**2},
