@@ -157,11 +157,13 @@ class SimulatedTime(DataSource):
         if measured:        # the estimation model's outputs exclude the measured variables
             keep = [names.index(o) for o in ss.output_names]
             y, names = y[:, keep], list(ss.output_names)
+        if self.outputs is None and "q_dot" in names:     # derived, not recorded, by default
+            keep = [i for i, n in enumerate(names) if n != "q_dot"]
+            y, names = y[:, keep], [names[i] for i in keep]
         if self.noise_std is not None or self.noise_snr is not None:
             y, std = signals.sensor_noise(y, rng, names, self.noise_std, self.noise_snr)
             std = np.maximum(std, 0.0)
-        outs = list(self.outputs) if self.outputs is not None else [
-            n for n in names if n != "q_dot"]
+        outs = list(self.outputs) if self.outputs is not None else names
         bad = [o for o in outs if o not in names]
         if bad:
             raise InputError(f"unknown output(s) {bad}", field="outputs", fix=f"choose from {names}")
