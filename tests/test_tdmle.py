@@ -520,3 +520,41 @@ def test_hfb320_td_mle_agrees_with_fd_mle_and_says_its_residuals_are_coloured():
     assert joint.info["n_records"] == 2 and len(joint.info["nuisance"]) == 2
     for n in td.parameter_names:
         assert abs(joint.estimates[n] - td.estimates[n]) < 2 * td.std[n], n
+
+
+def test_weak_directions_name_the_undetermined_combination():
+    """Closed form: a and b enter only as a + b (information [[1, 1], [1, 1]] plus a tiny
+    difference), c independent: one weak direction, (a - b)/sqrt(2), naming a and b only."""
+    from aeframe.inference.covariance import weak_directions
+    eps = 1e-9
+    M = np.array([[1.0, 1.0 - eps, 0.0], [1.0 - eps, 1.0, 0.0], [0.0, 0.0, 4.0]])
+    msgs = weak_directions(M, ["a", "b", "c"])
+    assert len(msgs) == 1
+    assert "parameters a, b are not separately identifiable" in msgs[0]
+    assert "+0.71 a -0.71 b" in msgs[0] or "-0.71 a +0.71 b" in msgs[0]
+    # the scaled eigenvalue is eps: errors inflated 1/sqrt(1e-9) ~ 3e4
+    assert "3e+04x" in msgs[0]
+    assert weak_directions(np.diag([1.0, 1e-6, 3.0]), ["a", "b", "c"]) == []   # scale-free
+
+
+def test_offsets_biases_and_initial_state_that_shift_one_equilibrium_are_named():
+    """Force offsets, a bias on every output and a free initial state: the equilibrium each of
+    them moves is one direction the record cannot resolve (issue 9). td-mle names the
+    parameters; without the offsets the same record raises no such warning."""
+    hfb = Path(__file__).resolve().parents[1] / "examples" / "aircraft" / "hfb320.toml"
+    inp = {"kind": "3211", "amplitude": 0.02, "unit_time": 1.0, "delay": 1.0, "rest": 30.0}
+    found = {}
+    for label, biases in (("offsets", True), ("no offsets", ["alpha", "q", "a_z", "V", "theta",
+                                                              "a_x"])):
+        opts = {"rigid_body": "longitudinal", "biases": biases}
+        data = aeframe.get_datasource("simulated-time", aircraft=hfb, model="rigid",
+                                      model_options=opts, values={"Cz_V": -0.3},
+                                      sample_rate=20, noise_snr=20, seed=3, input=inp).load()
+        with warnings.catch_warnings(record=True) as rec:
+            warnings.simplefilter("always", EstimationWarning)
+            TimeDomainMLE(estimate_x0=True).fit(aeframe.get_model("rigid", hfb, **opts), data)
+        found[label] = [str(w.message) for w in rec if "not separately identifiable" in
+                        str(w.message)]
+    assert found["no offsets"] == []
+    named = " ".join(found["offsets"])
+    assert found["offsets"] and "Cz_0" in named and "Cx_0" in named and "x0[V]" in named

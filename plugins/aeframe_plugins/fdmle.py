@@ -406,6 +406,7 @@ class FrequencyDomainMLE(Estimator):
                 cov = np.linalg.pinv(fn) / np.outer(d, d)
             else:
                 cov = np.linalg.inv(fn) / np.outer(d, d)
+            notes.extend(robust.weak_directions(fisher, list(names)))
             s = np.sqrt(np.clip(np.diag(cov), 1e-300, None))
             corr = cov / np.outer(s, s)
             iu = np.triu_indices(k, 1)

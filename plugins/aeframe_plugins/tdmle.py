@@ -48,7 +48,12 @@ from aeframe.core.errors import DataError, EstimationWarning, InputError
 from aeframe.core.estimator import Estimator
 from aeframe.core.model import Model
 from aeframe.core.result import EstimationResult
-from aeframe.inference.covariance import autocovariance, coloured_middle, hac_middle
+from aeframe.inference.covariance import (
+    autocovariance,
+    coloured_middle,
+    hac_middle,
+    weak_directions,
+)
 from aeframe.lti import discrete
 
 COVARIANCES = ("auto", "white", "coloured", "colored", "sandwich")
@@ -679,6 +684,14 @@ class TimeDomainMLE(Estimator):
             notes.append("the information matrix is (near) singular: some parameters (or initial "
                          "states/biases) are not identifiable from these data; their bounds are "
                          "meaningless")
+        # which combinations: offsets, biases and initial states that move one equilibrium
+        p_names = list(names)
+        for i_r, r in enumerate(recs):
+            tag = f"[{i_r}]" if len(recs) > 1 else ""
+            p_names += [f"x0[{s_}]{tag}" for s_, f in zip(state_names, r.x0_free, strict=True) if f]
+            p_names += [f"bias[{model.output_names[i]}]{tag}" for i, f in
+                        zip(r.out_idx, r.bias_free, strict=True) if f]
+        notes.extend(weak_directions(M, p_names))
         cov_white = Minv
 
         # residuals per output channel, pooled (for the autocovariance: the record's own channels)

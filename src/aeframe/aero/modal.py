@@ -113,7 +113,8 @@ class ModalModel(Model):
         instead of states (SIDPAC's practice on short records); needs ``"longitudinal"``.
     biases
         ``True`` (every force/moment offset ``Cz_0, Cm_0`` (``Cx_0``) and one measurement bias
-        ``bias_<output>`` per output) or a list of offset and output names. They act through the
+        ``bias_<output>`` per output but ``q_dot``, which a record derives from the gyro) or a
+        list of offset and output names. They act through the
         constant input ``const`` and are free by default. The frequency domain cannot see them
         (zero frequency is excluded): ``fd-mle`` holds them at their values and says so.
     delays
@@ -274,8 +275,8 @@ class ModalModel(Model):
             ac, {}, rigid_body=self.rigid_body, measured=self.measured_inputs)).statespace()
             .output_names) if (lon or ac.sensors) else ["alpha", "q", "a_z"]
         offsets = [o for o in OFFSETS if lon or o != "Cx_0"]
-        if biases is True:
-            chosen = offsets + outs
+        if biases is True:      # q_dot is derived from the gyro in most records: by name only
+            chosen = offsets + [o for o in outs if o != "q_dot"]
         elif biases in (None, False):
             chosen = []
         else:

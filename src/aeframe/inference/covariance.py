@@ -70,6 +70,53 @@ def sandwich(bread: np.ndarray, meat: np.ndarray, *, rcond: float = 1e-12) -> np
     return 0.5 * (C + C.T)
 
 
+def weak_directions(information: np.ndarray, names: list[str], *, rcond: float = 1e-6,
+                    share: float = 0.1, max_directions: int = 3) -> list[str]:
+    """Messages naming the parameter combinations an information matrix barely determines.
+
+    The information is scaled to unit diagonal (each parameter's information alone = 1), so an
+    eigenvalue :math:`\lambda` of the scaled matrix says that along its eigenvector the
+    parameters' standard errors are inflated by :math:`\sim 1/\sqrt\lambda` over what each
+    would have if the others were known. Directions with :math:`\lambda <` ``rcond`` (default:
+    errors inflated ~1000x) are reported with the parameters carrying at least ``share`` of the
+    eigenvector's weight -- typically offsets, biases and initial states that all shift the
+    same equilibrium, which pairwise correlations alone do not reveal.
+
+    Parameters
+    ----------
+    information
+        ``(P, P)`` Fisher information (or any positive semi-definite curvature).
+    names
+        The ``P`` parameter names.
+    rcond, share, max_directions
+        Eigenvalue threshold, weight for naming a parameter, most directions reported.
+
+    Returns
+    -------
+    list of str
+        One message per weak direction (empty when all are determined).
+    """
+    M = np.asarray(information, dtype=float)
+    if M.size == 0:
+        return []
+    d = np.sqrt(np.maximum(np.diag(M), 1e-300))
+    ev, vec = np.linalg.eigh(M / np.outer(d, d))
+    out = []
+    for i in np.flatnonzero(ev < rcond * max(ev.max(), 1e-300))[:max_directions]:
+        w = vec[:, i] ** 2
+        order = np.argsort(-w)
+        take = [int(j) for j in order if w[j] >= share] or [int(order[0])]
+        combo = " ".join(f"{vec[j, i]:+.2f} {names[j]}" for j in take)
+        how = ("its standard error is unbounded" if ev[i] <= 1e-24 * max(ev.max(), 1e-300)
+               else f"standard errors inflated ~{1.0 / np.sqrt(max(ev[i], 1e-300)):.1g}x")
+        out.append(f"parameters {', '.join(names[j] for j in take)} are not separately "
+                   f"identifiable from these data (the combination {combo} is undetermined: "
+                   f"{how}; the reported bounds of these parameters are meaningless); fix one of them, "
+                   "or drop offsets, output biases or estimated initial states that shift the "
+                   "same equilibrium")
+    return out
+
+
 def bartlett(max_lag: int) -> np.ndarray:
     """Bartlett (triangular) lag weights ``w_l = 1 - l / (L + 1)``, ``l = 0..L``."""
     return 1.0 - np.arange(max_lag + 1) / (max_lag + 1.0)
