@@ -72,7 +72,7 @@ def sandwich(bread: np.ndarray, meat: np.ndarray, *, rcond: float = 1e-12) -> np
 
 def weak_directions(information: np.ndarray, names: list[str], *, rcond: float = 1e-6,
                     share: float = 0.1, max_directions: int = 3) -> list[str]:
-    """Messages naming the parameter combinations an information matrix barely determines.
+    r"""Messages naming the parameter combinations an information matrix barely determines.
 
     The information is scaled to unit diagonal (each parameter's information alone = 1), so an
     eigenvalue :math:`\lambda` of the scaled matrix says that along its eigenvector the
