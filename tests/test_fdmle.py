@@ -221,3 +221,73 @@ def test_data_the_model_cannot_fit_are_named_errors(c2):
         aeframe.get_estimator("fd-mle").fit(model, other)
     with pytest.raises(DataError, match="frequency-response"):
         aeframe.get_estimator("fd-mle").fit(model, np.zeros(3))
+
+
+# ---------------------------------------------------------------------------------------------
+# delayed feed-through as the samples of a held record see it
+# ---------------------------------------------------------------------------------------------
+def _delayed_record(tau, rate=50):
+    inp = [{"kind": "3211", "amplitude": 0.02, "unit_time": 0.4, "delay": 1.0, "rest": 4.0},
+           {"kind": "multisine", "amplitude": 0.02, "omega_min": 0.5, "omega_max": 30.0,
+            "duration": 20.0, "rest": 8.0}]
+    return aeframe.get_datasource("simulated-time", aircraft="c2", model="rigid",
+                                  model_options={"delays": True}, values={"delay_delta": tau},
+                                  sample_rate=rate, input=inp).load()
+
+
+@pytest.mark.parametrize("tau, rate", [(0.043, 50), (0.043, 25), (0.017, 100)])
+def test_delayed_feedthrough_matches_the_transform_of_the_record(tau, rate):
+    """A noise-free record with a fractional input delay: a_z (feed-through D u(t - tau)) is
+    sampled at the nearest whole-sample delay. The sampled response matches the record's
+    transform as closely as without a delay; the plain e^{-j w tau} response is off by the
+    feed-through's timing error (up to half a sample), a few per cent near 10 rad/s."""
+    data = _delayed_record(tau, rate)
+    fd = data.to_frequency_data()
+    model = aeframe.get_model("rigid", "c2", delays=True, values={"delay_delta": tau})
+    meas = fd.response[:, :, 0]
+    ss = model.statespace()
+    # independent reference: the continuous response by dense solves, the delay split by hand
+    w = fd.omega
+    Hs = np.array([ss.C @ np.linalg.solve(1j * x * np.eye(ss.A.shape[0]) - ss.A, ss.B)
+                   for x in w])[:, :, 0]
+    dt = 1.0 / rate
+    ref = Hs * np.exp(-1j * w * tau)[:, None] + ss.D[None, :, 0] * (
+        np.exp(-1j * w * dt * np.ceil(tau / dt - 0.5))[:, None])
+    got = model.frequency_response(w, sample_time=dt)[:, :, 0]
+    np.testing.assert_allclose(got, ref, rtol=1e-10, atol=1e-14)
+    iz = fd.output_names.index("a_z")
+    err_sampled = np.max(np.abs(meas[:, iz] - got[:, iz]) / np.abs(got[:, iz]))
+    err_plain = np.max(np.abs(meas[:, iz] - model.frequency_response(w)[:, iz, 0])
+                       / np.abs(got[:, iz]))
+    # the same record without a delay: the transform's own O(dt^2) error is the floor
+    fd0 = _delayed_record(0.0, rate).to_frequency_data()
+    h0 = aeframe.get_model("rigid", "c2", delays=True).frequency_response(fd0.omega)[:, iz, 0]
+    base = np.max(np.abs(fd0.response[:, iz, 0] - h0) / np.abs(h0))
+    assert err_sampled < 1.3 * base, (err_sampled, base)
+    assert err_plain > 1.5 * base, (err_plain, base)
+
+
+def test_delayed_feedthrough_sensitivities_are_exact():
+    model = aeframe.get_model("rigid", "c2", delays=True, values={"delay_delta": 0.043})
+    w = np.linspace(0.5, 20.0, 15)
+    th = model.theta0
+    H, dH = model.sensitivities(w, th, sample_time=0.02)
+    np.testing.assert_allclose(H, model.frequency_response(w, th, sample_time=0.02), rtol=1e-12)
+    for k in range(th.size):
+        h = 1e-6 * max(abs(th[k]), 1.0)
+        e = np.zeros_like(th)
+        e[k] = h
+        fdiff = (model.frequency_response(w, th + e, sample_time=0.02)
+                 - model.frequency_response(w, th - e, sample_time=0.02)) / (2 * h)
+        np.testing.assert_allclose(dH[..., k], fdiff, rtol=1e-5, atol=1e-9 * np.abs(H).max())
+
+
+def test_fdmle_recovers_a_fractional_delay_and_cz_q_noise_free():
+    """The free-delay bias of issue 9 (Cz_q -0.10 noise-free at 25, 50 and 100 Hz alike: the
+    feed-through's 0.003 s timing error, the same fraction tau - dt round(tau/dt) at all three
+    rates) is gone."""
+    data = _delayed_record(0.043)
+    res = aeframe.get_estimator("fd-mle").fit(aeframe.get_model("rigid", "c2", delays=True), data)
+    truth = aeframe.get_model("rigid", "c2", delays=True, values={"delay_delta": 0.043})
+    assert res.estimates["delay_delta"] == pytest.approx(0.043, abs=2e-4)
+    assert res.estimates["Cz_q"] == pytest.approx(truth.parameters["Cz_q"].value, abs=0.01)

@@ -193,14 +193,12 @@ def ratio_interval(n_rep: int, widen: float = 0.15, level: float = 0.99) -> tupl
     return lo * (1 - widen), hi * (1 + widen)
 
 
-#: fd-mle with a free delay is biased on C2's default manoeuvre (docs/time_domain.md): Cz_q -4.2
-#: s.e., delay_delta -4.7 s.e. with R = 60 at 50 Hz; noise-free Cz_q is off by -0.08 (0.3 std) at
-#: 25, 50 and 100 Hz alike, so it is not the transform's O(dt^2) error (that part, in the delay,
-#: shrinks with dt); open. mcmc samples the same frequency-domain likelihood.
-FD_DELAY = pytest.mark.xfail(reason="fd-mle/mcmc: free delay biases Cz_q, delay_delta (open)",
-                             strict=False)
-CASES = [pytest.param(o, e, r, marks=[FD_DELAY] if o == "delay" and e in ("fd-mle", "mcmc")
-                      else [])
+#: fd-mle and mcmc with a free delay were biased on C2's default manoeuvre (Cz_q -4.2 s.e.,
+#: delay_delta -4.7 s.e. with R = 60; noise-free Cz_q -0.10 at 25, 50 and 100 Hz alike): the
+#: feed-through of a fractionally delayed held input (a_z's Cz_delta term) is sampled at the
+#: nearest whole-sample delay, a timing error of 0.003 s at all three rates for tau = 0.043 s.
+#: The frequency response as sampled (Model.frequency_response(sample_time=...)) removes it.
+CASES = [pytest.param(o, e, r)
          for o in ("longitudinal", "measured_inputs", "biases", "delay", "sensor")
          for e, r in (("td-mle", 30), ("fd-mle", 60), ("ekf", 8), ("mcmc", 5))
          if not (o == "delay" and e == "ekf") and not (o == "biases" and e == "mcmc")]

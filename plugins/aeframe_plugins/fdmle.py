@@ -11,7 +11,7 @@ import numpy as np
 from aeframe.core.data import FrequencyResponseData
 from aeframe.core.errors import DataError, EstimationWarning, InputError
 from aeframe.core.estimator import Estimator, require_model
-from aeframe.core.model import Model
+from aeframe.core.model import Model, sampled_response_options
 from aeframe.core.result import EstimationResult
 from aeframe.inference import covariance as robust
 from aeframe.inference.likelihood import complex_gaussian_loglik
@@ -155,11 +155,11 @@ class _InputProjection(Model):
                 out = out + H[take + (slice(j, j + 1),)] * r
         return out
 
-    def frequency_response(self, omega, theta=None):
-        return self._project(super().frequency_response(omega, theta), 0)
+    def frequency_response(self, omega, theta=None, **options):
+        return self._project(super().frequency_response(omega, theta, **options), 0)
 
-    def sensitivities(self, omega, theta=None):
-        H, dH = super().sensitivities(omega, theta)
+    def sensitivities(self, omega, theta=None, **options):
+        H, dH = super().sensitivities(omega, theta, **options)
         return self._project(H, 0), self._project(dH, 1)
 
 
@@ -319,8 +319,10 @@ class FrequencyDomainMLE(Estimator):
         r_floor = np.maximum(self.floor * power, 1e-300)
         notes: list[str] = []
 
+        sampled = sampled_response_options(model, data)    # delayed feed-through as sampled
+
         def evaluate(th):
-            H, dH = model.sensitivities(w, th)
+            H, dH = model.sensitivities(w, th, **sampled)
             return H[:, out_idx], dH[:, out_idx]
 
         def weights_from(e):

@@ -172,6 +172,53 @@ class Model(ABC):
                     dH[..., j, k] = dH[..., j, k] + wj * H[..., j]
         return H, dH
 
+    def _sampled_feedthrough(self, w, theta, H, dH=None, sample_time: float | None = None,
+                             jac=None):
+        r"""The response as the Fourier transform of a record sampled every ``sample_time``
+        with mid-interval held inputs sees it (``H`` and ``dH`` batched, delays applied).
+
+        The state part of a delayed held input's response is smooth and its samples transform
+        as :math:`C(j\omega - A)^{-1}B e^{-j\omega\tau}`; the feed-through :math:`D u(t-\tau)`
+        is itself a held signal, whose samples are the input shifted by the whole number of
+        samples nearest to :math:`\tau`: its transform carries
+        :math:`e^{-j\omega\tau_s}`, :math:`\tau_s = \Delta t\,\mathrm{round}(\tau/\Delta t)`.
+        (Without this, a feed-through output such as ``a_z`` has a timing error of
+        :math:`\tau - \tau_s`, up to half a sample, which biases the fit.) ``jac``: the
+        ``(b, k, n_out, n_in)`` derivatives of ``D`` when the caller has them."""
+        if sample_time is None or not self.delay_parameters():
+            return H, dH
+        tau = np.atleast_2d(self.input_delays(theta))                     # (b, n_in)
+        # the nearest sample; a delay of exactly half a sample holds the earlier one
+        ts = sample_time * np.ceil(tau / sample_time - 0.5)
+        wv = np.asarray(w, dtype=float)[None, :, None]
+        Fs = np.exp(-1j * wv * ts[:, None, :])
+        F = np.exp(-1j * wv * tau[:, None, :])
+        diff = Fs - F                                                       # (b, f, n_in)
+        if not np.any(np.abs(diff) > 0):
+            return H, dH
+        th = np.atleast_2d(self.theta0 if theta is None else theta)
+        D = self.statespace_batch(th)[3]                                    # (b, n_out, n_in)
+        H = H + D[:, None, :, :] * diff[:, :, None, :]
+        if dH is not None:
+            k = dH.shape[-1]
+            if jac is None:
+                lin = self._linearization()
+                if lin.affine:
+                    jac = np.broadcast_to(lin.dD[None], (th.shape[0],) + lin.dD.shape)
+                else:
+                    full, _ = self._full_vectors(th)
+                    jac = self._batch_value_and_jacobian(full)[7]
+            dH = dH + np.einsum("bkoi,bfi->bfoik", jac, diff)
+            free = self.free_names
+            for j, u in enumerate(self.input_names):
+                p = f"delay_{u}"
+                if p in free:     # d/dtau of -D e^{-j w tau}; tau_s is piecewise constant
+                    q = free.index(p)
+                    dH[..., j, q] = dH[..., j, q] + (1j * wv[..., 0] * F[..., j])[:, :, None] \
+                        * D[:, None, :, j]
+            assert dH.shape[-1] == k
+        return H, dH
+
     def describe(self) -> str:
         return f"{type(self).__name__} '{self.name}'\n{self.parameters.table()}"
 
@@ -467,7 +514,8 @@ class Model(ABC):
             lin.engines[key] = eng
         return lin, eng
 
-    def frequency_response(self, omega, theta=None) -> np.ndarray:
+    def frequency_response(self, omega, theta=None, *, sample_time: float | None = None
+                           ) -> np.ndarray:
         """Complex frequency response at ``omega`` (rad/s).
 
         Parameters
@@ -476,6 +524,10 @@ class Model(ABC):
             Frequencies, 1-D, rad/s.
         theta
             Free-parameter values, shape ``(n_free,)`` or ``(batch, n_free)``; default current.
+        sample_time
+            For data transformed from a record sampled every ``sample_time`` s with
+            mid-interval held inputs: the feed-through of a delayed input as those samples
+            see it (at the nearest whole-sample delay; matters only with input delays).
 
         Returns
         -------
@@ -495,10 +547,13 @@ class Model(ABC):
                 App, Bp, Cp = eng.blocks(A, B, C)
                 H = eng.evaluate(App, Bp, Cp, D)
         H, _ = self._apply_delays(omega, theta, H)
+        H, _ = self._sampled_feedthrough(omega, theta, H, None, sample_time)
         return H if batched else H[0]
 
-    def sensitivities(self, omega, theta=None) -> tuple[np.ndarray, np.ndarray]:
-        """Frequency response and its exact derivatives with respect to the free parameters.
+    def sensitivities(self, omega, theta=None, *, sample_time: float | None = None
+                      ) -> tuple[np.ndarray, np.ndarray]:
+        """Frequency response and its exact derivatives with respect to the free parameters
+        (``sample_time`` as in :meth:`frequency_response`).
 
         Returns
         -------
@@ -512,6 +567,7 @@ class Model(ABC):
             delta, batched = self._offsets(lin, theta)
             H, dH = eng.evaluate_linear_with_jacobian(delta)
             H, dH = self._apply_delays(omega, theta, H, dH)
+            H, dH = self._sampled_feedthrough(omega, theta, H, dH, sample_time)
             return (H, dH) if batched else (H[0], dH[0])
         batched = theta is not None and np.ndim(theta) == 2
         th = np.atleast_2d(self.theta0 if theta is None else theta)
@@ -523,11 +579,15 @@ class Model(ABC):
             A, B, C, D, dA, dB, dC, dD = self._batch_value_and_jacobian(full)
             if eng.row_partition:
                 H, dH = eng.evaluate_varying_with_jacobian(A, B, C, D, dA, dB, dC, dD)
+                H, dH = self._apply_delays(omega, theta, H, dH)
+                H, dH = self._sampled_feedthrough(omega, theta, H, dH, sample_time, dD)
                 return (H, dH) if batched else (H[0], dH[0])
         App, Bp, Cp = eng.blocks(A, B, C)
         dApp, dBp, dCp = eng.blocks(dA, dB, dC)
         H, dH = eng.evaluate_with_jacobian(App, Bp, Cp, D, dApp, dBp, dCp, dD)
         H, dH = self._apply_delays(omega, theta, H, dH)
+        jac = None if lin.affine else dD
+        H, dH = self._sampled_feedthrough(omega, theta, H, dH, sample_time, jac)
         return (H, dH) if batched else (H[0], dH[0])
 
     # -- state-space derivatives (time-domain estimators) -----------------------------------------
@@ -555,3 +615,16 @@ class Model(ABC):
             raise ParameterError("statespace_jacobian() takes one parameter set", field="theta",
                                  fix="call it once per parameter set")
         return _four(np.asarray(np.real(j), dtype=float) for j in self._jacobian_at(full[0]))
+
+
+def sampled_response_options(model: Model, data: Any) -> dict[str, float]:
+    """Keyword arguments of :meth:`Model.frequency_response` / :meth:`Model.sensitivities` for
+    frequency data transformed from a record with mid-interval held inputs
+    (``metadata["input_hold"] == "zoh-mid"``, ``metadata["sample_time"]``) when the model has
+    input delays: ``{"sample_time": dt}``; else ``{}`` (so models that override those methods
+    without the keyword keep working)."""
+    meta = getattr(data, "metadata", None) or {}
+    dt = meta.get("sample_time")
+    if dt is None or meta.get("input_hold") != "zoh-mid" or not model.delay_parameters():
+        return {}
+    return {"sample_time": float(dt)}

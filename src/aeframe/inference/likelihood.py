@@ -52,7 +52,7 @@ from scipy.special import gammaln
 
 from ..core.data import FrequencyResponseData
 from ..core.errors import DataError, InputError
-from ..core.model import Model
+from ..core.model import Model, sampled_response_options
 
 #: registered likelihood classes, most recent first (see :func:`register_likelihood`)
 _LIKELIHOODS: list[type[Likelihood]] = []
@@ -373,7 +373,8 @@ class FrequencyLikelihood(Likelihood):
     def response(self, theta: np.ndarray) -> np.ndarray:
         """Model response at the data's outputs, ``(batch, n_freq, n_out, n_in)``."""
         th = np.atleast_2d(np.asarray(theta, dtype=float))
-        H = self.model.frequency_response(self.omega, th)
+        H = self.model.frequency_response(self.omega, th,
+                                          **sampled_response_options(self.model, self.data))
         return H if self._out_idx is None else H[:, :, self._out_idx]
 
     def residuals(self, theta: np.ndarray) -> np.ndarray:

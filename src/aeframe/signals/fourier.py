@@ -398,7 +398,7 @@ def time_to_frequency(data: Any, omega=None, *, band: tuple[float, float] | None
             if k not in ("states", "true_states", "w_g", "band")}
     meta.update({"source": f"Fourier transform of {src}", "transform": "empirical transfer function",
                  "input_hold": hold, "quadrature": {"outputs": q_out, "input": q_in},
-                 "record_length": T, "n_samples": n, "noise_profile": True,
+                 "record_length": T, "n_samples": n, "sample_time": dt, "noise_profile": True,
                  "noise_std_relative": relative, "n_dropped": int((~keep).sum()),
                  "input_transform": U, **extra})
     return FrequencyResponseData(w, H[:, :, None], data.output_names, data.input_names[:1],
