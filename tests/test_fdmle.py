@@ -291,3 +291,24 @@ def test_fdmle_recovers_a_fractional_delay_and_cz_q_noise_free():
     truth = aeframe.get_model("rigid", "c2", delays=True, values={"delay_delta": 0.043})
     assert res.estimates["delay_delta"] == pytest.approx(0.043, abs=2e-4)
     assert res.estimates["Cz_q"] == pytest.approx(truth.parameters["Cz_q"].value, abs=0.01)
+
+
+def test_modal_parameter_and_delay_sensitivities_are_exact():
+    """A non-affine model (a modal frequency free) with an input delay: the sensitivities carry
+    the delay as the response does (the varying-row route used to return them undelayed)."""
+    model = aeframe.get_model("full", "c2", delays=True, free=["Cz_alpha", "omega_1",
+                                                                "delay_delta"],
+                              values={"delay_delta": 0.03})
+    w = np.linspace(0.5, 40.0, 25)
+    th = model.theta0
+    for opts in ({}, {"sample_time": 0.02}):
+        H, dH = model.sensitivities(w, th, **opts)
+        np.testing.assert_allclose(H, model.frequency_response(w, th, **opts), rtol=1e-10)
+        for k in range(th.size):
+            h = 1e-6 * max(abs(th[k]), 1.0)
+            e = np.zeros_like(th)
+            e[k] = h
+            fdiff = (model.frequency_response(w, th + e, **opts)
+                     - model.frequency_response(w, th - e, **opts)) / (2 * h)
+            np.testing.assert_allclose(dH[..., k], fdiff, rtol=1e-5,
+                                       atol=1e-8 * np.abs(H).max())
