@@ -298,7 +298,7 @@ def test_modal_parameter_and_delay_sensitivities_are_exact():
     the delay as the response does (the varying-row route used to return them undelayed)."""
     model = aeframe.get_model("full", "c2", delays=True, free=["Cz_alpha", "omega_1",
                                                                 "delay_delta"],
-                              values={"delay_delta": 0.03})
+                              values={"delay_delta": 0.033})   # 1.65 samples: off a step of tau_s
     w = np.linspace(0.5, 40.0, 25)
     th = model.theta0
     for opts in ({}, {"sample_time": 0.02}):
