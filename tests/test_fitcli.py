@@ -357,6 +357,31 @@ def test_hfb320_fit_0_30_validate_30_60(tmp_path, capsys):
     assert v.record["metrics"] == rec["metrics"]
 
 
+@pytest.mark.skipif(not HFB.is_file(), reason="flight data absent")
+def test_hfb320_longitudinal_measured_dynamic_pressure_fit_and_validate(tmp_path, capsys):
+    """The longitudinal model with the dynamic pressure measured, fitted by td-mle on 0-40 s and
+    flown on the rest: the scheduled inputs come from the record in both commands, and the
+    moment derivatives are the book's output-error values (tests/test_hfb320_longitudinal.py;
+    Cm_q at aeframe's normalization) within the fit's colour-corrected std."""
+    out, vout = tmp_path / "fit", tmp_path / "val"
+    args = ["--aircraft", str(REPO / "examples/aircraft/hfb320.toml"),
+            "--channels", str(REPO / "examples/aircraft/hfb320_channels.toml"),
+            "-o", 'rigid_body="longitudinal"', "-o", 'dynamic_pressure="measured"',
+            "-o", 'fixed=["Cz_q","Cz_delta"]', "-o", "values={Cz_q=0.0, Cz_delta=0.0}"]
+    assert cli_main(["fit", str(HFB), *args, "--window", "0", "40", "--out", str(out)]) == 0
+    assert cli_main(["validate", str(out / "result.json"), str(HFB), "--channels",
+                     str(REPO / "examples/aircraft/hfb320_channels.toml"), "--window", "40",
+                     "60", "--out", str(vout)]) == 0
+    capsys.readouterr()
+    rec = json.loads((out / "result.json").read_text())
+    val = json.loads((vout / "validation.json").read_text())
+    book = {"Cm_alpha": -1.002, "Cm_q": -27.06 * 105.98 / 104.67, "Cm_delta": -1.437}
+    for n, v in book.items():
+        assert abs(rec["estimates"][n] - v) < rec["std"][n], n
+    assert set(val["metrics"]) >= {"alpha", "q", "a_z", "V", "theta", "a_x", "q_dot"}
+    assert val["metrics"]["alpha"]["fit_percent"] > 25
+
+
 @pytest.mark.slow
 @pytest.mark.skipif(not ATTAS.is_file(), reason="flight data absent")
 def test_attas_fit_and_validate(tmp_path, capsys):

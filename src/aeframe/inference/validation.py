@@ -241,6 +241,11 @@ def simulate_record(model: Any, data: Any, theta: Any = None, *, initial_state: 
                         field="output_names", fix="map alpha, q and/or a_z in the channel map")
     rows = [list(ss.output_names).index(o) for o in outs]
     C, D = np.asarray(ss.C, float)[rows], np.asarray(ss.D, float)[rows]
+    if hasattr(data, "with_model_inputs"):
+        # measured-variable inputs (V, theta), constant inputs of offsets and biases, and the
+        # dynamic-pressure products come from the record as the estimators take them
+        data = data.with_model_inputs(list(ss.input_names),
+                                      list(getattr(model, "constant_inputs", []) or []))
     u = _record_channels(data, list(ss.input_names), "input")
     y = _record_channels(data, outs, "output")
     if hold is None:
