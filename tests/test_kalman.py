@@ -419,3 +419,72 @@ def test_model_structure_errors(longitudinal_record):
         aeframe.get_estimator("ekf", propagation="euler").check_settings()
     with pytest.raises(InputError, match="noise_method"):
         aeframe.get_estimator("ukf", noise_method="bogus").check_settings()
+
+
+# ---------------------------------------------------------------------------------------------
+# model adequacy of the filters: innovation whiteness and the NIS band on every result
+# ---------------------------------------------------------------------------------------------
+def _tiny_fits(est, kind, seeds, rate, **settings):
+    from conftest import TINY_SPEC, aircraft_toml
+
+    ac = aeframe.parse_aircraft(aircraft_toml(TINY_SPEC), source="tiny.toml")
+    out = []
+    for seed in seeds:
+        data = aeframe.get_datasource("simulated-time", aircraft=ac, model=kind, sample_rate=rate,
+                                      noise_std=NOISE, seed=seed).load()
+        out.append(_fit(est, aeframe.get_model("rigid", ac), data, initial_std=0.3, **settings))
+    return out
+
+
+@pytest.mark.slow
+def test_correct_filter_passes_the_adequacy_checks_at_their_false_alarm_rate():
+    """Rigid model on 20 seeded rigid-model records (sensor noise known): the innovation
+    Ljung-Box p-values are uniform (their mean within 3.3 standard errors of 1/2: 60 values), and
+    at least 18 of the 20 results carry no model-adequacy warning (the checks' false-alarm rate
+    is 1 % for whiteness plus 5 % for the NIS band)."""
+    from aeframe.inference.diagnostics import ADEQUACY_PREFIX
+
+    fits = _tiny_fits("ekf", "rigid", range(1000, 1020), 25.0)
+    p = np.array([c["p_value"] for r in fits for c in r.adequacy["checks"]
+                  if c["name"] == "whiteness:ljung_box"])
+    assert p.size == 60
+    assert abs(p.mean() - 0.5) < 3.3 * np.sqrt(1 / 12 / p.size), p.mean()
+    flagged = [r.flagged for r in fits]
+    assert sum(flagged) <= 2, flagged
+    for r in fits:
+        assert r.flagged == any(w.startswith(ADEQUACY_PREFIX) for w in r.warnings)
+        assert {c["name"] for c in r.adequacy["checks"]} == {
+            "whiteness:ljung_box", "whiteness:mcleod_li", "nis_band"}
+
+
+@pytest.mark.parametrize("est", ["ekf", "ukf"])
+def test_misspecified_filter_is_flagged_and_the_study_counts_it(est):
+    """The rigid model filtering records of the full (flexible) aircraft at 50 Hz: the modes'
+    response left in the innovations makes them coloured; every result is flagged, the flag
+    names the whiteness failure per output, and a study job counts it (``flagged``)."""
+    from aeframe.inference.diagnostics import ADEQUACY_PREFIX
+    from aeframe.studies.report import job_flagged
+
+    fits = _tiny_fits(est, "full", range(1000, 1003), 50.0)
+    for r in fits:
+        assert r.flagged
+        msgs = [w for w in r.warnings if w.startswith(ADEQUACY_PREFIX)]
+        assert any("not white across time" in w for w in msgs), msgs
+        assert job_flagged(json.loads(json.dumps(r.to_dict(), default=float)))
+
+
+def test_too_much_given_process_noise_is_an_adequacy_flag():
+    """Process noise given a hundred times too large for a record without any: the filter is
+    underconfident, mean NIS below its band, which is a model-adequacy warning; and the
+    innovations of a gain that is not the optimal one are correlated in time (Mehra's test), so
+    the whiteness check fails on the states' channels alpha and q too."""
+    (r,) = _tiny_fits("ekf", "rigid", [1000], 25.0, state_noise={"alpha": 1e-3, "q": 1e-2})
+    nis = [c for c in r.adequacy["checks"] if c["name"] == "nis_band"][0]
+    assert nis["failed"] and r.info["mean_nis"] < r.info["nis_band_95"][0]
+    assert any(w.startswith("model adequacy: mean NIS") and "below" in w for w in r.warnings)
+    bad = {c["channel"] for c in r.adequacy["checks"]
+           if c["name"] == "whiteness:ljung_box" and c["failed"]}
+    assert {"alpha", "q"} <= bad
+    (off,) = _tiny_fits("ekf", "rigid", [1000], 25.0, state_noise={"alpha": 1e-3, "q": 1e-2},
+                        adequacy=False)
+    assert not off.adequacy and any(w.startswith("mean NIS") for w in off.warnings)

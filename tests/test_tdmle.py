@@ -26,9 +26,10 @@ import aeframe
 from aeframe.core.errors import DataError, EstimationWarning, InputError
 from aeframe.core.parameters import Parameter, ParameterSet
 from aeframe.inference.covariance import autocovariance, coloured_middle, hac_middle
+from aeframe.inference.diagnostics import whiteness
 from aeframe.lti.statespace import StateSpace
 from aeframe.testing import check_estimator
-from aeframe_plugins.tdmle import TimeDomainMLE, choose_lag, whiteness
+from aeframe_plugins.tdmle import TimeDomainMLE, choose_lag
 from conftest import FLIGHT
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
@@ -370,10 +371,10 @@ def test_whiteness_and_lag_choice_on_white_and_coloured_series():
     rng = np.random.default_rng(6)
     white = rng.standard_normal((4000, 2))
     s = whiteness([white], 20)
-    assert np.all(s["p_value"] > 0.01) and np.all(s["outside"] <= s["allowed"])
+    assert np.all(s["p_ljung_box"] > 0.01) and np.all(s["outside"] <= s["allowed"])
     ar = scipy.signal.lfilter([1.0], [1.0, -0.9], rng.standard_normal((4000, 2)), axis=0)
     s = whiteness([ar], 20)
-    assert np.all(s["p_value"] < 1e-10)
+    assert np.all(s["p_ljung_box"] < 1e-10)
     np.testing.assert_allclose(s["rho"][:3, 0], [0.9, 0.81, 0.729], atol=0.05)
     C = autocovariance([white], 400)
     K, decayed = choose_lag(np.diagonal(C, axis1=1, axis2=2) / np.diagonal(C[0]), 4000)

@@ -629,6 +629,26 @@ def chi2_mean_band(n: int, dof: int, level: float = 0.95) -> tuple[float, float]
     return chi2_quantile(a, n * dof) / n, chi2_quantile(1.0 - a, n * dof) / n
 
 
+def nis_band_check(mean_nis: float, band: list[float], n: int, m: int) -> dict[str, Any]:
+    """The mean NIS against its chi-square 95 % band as a model-adequacy check (the form of
+    :func:`aeframe.inference.diagnostics.adequacy`'s ``estimator_checks``)."""
+    failed = not band[0] <= mean_nis <= band[1]
+    message = ""
+    if failed:
+        side = "above" if mean_nis > band[1] else "below"
+        what = ("the filter is overconfident: innovations larger than predicted (model error, "
+                "unmodelled process noise such as turbulence, or too little measurement noise)"
+                if side == "above" else
+                "the filter is underconfident: innovations smaller than predicted (too much "
+                "process or measurement noise)")
+        message = (f"mean NIS {mean_nis:.3g} is {side} its 95 % chi-square band "
+                   f"[{band[0]:.3g}, {band[1]:.3g}] for {n} steps of {m} outputs: {what}; the "
+                   "covariance is not reliable")
+    return {"name": "nis_band", "channel": "all outputs", "statistic": float(mean_nis),
+            "p_value": float("nan"), "threshold": [float(b) for b in band], "failed": failed,
+            "message": message}
+
+
 def _sym(P: np.ndarray) -> np.ndarray:
     return 0.5 * (P + np.swapaxes(P, -1, -2))
 
@@ -1116,6 +1136,13 @@ class _AugmentedKalman(Estimator):
         ``"expm"`` propagation: parameter movement (``h sum_k |dtheta_k| ||[dA_k, dB_k]||_1``)
         after which the discretization's parameter derivatives are re-evaluated (default 1e-3;
         0: at every step). The mean propagation is exact regardless.
+    adequacy
+        Run the model-adequacy checks on the result (default): innovation whiteness per output
+        (Ljung-Box and McLeod-Li on each innovation divided by its predicted std,
+        :func:`aeframe.inference.diagnostics.adequacy`) and the mean NIS against its chi-square
+        95 % band; a failure is an :class:`~aeframe.core.errors.EstimationWarning` prefixed
+        ``"model adequacy: "`` (counted by a study's ``flagged``). ``False``: the NIS band is
+        still tested and warned about, not as an adequacy check.
     """
 
     accepts = ("TimeSeriesData",)
@@ -1125,7 +1152,8 @@ class _AugmentedKalman(Estimator):
                  initial_state: str = "measured", initial_state_std: Any = None,
                  biases: bool = False, bias_std: Any = None, smoother: bool = False,
                  noise_passes: int | None = None, noise_method: str = "likelihood",
-                 noise_floor: Any = 0.1, jacobian_tol: float = 1e-3) -> None:
+                 noise_floor: Any = 0.1, jacobian_tol: float = 1e-3,
+                 adequacy: bool = True) -> None:
         self.propagation = propagation
         self.parameter_noise = parameter_noise
         self.state_noise = state_noise
@@ -1140,6 +1168,7 @@ class _AugmentedKalman(Estimator):
         self.noise_method = noise_method
         self.noise_floor = noise_floor
         self.jacobian_tol = jacobian_tol
+        self.adequacy = adequacy
 
     # -- filter-specific hook --------------------------------------------------------------------
     def _run(self, sys: AugmentedModel, z0, P0, Q, R, data, lo, hi, keep: bool) -> _Pass:
@@ -1388,16 +1417,9 @@ class _AugmentedKalman(Estimator):
         theta = z_end[ns:ns + k]
         mean_nis = float(np.mean(nis))
         band = list(chi2_mean_band(n_done, ny))
-        if not band[0] <= mean_nis <= band[1]:
-            side = "above" if mean_nis > band[1] else "below"
-            what = ("the filter is overconfident: innovations larger than predicted (model error, "
-                    "unmodelled process noise such as turbulence, or too little measurement noise)"
-                    if side == "above" else
-                    "the filter is underconfident: innovations smaller than predicted (too much "
-                    "process or measurement noise)")
-            notes.append(f"mean NIS {mean_nis:.3g} is {side} its 95 % chi-square band "
-                         f"[{band[0]:.3g}, {band[1]:.3g}] for {n_done} steps of {ny} outputs: "
-                         f"{what}; the covariance is not reliable")
+        nis_check = nis_band_check(mean_nis, band, n_done, ny)
+        if nis_check["failed"] and not self.adequacy:
+            notes.append(nis_check["message"])
         if n_clipped:
             notes.append(f"parameters were clipped to their bounds at {n_clipped} samples")
         nees_info: dict[str, Any] = {}
@@ -1450,7 +1472,7 @@ class _AugmentedKalman(Estimator):
         # plain lists: the result's JSON summary (to_dict/save) carries the histories as well
         info = {key: (v.tolist() if isinstance(v, np.ndarray) else v) for key, v in info.items()}
         units = model.parameters.units
-        return EstimationResult(
+        result = EstimationResult(
             model_name=model.name or type(model).__name__, estimator_name=self.name or "kalman",
             parameter_names=names, theta=theta.copy(), covariance=cov,
             units={n: units[n] for n in names}, cost=float(np.sum(nis)),
@@ -1458,6 +1480,14 @@ class _AugmentedKalman(Estimator):
             converged=not diverged, n_iterations=n_done,
             message=diverged or f"filtered {n_done} samples; mean NIS {mean_nis:.3g} (expected {ny})",
             warnings=notes, info=info)
+        if self.adequacy:
+            # innovation whiteness per output (each innovation over its predicted std) and the
+            # mean NIS in its band: failures are model-adequacy warnings (study column `flagged`)
+            from aeframe.inference.diagnostics import adequacy
+            s_diag = np.diagonal(S[sl], axis1=1, axis2=2)
+            adequacy(result, weights=1.0 / np.where(s_diag > 0, s_diag, np.inf),
+                     estimator_checks=[nis_check], stacklevel=3)
+        return result
 
     # -- noise estimation ------------------------------------------------------------------------
     def _match_covariance(self, run_with, sig, floor, q):
@@ -1582,11 +1612,11 @@ class UnscentedKalman(_AugmentedKalman):
                  initial_state: str = "measured", initial_state_std: Any = None,
                  biases: bool = False, bias_std: Any = None, smoother: bool = False,
                  noise_passes: int | None = None, noise_method: str = "likelihood",
-                 noise_floor: Any = 0.1, jacobian_tol: float = 1e-3, alpha: float = 1.0,
-                 beta: float = 2.0, kappa: float = 0.0) -> None:
+                 noise_floor: Any = 0.1, jacobian_tol: float = 1e-3, adequacy: bool = True,
+                 alpha: float = 1.0, beta: float = 2.0, kappa: float = 0.0) -> None:
         super().__init__(propagation, parameter_noise, state_noise, measurement_noise,
                          initial_std, initial_state, initial_state_std, biases, bias_std, smoother,
-                         noise_passes, noise_method, noise_floor, jacobian_tol)
+                         noise_passes, noise_method, noise_floor, jacobian_tol, adequacy)
         self.alpha = alpha
         self.beta = beta
         self.kappa = kappa

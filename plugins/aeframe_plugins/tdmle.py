@@ -40,8 +40,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import scipy.fft
-import scipy.special
 
 from aeframe.core.data import TimeSeriesData
 from aeframe.core.errors import DataError, EstimationWarning, InputError
@@ -49,6 +47,7 @@ from aeframe.core.estimator import Estimator
 from aeframe.core.model import Model
 from aeframe.core.result import EstimationResult
 from aeframe.inference.covariance import autocovariance, coloured_middle, hac_middle
+from aeframe.inference.diagnostics import whiteness
 from aeframe.lti import discrete
 
 COVARIANCES = ("auto", "white", "coloured", "colored", "sandwich")
@@ -62,8 +61,6 @@ DELAY_PREFIX = "delay_"
 # ---------------------------------------------------------------------------------------------
 # residual statistics (generic: arrays in, arrays out)
 # ---------------------------------------------------------------------------------------------
-
-
 
 
 def choose_lag(rho: np.ndarray, n_total: int, z: float = 3.0, min_window: int = 10
@@ -117,36 +114,6 @@ def choose_lag(rho: np.ndarray, n_total: int, z: float = 3.0, min_window: int = 
         if out_cum[hi] - out_cum[K - 1] == 0:
             return K, True
     return Kmax, False
-
-
-
-
-
-
-def whiteness(residuals: Sequence[np.ndarray], lags: int) -> dict[str, np.ndarray]:
-    r"""Whiteness statistics of residual records, per output.
-
-    The pooled normalized autocorrelation :math:`\rho_j(k)`, :math:`k = 1..L`, the number of lags
-    outside the 95 % band :math:`\pm 1.96/\sqrt N`, and the Ljung-Box statistic
-    :math:`Q_j = N(N+2)\sum_{k=1}^{L}\rho_j(k)^2/(N-k)` with its :math:`\chi^2_L` p-value.
-
-    Returns
-    -------
-    dict
-        ``rho`` ``(L, p)``, ``outside`` ``(p,)``, ``q`` ``(p,)``, ``p_value`` ``(p,)``, ``band``,
-        ``n`` (samples), ``allowed`` (the largest count of lags outside the band that white noise
-        exceeds with probability < 1 %: the binomial(L, 0.05) 99 % quantile).
-    """
-    C = autocovariance(residuals, lags)
-    var = np.maximum(np.diagonal(C[0]), 1e-300)
-    rho = np.diagonal(C[1:], axis1=1, axis2=2) / var
-    N = sum(v.shape[0] for v in residuals)
-    band = 1.96 / math.sqrt(N)
-    k = np.arange(1, lags + 1)
-    q = N * (N + 2) * np.sum(rho**2 / (N - k)[:, None], axis=0)
-    allowed = next(x for x in range(lags + 1) if scipy.special.bdtr(x, lags, 0.05) >= 0.99)
-    return {"rho": rho, "outside": np.sum(np.abs(rho) > band, axis=0), "q": q,
-            "p_value": scipy.special.chdtrc(lags, q), "band": band, "n": N, "allowed": allowed}
 
 
 # ---------------------------------------------------------------------------------------------
@@ -758,19 +725,19 @@ class TimeDomainMLE(Estimator):
             L = self.whiteness_lags or max(1, min(20, n_min // 5))
             wstat = whiteness(full_resid, L)
             bad = [j for j in range(len(ny_names))
-                   if wstat["p_value"][j] < 0.01 or wstat["outside"][j] > wstat["allowed"]]
+                   if wstat["p_ljung_box"][j] < 0.01 or wstat["outside"][j] > wstat["allowed"]]
             whit_info = {
                 "tested": True, "lags": int(L), "band_95": float(wstat["band"]),
                 "allowed_outside": wstat["allowed"],
-                "outputs": {o: {"ljung_box_q": float(wstat["q"][j]),
-                                "p_value": float(wstat["p_value"][j]),
+                "outputs": {o: {"ljung_box_q": float(wstat["ljung_box"][j]),
+                                "p_value": float(wstat["p_ljung_box"][j]),
                                 "lags_outside": int(wstat["outside"][j]),
                                 "rho": wstat["rho"][:, j].tolist()}
                             for j, o in enumerate(ny_names)},
                 "white": not bad,
             }
             if bad:
-                desc = ", ".join(f"{ny_names[j]} (Ljung-Box p = {wstat['p_value'][j]:.2g}, "
+                desc = ", ".join(f"{ny_names[j]} (Ljung-Box p = {wstat['p_ljung_box'][j]:.2g}, "
                                  f"{int(wstat['outside'][j])} of {L} lags outside the 95 % band)"
                                  for j in bad)
                 ratio = ""

@@ -213,6 +213,37 @@ BIC_MARGIN = 10.0
 ADEQUACY_PREFIX = "model adequacy: "
 
 
+def _autocorrelation(x: np.ndarray | Sequence[np.ndarray], max_lag: int
+                     ) -> tuple[np.ndarray, int, bool]:
+    """``(rho (L, p), n, complex)``: :func:`aeframe.inference.covariance.autocorrelation` of one
+    array, or the pooled autocorrelation of several real records (never joined: the lagged
+    products of :func:`aeframe.inference.covariance.autocovariance`), with the total length."""
+    from .covariance import autocorrelation, autocovariance
+    if isinstance(x, list | tuple):
+        recs = [np.asarray(r, dtype=float).reshape(np.shape(r)[0], -1) for r in x]
+        n = sum(r.shape[0] for r in recs)
+        L = int(max(1, min(max_lag, min(r.shape[0] for r in recs) - 1)))
+        C = autocovariance(recs, L)
+        var = np.diagonal(C[0])
+        rho = np.diagonal(C[1:], axis1=1, axis2=2) / np.where(var > 0, var, 1.0)
+        return rho, n, False
+    x = np.asarray(x)
+    return autocorrelation(x, max_lag), x.shape[0], bool(np.iscomplexobj(x))
+
+
+def _ljung_box_from(rho: np.ndarray, n: int, is_complex: bool) -> tuple[np.ndarray, np.ndarray]:
+    import scipy.special
+    L = rho.shape[0]
+    c, dof = (2.0, 2 * L) if is_complex else (1.0, L)
+    q = c * n * (n + 2.0) * np.sum(np.abs(rho) ** 2 / (n - np.arange(1, L + 1))[:, None], axis=0)
+    return q, scipy.special.chdtrc(dof, q)
+
+
+def _lag_count(n: int, max_lag: int | None) -> int:
+    from .covariance import default_max_lag
+    return default_max_lag(n) if max_lag is None else int(max(1, min(max_lag, n - 2)))
+
+
 def ljung_box(x: np.ndarray, max_lag: int | None = None) -> tuple[np.ndarray, np.ndarray, int]:
     r"""Ljung–Box portmanteau test of whiteness along axis 0, per channel.
 
@@ -226,43 +257,80 @@ def ljung_box(x: np.ndarray, max_lag: int | None = None) -> tuple[np.ndarray, np
     (Q, p, L)
         Statistic and p-value per channel (remaining axes flattened), and the lag count used.
     """
-    from scipy.stats import chi2
-
-    from .covariance import autocorrelation, default_max_lag
     x = np.asarray(x)
-    n = x.shape[0]
-    L = default_max_lag(n) if max_lag is None else int(max(1, min(max_lag, n - 2)))
-    rho = autocorrelation(x, L)
-    c, dof = (2.0, 2 * L) if np.iscomplexobj(x) else (1.0, L)
-    q = c * n * (n + 2.0) * np.sum(np.abs(rho) ** 2 / (n - np.arange(1, L + 1))[:, None], axis=0)
-    return q, chi2.sf(q, dof), L
+    L = _lag_count(x.shape[0], max_lag)
+    rho, n, cplx = _autocorrelation(x, L)
+    q, p = _ljung_box_from(rho, n, cplx)
+    return q, p, L
 
 
 class Whiteness(TypedDict):
-    """What :func:`whiteness` returns: per-channel statistics and p-values, and the lag count."""
+    """What :func:`whiteness` returns: per-channel statistics and p-values, the lag count, the
+    autocorrelations and their count outside the white-noise 95 % band."""
 
     ljung_box: np.ndarray
     p_ljung_box: np.ndarray
     mcleod_li: np.ndarray
     p_mcleod_li: np.ndarray
     lags: int
+    rho: np.ndarray
+    band: float
+    outside: np.ndarray
+    allowed: int
+    n: int
 
 
-def whiteness(standardized: np.ndarray, max_lag: int | None = None) -> Whiteness:
-    """Residual whiteness along the ordered axis 0 (time or frequency), per channel.
+def whiteness(standardized: np.ndarray | Sequence[np.ndarray],
+              max_lag: int | None = None) -> Whiteness:
+    r"""Residual whiteness along the ordered axis 0 (time or frequency), per channel.
 
-    Two portmanteau tests on residuals divided by their assumed standard deviation: Ljung–Box on
-    the residuals (correlation between neighbours: model error is smooth across frequency, and
-    coloured noise is correlated in time) and McLeod–Li (Ljung–Box on the centred squared
-    moduli: a residual variance that drifts along the axis, e.g. an error spectrum that is not
-    flat across frequency).
+    The one implementation of the whiteness statistics (output error, filter innovations,
+    frequency-domain residuals). Two portmanteau tests on residuals divided by their assumed
+    standard deviation: Ljung–Box on the residuals (correlation between neighbours: model error
+    is smooth across frequency, and coloured noise is correlated in time) and McLeod–Li
+    (Ljung–Box on the centred squared moduli: a residual variance that drifts along the axis,
+    e.g. an error spectrum that is not flat across frequency); and the autocorrelation band: the
+    number of lags :math:`1..L` whose :math:`|
+ho_l|` is outside :math:`\pm 1.96/\sqrt N`, with
+    ``allowed`` the count white noise exceeds with probability below 1 % (the binomial
+    :math:`(L, 0.05)` 99 % quantile).
+
+    Parameters
+    ----------
+    standardized
+        ``(N, ...)`` residuals, or a list of real ``(N_r, p)`` records (several manoeuvres:
+        autocorrelations pooled over the records, which are never joined; ``N`` the total).
+    max_lag
+        ``L``; default ``ceil(4 (N/100)^(2/9))``
+        (:func:`aeframe.inference.covariance.default_max_lag`).
     """
-    x = np.asarray(standardized)
-    x = x.reshape(x.shape[0], -1)
-    q, p, L = ljung_box(x, max_lag)
-    a2 = np.abs(x) ** 2
-    q2, p2, _ = ljung_box(a2 - a2.mean(axis=0), L)
-    return {"ljung_box": q, "p_ljung_box": p, "mcleod_li": q2, "p_mcleod_li": p2, "lags": L}
+    import scipy.special
+    pooled = isinstance(standardized, list | tuple)
+    if pooled:
+        recs = [np.asarray(r, dtype=float).reshape(np.shape(r)[0], -1) for r in standardized]
+        n_all = sum(r.shape[0] for r in recs)
+        L = _lag_count(min(r.shape[0] for r in recs), max_lag) if max_lag is not None else \
+            _lag_count(n_all, None)
+        sq = [r**2 for r in recs]
+        mean_sq = np.sum([s.sum(axis=0) for s in sq], axis=0) / n_all
+        x: Any = recs
+        x2: Any = [s - mean_sq for s in sq]
+    else:
+        x = np.asarray(standardized)
+        x = x.reshape(x.shape[0], -1)
+        L = _lag_count(x.shape[0], max_lag)
+        a2 = np.abs(x) ** 2
+        x2 = a2 - a2.mean(axis=0)
+    rho, n, cplx = _autocorrelation(x, L)
+    L = rho.shape[0]
+    q, p = _ljung_box_from(rho, n, cplx)
+    rho2, _, _ = _autocorrelation(x2, L)
+    q2, p2 = _ljung_box_from(rho2, n, False)
+    band = 1.96 / float(np.sqrt(n))
+    allowed = next(c for c in range(L + 1) if scipy.special.bdtr(c, L, 0.05) >= 0.99)
+    return {"ljung_box": q, "p_ljung_box": p, "mcleod_li": q2, "p_mcleod_li": p2, "lags": L,
+            "rho": rho, "band": band, "outside": np.sum(np.abs(rho) > band, axis=0),
+            "allowed": int(allowed), "n": int(n)}
 
 
 def posterior_predictive_pvalue(observed: np.ndarray, replicated: np.ndarray) -> np.ndarray:
@@ -324,7 +392,8 @@ def _channels(result: Any, e: np.ndarray) -> list[str]:
 def adequacy(result: Any, richer: Any = None, *, weights: np.ndarray | None = None,
              alpha: float = ADEQUACY_ALPHA, max_lag: int | None = None,
              bic_margin: float = BIC_MARGIN, warn: bool = True,
-             stacklevel: int = 2) -> dict[str, Any]:
+             stacklevel: int = 2, estimator_checks: Sequence[Mapping[str, Any]] = ()
+             ) -> dict[str, Any]:
     """Model-adequacy checks of an estimation result; failures become warnings on the result.
 
     Checks (each only when its ingredients are there):
@@ -342,8 +411,13 @@ def adequacy(result: Any, richer: Any = None, *, weights: np.ndarray | None = No
         (AIC reported beside it), and PSIS-LOO (:func:`compare_models`) when both carry
         pointwise log-likelihoods: fails when the richer model's elpd is higher by more than
         four standard errors.
+    ``estimator_checks``
+        Checks the estimator computed itself, in the form below (the Kalman filters' mean NIS
+        against its chi-square 95 % band); a failed one is reported like the others, its
+        message prefixed ``"model adequacy: "`` when it is not already.
 
-    The family-wise false-alarm level ``alpha`` is split (Bonferroni) over channels and tests.
+    The family-wise false-alarm level ``alpha`` is split (Bonferroni) over channels and tests
+    (``estimator_checks`` keep their own levels).
 
     Returns
     -------
@@ -353,6 +427,10 @@ def adequacy(result: Any, richer: Any = None, *, weights: np.ndarray | None = No
         ``result.adequacy``; each failed check's message (prefixed ``"model adequacy: "``) is
         appended to ``result.warnings`` and issued as an :class:`EstimationWarning`.
     """
+    given = [dict(c) for c in estimator_checks]
+    for c in given:
+        if c.get("message") and not str(c["message"]).startswith(ADEQUACY_PREFIX):
+            c["message"] = ADEQUACY_PREFIX + str(c["message"])
     checks: list[dict[str, Any]] = []
     x = _standardized(result, weights)
     exact = _exact_fit(result)
@@ -397,6 +475,7 @@ def adequacy(result: Any, richer: Any = None, *, weights: np.ndarray | None = No
                             "the observed ones; the model misfits these data")})
     if richer is not None:
         checks += _richer_checks(result, richer, bic_margin)
+    checks += given
     failed = [c for c in checks if c["failed"]]
     out = {"checks": checks, "flagged": bool(failed), "alpha": alpha}
     result.adequacy = out
