@@ -70,11 +70,12 @@ def test_fdmle_longitudinal_matches_the_book():
 @pytest.mark.slow
 def test_ekf_longitudinal_matches_the_book():
     """The EKF without process noise, with output biases: time-domain output error in effect.
-    The sensor noise by innovation-covariance matching (the innovation-likelihood search, the
-    default since the kalman merge, drives R too small on this six-output record: see
-    docs/time_domain.md)."""
-    res = aeframe.get_estimator("ekf", biases=True, measurement_noise="estimate",
-                                noise_method="matching").fit(_model(), _data())
+    The sensor noise by the default noise method, which without process noise to estimate is
+    innovation-covariance matching (the innovation-likelihood search drives R too small on this
+    six-output record and does not converge: see docs/time_domain.md)."""
+    res = aeframe.get_estimator("ekf", biases=True,
+                                measurement_noise="estimate").fit(_model(), _data())
+    assert res.info["noise_estimation"]["method"] == "matching"
     _agrees(res)
 
 

@@ -76,3 +76,36 @@ def test_process_noise_estimated_with_the_sensor_noise(example, record):
     assert not any("chi-square band" in w for w in caught)
     for o in r.info["noise_estimation"]["at_floor"]:       # named, if any
         assert any(o in w and "floor" in w for w in caught)
+
+
+def _alpha_advanced(data, seconds):
+    y = data.outputs.copy()
+    j = data.output_names.index("alpha")
+    y[:, j] = np.interp(data.t + seconds, data.t, data.outputs[:, j])
+    return aeframe.TimeSeriesData(data.t, data.inputs, y, data.input_names, data.output_names,
+                                  metadata=dict(data.metadata))
+
+
+@pytest.mark.slow
+def test_estimated_process_noise_on_alpha_is_equation_error_and_says_so(example, record):
+    """Why the filter-error fit gives Cm_q ~ -44 on the 0-25 s record (fd-mle -28): the likelihood
+    puts the alpha sensor noise on its floor and explains alpha's innovations by process noise on
+    alpha, so the filter resets alpha to every sample and the pitch equation is fitted with the
+    measured alpha as an exact input (equation error). Then a time skew tau between alpha and q
+    biases Cm_q by Cm_alpha * tau * 2V/c (alpha(t - tau) ~ alpha - tau q in q' = M_a alpha + M_q q):
+    advancing alpha by 0.2 s moves Cm_q by that closed form within 25 %, whereas without process
+    noise (output error) it moves by less than a fifth of it. The result names the regime."""
+    ac = aeframe.load_aircraft(example.AIRCRAFT)
+    two_v_over_c = 2.0 * ac.airspeed / ac.chord
+    tau = 0.2
+    est, caught = _fit(example, record, state_noise="estimate")
+    assert est.info["noise_estimation"]["equation_error_states"] == ["alpha"]
+    assert any("equation-error regime" in w for w in caught)
+    shifted, _ = _fit(example, _alpha_advanced(record, tau), state_noise="estimate")
+    expected = -est.estimates["Cm_alpha"] * tau * two_v_over_c       # Cm_q(advanced) - Cm_q
+    moved = shifted.estimates["Cm_q"] - est.estimates["Cm_q"]
+    assert moved == pytest.approx(expected, rel=0.25), (moved, expected)
+    oe, _ = _fit(example, record, noise_method="matching")
+    oe_shifted, _ = _fit(example, _alpha_advanced(record, tau), noise_method="matching")
+    assert abs(oe_shifted.estimates["Cm_q"] - oe.estimates["Cm_q"]) < 0.2 * abs(expected)
+    assert not oe.info["noise_estimation"].get("equation_error_states")

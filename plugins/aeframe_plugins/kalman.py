@@ -67,7 +67,7 @@ from aeframe.inference.filterplots import (  # noqa: F401  (re-exported: the plu
 )
 
 PROPAGATIONS = ("expm", "rk4")
-NOISE_METHODS = ("likelihood", "matching")
+NOISE_METHODS = ("auto", "likelihood", "matching")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1100,7 +1100,13 @@ class _AugmentedKalman(Estimator):
         data (:func:`difference_noise_std`). ``"estimate"``: estimate it from the innovations
         (``noise_method``), starting there and never below ``noise_floor``.
     noise_method
-        How estimated noise is found: ``"likelihood"`` (default) maximises the innovation
+        How estimated noise is found: ``"auto"`` (default) is ``"matching"`` when only the
+        measurement noise is estimated, and ``"likelihood"`` started from the matched
+        measurement noise when process noise is estimated too (why: docs/time_domain.md; on
+        simulated records both give the same sensor noise and estimates, matching in a tenth of
+        the passes; on the recorded HFB-320 and ATTAS flights the likelihood search of the
+        measurement noise alone does not converge and drives the filter far outside its NIS
+        band). ``"likelihood"`` maximises the innovation
         log-likelihood :math:`-\tfrac12\sum_n(\nu_n^T S_n^{-1}\nu_n + \log\det S_n)` over the
         log-variances marked for estimation (L-BFGS-B, one filter pass per evaluation: the
         filter-error method, which separates process from measurement noise through the
@@ -1151,7 +1157,7 @@ class _AugmentedKalman(Estimator):
                  state_noise: Any = 0.0, measurement_noise: Any = None, initial_std: Any = 0.5,
                  initial_state: str = "measured", initial_state_std: Any = None,
                  biases: bool = False, bias_std: Any = None, smoother: bool = False,
-                 noise_passes: int | None = None, noise_method: str = "likelihood",
+                 noise_passes: int | None = None, noise_method: str = "auto",
                  noise_floor: Any = 0.1, jacobian_tol: float = 1e-3,
                  adequacy: bool = True) -> None:
         self.propagation = propagation
@@ -1201,6 +1207,12 @@ class _AugmentedKalman(Estimator):
             raise InputError(f"noise_passes must be a positive integer, got {self.noise_passes!r}",
                              field=self._field("noise_passes"), fix="give e.g. 6, or None")
 
+    def _method(self, estimate_q: bool) -> str:
+        """The noise method used: ``"auto"`` resolved by whether process noise is estimated."""
+        if self.noise_method == "auto":
+            return "likelihood" if estimate_q else "matching"
+        return self.noise_method
+
     def _measurement_noise(self, data: TimeSeriesData) -> tuple[np.ndarray, str, bool]:
         y = data.outputs
         ny = y.shape[1]
@@ -1214,7 +1226,7 @@ class _AugmentedKalman(Estimator):
             estimate = True
             sig = (np.broadcast_to(np.asarray(data.noise_std, dtype=float), (ny,)).copy()
                    if data.noise_std is not None else difference_noise_std(y))
-            src = ("estimated (innovation likelihood)" if self.noise_method == "likelihood"
+            src = ("estimated (innovation likelihood)" if self._method(False) == "likelihood"
                    else "estimated (innovation covariance matching)")
         elif mn is not None:
             sig = values_by_name(mn, list(data.output_names), np.zeros(ny), "measurement_noise")
@@ -1353,10 +1365,14 @@ class _AugmentedKalman(Estimator):
         if np.any(q < 0) or not np.all(np.isfinite(q)):
             raise InputError("process-noise intensities must be finite and >= 0",
                              field=self._field("state_noise"), fix="give non-negative values")
-        if est_q.any() and self.noise_method != "likelihood":
+        if est_q.any() and self.noise_method == "matching":
             raise InputError("process noise is estimated by the innovation likelihood only",
                              field=self._field("noise_method"),
-                             fix="use noise_method='likelihood' with state_noise='estimate'")
+                             fix="use noise_method='auto' or 'likelihood' with "
+                                 "state_noise='estimate'")
+        method = self._method(bool(est_q.any()))
+        if estimate_r and method == "likelihood":
+            r_source = "estimated (innovation likelihood)"
         q_source = "estimated (innovation likelihood)" if est_q.any() else "settings"
 
         lo, hi = model.parameters.bounds
@@ -1371,9 +1387,17 @@ class _AugmentedKalman(Estimator):
 
         notes: list[str] = []
         estimation: dict[str, Any] = {}
-        if (estimate_r or est_q.any()) and self.noise_method == "likelihood":
+        if (estimate_r or est_q.any()) and method == "likelihood":
+            start: dict[str, Any] = {}
+            if estimate_r and self.noise_method == "auto":
+                # warm start: the matched sensor noise (without the process noise to estimate)
+                q_m = np.where(np.r_[est_q, np.zeros(L - ns, bool)], 0.0, q)
+                sig, _, start = self._match_covariance(run_with, sig, floor, q_m)
             sig, q, run, estimation = self._maximise_likelihood(run_with, sig, floor, estimate_r,
                                                                 q, est_q, measured_state, dt, y)
+            if start:
+                estimation["start"] = {"method": "matching", "passes": start["passes"],
+                                       "measurement_noise_std": start["history"][-1]}
         elif estimate_r:
             sig, run, estimation = self._match_covariance(run_with, sig, floor, q)
         else:
@@ -1385,9 +1409,27 @@ class _AugmentedKalman(Estimator):
             # on the floor to the optimizer's tolerance (0.05 in log variance)
             at_floor = [o for o, s, f in zip(outputs, sig, floor, strict=True) if s <= f * 1.026]
             estimation["at_floor"] = at_floor
-            if at_floor:
+            # a state with estimated process noise whose own sensor noise is on its floor: the
+            # filter resets that state to every measured sample (equation error for the others)
+            pinned = {i: j for i, j in measured_state.items()
+                      if est_q[i] and q[i] > 0 and outputs[j] in at_floor}
+            estimation["equation_error_states"] = [sys.state_names[i] for i in pinned]
+            for i, j in pinned.items():
+                st = sys.state_names[i]
+                others = {sys.state_names[m]: "estimate" for m in measured_state if m != i}
+                notes.append(
+                    f"{st} is taken as measured exactly (equation-error regime): its sensor noise "
+                    f"is on its floor ({floor[j]:.3g}) while the process noise on {st} is "
+                    f"estimated ({q[i]:.3g}), so the filter resets {st} to every measured sample "
+                    "and the derivatives of the other equations rest on that channel's timing "
+                    "and noise as if it were an exact input (HFB-320: Cm_q moves by "
+                    "Cm_alpha 2V/c = 90 per second of alpha-q time skew, docs/time_domain.md), "
+                    "which their bounds do not cover; compare with output error (state_noise=0)"
+                    + (f" or state_noise={others}" if others else ""))
+            at_floor_rest = [o for o in at_floor if o not in {outputs[j] for j in pinned.values()}]
+            if at_floor_rest:
                 levels = ", ".join(f"{o} {f:.3g}" for o, f in zip(outputs, floor, strict=True)
-                                   if o in at_floor)
+                                   if o in at_floor_rest)
                 notes.append(
                     f"measurement noise estimated at its floor ({levels}): the innovations are "
                     "smaller than the filter's own predicted output spread (too much process "
@@ -1474,7 +1516,7 @@ class _AugmentedKalman(Estimator):
         units = model.parameters.units
         result = EstimationResult(
             model_name=model.name or type(model).__name__, estimator_name=self.name or "kalman",
-            parameter_names=names, theta=theta.copy(), covariance=cov,
+            parameter_names=names, theta=theta.copy(), covariance=cov, covariance_kind="filter",
             units={n: units[n] for n in names}, cost=float(np.sum(nis)),
             log_likelihood=float(run.loglik), residuals=innov[sl], predicted=None,
             converged=not diverged, n_iterations=n_done,
@@ -1611,7 +1653,7 @@ class UnscentedKalman(_AugmentedKalman):
                  state_noise: Any = 0.0, measurement_noise: Any = None, initial_std: Any = 0.5,
                  initial_state: str = "measured", initial_state_std: Any = None,
                  biases: bool = False, bias_std: Any = None, smoother: bool = False,
-                 noise_passes: int | None = None, noise_method: str = "likelihood",
+                 noise_passes: int | None = None, noise_method: str = "auto",
                  noise_floor: Any = 0.1, jacobian_tol: float = 1e-3, adequacy: bool = True,
                  alpha: float = 1.0, beta: float = 2.0, kappa: float = 0.0) -> None:
         super().__init__(propagation, parameter_noise, state_noise, measurement_noise,
