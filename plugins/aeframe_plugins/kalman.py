@@ -68,6 +68,10 @@ from aeframe.inference.filterplots import (  # noqa: F401  (re-exported: the plu
 
 PROPAGATIONS = ("expm", "rk4")
 NOISE_METHODS = ("auto", "likelihood", "matching")
+#: an estimated sensor std below this fraction of its starting value (the record's noise_std or
+#: its third-difference white-noise level) on a state with estimated process noise: that state is
+#: treated as measured exactly (equation-error regime, docs/time_domain.md)
+PINNED_FRACTION = 0.2
 
 
 # ---------------------------------------------------------------------------------------------
@@ -1296,6 +1300,7 @@ class _AugmentedKalman(Estimator):
 
         sig, r_source, estimate_r = self._measurement_noise(data)
         floor = self._floors(sig, outputs) if estimate_r else np.zeros(ny)
+        sig_start = sig.copy()
 
         # initial state and covariance
         z0 = np.zeros(L)
@@ -1409,17 +1414,20 @@ class _AugmentedKalman(Estimator):
             # on the floor to the optimizer's tolerance (0.05 in log variance)
             at_floor = [o for o, s, f in zip(outputs, sig, floor, strict=True) if s <= f * 1.026]
             estimation["at_floor"] = at_floor
-            # a state with estimated process noise whose own sensor noise is on its floor: the
+            # a state with estimated process noise whose own sensor noise came out on its floor
+            # or below a fifth of its starting level (the record's white-noise level): the
             # filter resets that state to every measured sample (equation error for the others)
             pinned = {i: j for i, j in measured_state.items()
-                      if est_q[i] and q[i] > 0 and outputs[j] in at_floor}
+                      if est_q[i] and q[i] > 0 and (outputs[j] in at_floor
+                                                    or sig[j] < PINNED_FRACTION * sig_start[j])}
             estimation["equation_error_states"] = [sys.state_names[i] for i in pinned]
             for i, j in pinned.items():
                 st = sys.state_names[i]
                 others = {sys.state_names[m]: "estimate" for m in measured_state if m != i}
                 notes.append(
                     f"{st} is taken as measured exactly (equation-error regime): its sensor noise "
-                    f"is on its floor ({floor[j]:.3g}) while the process noise on {st} is "
+                    f"{sig[j]:.3g} is on its floor or below {PINNED_FRACTION:g} of the record's "
+                    f"white-noise level {sig_start[j]:.3g} while the process noise on {st} is "
                     f"estimated ({q[i]:.3g}), so the filter resets {st} to every measured sample "
                     "and the derivatives of the other equations rest on that channel's timing "
                     "and noise as if it were an exact input (HFB-320: Cm_q moves by "

@@ -290,8 +290,7 @@ def whiteness(standardized: np.ndarray | Sequence[np.ndarray],
     is smooth across frequency, and coloured noise is correlated in time) and McLeod–Li
     (Ljung–Box on the centred squared moduli: a residual variance that drifts along the axis,
     e.g. an error spectrum that is not flat across frequency); and the autocorrelation band: the
-    number of lags :math:`1..L` whose :math:`|
-ho_l|` is outside :math:`\pm 1.96/\sqrt N`, with
+    number of lags :math:`1..L` whose :math:`|\rho_l|` is outside :math:`\pm 1.96/\sqrt N`, with
     ``allowed`` the count white noise exceeds with probability below 1 % (the binomial
     :math:`(L, 0.05)` 99 % quantile).
 
@@ -309,8 +308,7 @@ ho_l|` is outside :math:`\pm 1.96/\sqrt N`, with
     if pooled:
         recs = [np.asarray(r, dtype=float).reshape(np.shape(r)[0], -1) for r in standardized]
         n_all = sum(r.shape[0] for r in recs)
-        L = _lag_count(min(r.shape[0] for r in recs), max_lag) if max_lag is not None else \
-            _lag_count(n_all, None)
+        L = _lag_count(n_all if max_lag is None else min(r.shape[0] for r in recs), max_lag)
         sq = [r**2 for r in recs]
         mean_sq = np.sum([s.sum(axis=0) for s in sq], axis=0) / n_all
         x: Any = recs
