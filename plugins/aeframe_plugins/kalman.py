@@ -1105,12 +1105,11 @@ class _AugmentedKalman(Estimator):
         (``noise_method``), starting there and never below ``noise_floor``.
     noise_method
         How estimated noise is found: ``"auto"`` (default) is ``"matching"`` when only the
-        measurement noise is estimated, and ``"likelihood"`` started from the matched
-        measurement noise when process noise is estimated too (why: docs/time_domain.md; on
-        simulated records both give the same sensor noise and estimates, matching in a tenth of
-        the passes; on the recorded HFB-320 and ATTAS flights the likelihood search of the
-        measurement noise alone does not converge and drives the filter far outside its NIS
-        band). ``"likelihood"`` maximises the innovation
+        measurement noise is estimated and ``"likelihood"`` when process noise is estimated too
+        (why: docs/time_domain.md; on simulated records both give the same sensor noise and
+        estimates, matching in a tenth of the passes; on the recorded HFB-320 and ATTAS flights
+        the likelihood search of the measurement noise alone does not converge and leaves the
+        filter far outside its NIS band). ``"likelihood"`` maximises the innovation
         log-likelihood :math:`-\tfrac12\sum_n(\nu_n^T S_n^{-1}\nu_n + \log\det S_n)` over the
         log-variances marked for estimation (L-BFGS-B, one filter pass per evaluation: the
         filter-error method, which separates process from measurement noise through the
@@ -1393,16 +1392,8 @@ class _AugmentedKalman(Estimator):
         notes: list[str] = []
         estimation: dict[str, Any] = {}
         if (estimate_r or est_q.any()) and method == "likelihood":
-            start: dict[str, Any] = {}
-            if estimate_r and self.noise_method == "auto":
-                # warm start: the matched sensor noise (without the process noise to estimate)
-                q_m = np.where(np.r_[est_q, np.zeros(L - ns, bool)], 0.0, q)
-                sig, _, start = self._match_covariance(run_with, sig, floor, q_m)
             sig, q, run, estimation = self._maximise_likelihood(run_with, sig, floor, estimate_r,
                                                                 q, est_q, measured_state, dt, y)
-            if start:
-                estimation["start"] = {"method": "matching", "passes": start["passes"],
-                                       "measurement_noise_std": start["history"][-1]}
         elif estimate_r:
             sig, run, estimation = self._match_covariance(run_with, sig, floor, q)
         else:
