@@ -38,11 +38,16 @@ Jacobian of that step. The model's analytic derivatives
 :math:`[C,\ \sum_k (\partial C/\partial\theta_k\,x + \partial D/\partial\theta_k\,u)e_k^T,\ I]`.
 
 **Noise.** Measurement noise is given, taken from the record, or estimated; process noise on the
-model states is given or estimated (``state_noise="estimate"``). Estimates maximise the
-innovation log-likelihood (the filter-error method: parameters and states are filtered, the noise
-variances are hyperparameters of the likelihood :math:`\prod_n N(\nu_n; 0, S_n)`), with floors;
-an estimate on its floor, a mean NIS outside its exact chi-square 95 % band, or (with simulated
-truth) a parameter NEES outside its band is an :class:`~aeframe.core.errors.EstimationWarning`.
+model states is given or estimated (``state_noise="estimate"``). Sensor noise alone is
+estimated by innovation-covariance matching (the default ``noise_method="auto"``; robust on
+recorded flights), process noise by maximising the innovation log-likelihood (the filter-error
+method: parameters and states are filtered, the noise variances are hyperparameters of the
+likelihood :math:`\prod_n N(\nu_n; 0, S_n)`), with floors; an estimate on its floor, a state
+whose sensor noise collapses under estimated process noise (equation-error regime), or (with
+simulated truth) a parameter NEES outside its band is an
+:class:`~aeframe.core.errors.EstimationWarning`. **Model adequacy** of every result: innovation
+whiteness per output and the mean NIS in its exact chi-square 95 % band
+(:func:`aeframe.inference.diagnostics.adequacy`; a failure is a ``"model adequacy: "`` warning).
 """
 
 from __future__ import annotations
