@@ -38,11 +38,16 @@ Jacobian of that step. The model's analytic derivatives
 :math:`[C,\ \sum_k (\partial C/\partial\theta_k\,x + \partial D/\partial\theta_k\,u)e_k^T,\ I]`.
 
 **Noise.** Measurement noise is given, taken from the record, or estimated; process noise on the
-model states is given or estimated (``state_noise="estimate"``). Estimates maximise the
-innovation log-likelihood (the filter-error method: parameters and states are filtered, the noise
-variances are hyperparameters of the likelihood :math:`\prod_n N(\nu_n; 0, S_n)`), with floors;
-an estimate on its floor, a mean NIS outside its exact chi-square 95 % band, or (with simulated
-truth) a parameter NEES outside its band is an :class:`~aeframe.core.errors.EstimationWarning`.
+model states is given or estimated (``state_noise="estimate"``). Sensor noise alone is
+estimated by innovation-covariance matching (the default ``noise_method="auto"``; robust on
+recorded flights), process noise by maximising the innovation log-likelihood (the filter-error
+method: parameters and states are filtered, the noise variances are hyperparameters of the
+likelihood :math:`\prod_n N(\nu_n; 0, S_n)`), with floors; an estimate on its floor, a state
+whose sensor noise collapses under estimated process noise (equation-error regime), or (with
+simulated truth) a parameter NEES outside its band is an
+:class:`~aeframe.core.errors.EstimationWarning`. **Model adequacy** of every result: innovation
+whiteness per output and the mean NIS in its exact chi-square 95 % band
+(:func:`aeframe.inference.diagnostics.adequacy`; a failure is a ``"model adequacy: "`` warning).
 """
 
 from __future__ import annotations
@@ -67,7 +72,11 @@ from aeframe.inference.filterplots import (  # noqa: F401  (re-exported: the plu
 )
 
 PROPAGATIONS = ("expm", "rk4")
-NOISE_METHODS = ("likelihood", "matching")
+NOISE_METHODS = ("auto", "likelihood", "matching")
+#: an estimated sensor std below this fraction of its starting value (the record's noise_std or
+#: its third-difference white-noise level) on a state with estimated process noise: that state is
+#: treated as measured exactly (equation-error regime, docs/time_domain.md)
+PINNED_FRACTION = 0.2
 
 
 # ---------------------------------------------------------------------------------------------
@@ -629,6 +638,26 @@ def chi2_mean_band(n: int, dof: int, level: float = 0.95) -> tuple[float, float]
     return chi2_quantile(a, n * dof) / n, chi2_quantile(1.0 - a, n * dof) / n
 
 
+def nis_band_check(mean_nis: float, band: list[float], n: int, m: int) -> dict[str, Any]:
+    """The mean NIS against its chi-square 95 % band as a model-adequacy check (the form of
+    :func:`aeframe.inference.diagnostics.adequacy`'s ``estimator_checks``)."""
+    failed = not band[0] <= mean_nis <= band[1]
+    message = ""
+    if failed:
+        side = "above" if mean_nis > band[1] else "below"
+        what = ("the filter is overconfident: innovations larger than predicted (model error, "
+                "unmodelled process noise such as turbulence, or too little measurement noise)"
+                if side == "above" else
+                "the filter is underconfident: innovations smaller than predicted (too much "
+                "process or measurement noise)")
+        message = (f"mean NIS {mean_nis:.3g} is {side} its 95 % chi-square band "
+                   f"[{band[0]:.3g}, {band[1]:.3g}] for {n} steps of {m} outputs: {what}; the "
+                   "covariance is not reliable")
+    return {"name": "nis_band", "channel": "all outputs", "statistic": float(mean_nis),
+            "p_value": float("nan"), "threshold": [float(b) for b in band], "failed": failed,
+            "message": message}
+
+
 def _sym(P: np.ndarray) -> np.ndarray:
     return 0.5 * (P + np.swapaxes(P, -1, -2))
 
@@ -1080,7 +1109,12 @@ class _AugmentedKalman(Estimator):
         data (:func:`difference_noise_std`). ``"estimate"``: estimate it from the innovations
         (``noise_method``), starting there and never below ``noise_floor``.
     noise_method
-        How estimated noise is found: ``"likelihood"`` (default) maximises the innovation
+        How estimated noise is found: ``"auto"`` (default) is ``"matching"`` when only the
+        measurement noise is estimated and ``"likelihood"`` when process noise is estimated too
+        (why: docs/time_domain.md; on simulated records both give the same sensor noise and
+        estimates, matching in a tenth of the passes; on the recorded HFB-320 and ATTAS flights
+        the likelihood search of the measurement noise alone does not converge and leaves the
+        filter far outside its NIS band). ``"likelihood"`` maximises the innovation
         log-likelihood :math:`-\tfrac12\sum_n(\nu_n^T S_n^{-1}\nu_n + \log\det S_n)` over the
         log-variances marked for estimation (L-BFGS-B, one filter pass per evaluation: the
         filter-error method, which separates process from measurement noise through the
@@ -1116,6 +1150,13 @@ class _AugmentedKalman(Estimator):
         ``"expm"`` propagation: parameter movement (``h sum_k |dtheta_k| ||[dA_k, dB_k]||_1``)
         after which the discretization's parameter derivatives are re-evaluated (default 1e-3;
         0: at every step). The mean propagation is exact regardless.
+    adequacy
+        Run the model-adequacy checks on the result (default): innovation whiteness per output
+        (Ljung-Box and McLeod-Li on each innovation divided by its predicted std,
+        :func:`aeframe.inference.diagnostics.adequacy`) and the mean NIS against its chi-square
+        95 % band; a failure is an :class:`~aeframe.core.errors.EstimationWarning` prefixed
+        ``"model adequacy: "`` (counted by a study's ``flagged``). ``False``: the NIS band is
+        still tested and warned about, not as an adequacy check.
     """
 
     accepts = ("TimeSeriesData",)
@@ -1124,8 +1165,9 @@ class _AugmentedKalman(Estimator):
                  state_noise: Any = 0.0, measurement_noise: Any = None, initial_std: Any = 0.5,
                  initial_state: str = "measured", initial_state_std: Any = None,
                  biases: bool = False, bias_std: Any = None, smoother: bool = False,
-                 noise_passes: int | None = None, noise_method: str = "likelihood",
-                 noise_floor: Any = 0.1, jacobian_tol: float = 1e-3) -> None:
+                 noise_passes: int | None = None, noise_method: str = "auto",
+                 noise_floor: Any = 0.1, jacobian_tol: float = 1e-3,
+                 adequacy: bool = True) -> None:
         self.propagation = propagation
         self.parameter_noise = parameter_noise
         self.state_noise = state_noise
@@ -1140,6 +1182,7 @@ class _AugmentedKalman(Estimator):
         self.noise_method = noise_method
         self.noise_floor = noise_floor
         self.jacobian_tol = jacobian_tol
+        self.adequacy = adequacy
 
     # -- filter-specific hook --------------------------------------------------------------------
     def _run(self, sys: AugmentedModel, z0, P0, Q, R, data, lo, hi, keep: bool) -> _Pass:
@@ -1172,6 +1215,12 @@ class _AugmentedKalman(Estimator):
             raise InputError(f"noise_passes must be a positive integer, got {self.noise_passes!r}",
                              field=self._field("noise_passes"), fix="give e.g. 6, or None")
 
+    def _method(self, estimate_q: bool) -> str:
+        """The noise method used: ``"auto"`` resolved by whether process noise is estimated."""
+        if self.noise_method == "auto":
+            return "likelihood" if estimate_q else "matching"
+        return self.noise_method
+
     def _measurement_noise(self, data: TimeSeriesData) -> tuple[np.ndarray, str, bool]:
         y = data.outputs
         ny = y.shape[1]
@@ -1185,7 +1234,7 @@ class _AugmentedKalman(Estimator):
             estimate = True
             sig = (np.broadcast_to(np.asarray(data.noise_std, dtype=float), (ny,)).copy()
                    if data.noise_std is not None else difference_noise_std(y))
-            src = ("estimated (innovation likelihood)" if self.noise_method == "likelihood"
+            src = ("estimated (innovation likelihood)" if self._method(False) == "likelihood"
                    else "estimated (innovation covariance matching)")
         elif mn is not None:
             sig = values_by_name(mn, list(data.output_names), np.zeros(ny), "measurement_noise")
@@ -1255,6 +1304,7 @@ class _AugmentedKalman(Estimator):
 
         sig, r_source, estimate_r = self._measurement_noise(data)
         floor = self._floors(sig, outputs) if estimate_r else np.zeros(ny)
+        sig_start = sig.copy()
 
         # initial state and covariance
         z0 = np.zeros(L)
@@ -1324,10 +1374,14 @@ class _AugmentedKalman(Estimator):
         if np.any(q < 0) or not np.all(np.isfinite(q)):
             raise InputError("process-noise intensities must be finite and >= 0",
                              field=self._field("state_noise"), fix="give non-negative values")
-        if est_q.any() and self.noise_method != "likelihood":
+        if est_q.any() and self.noise_method == "matching":
             raise InputError("process noise is estimated by the innovation likelihood only",
                              field=self._field("noise_method"),
-                             fix="use noise_method='likelihood' with state_noise='estimate'")
+                             fix="use noise_method='auto' or 'likelihood' with "
+                                 "state_noise='estimate'")
+        method = self._method(bool(est_q.any()))
+        if estimate_r and method == "likelihood":
+            r_source = "estimated (innovation likelihood)"
         q_source = "estimated (innovation likelihood)" if est_q.any() else "settings"
 
         lo, hi = model.parameters.bounds
@@ -1342,7 +1396,7 @@ class _AugmentedKalman(Estimator):
 
         notes: list[str] = []
         estimation: dict[str, Any] = {}
-        if (estimate_r or est_q.any()) and self.noise_method == "likelihood":
+        if (estimate_r or est_q.any()) and method == "likelihood":
             sig, q, run, estimation = self._maximise_likelihood(run_with, sig, floor, estimate_r,
                                                                 q, est_q, measured_state, dt, y)
         elif estimate_r:
@@ -1356,9 +1410,30 @@ class _AugmentedKalman(Estimator):
             # on the floor to the optimizer's tolerance (0.05 in log variance)
             at_floor = [o for o, s, f in zip(outputs, sig, floor, strict=True) if s <= f * 1.026]
             estimation["at_floor"] = at_floor
-            if at_floor:
+            # a state with estimated process noise whose own sensor noise came out on its floor
+            # or below a fifth of its starting level (the record's white-noise level): the
+            # filter resets that state to every measured sample (equation error for the others)
+            pinned = {i: j for i, j in measured_state.items()
+                      if est_q[i] and q[i] > 0 and (outputs[j] in at_floor
+                                                    or sig[j] < PINNED_FRACTION * sig_start[j])}
+            estimation["equation_error_states"] = [sys.state_names[i] for i in pinned]
+            for i, j in pinned.items():
+                st = sys.state_names[i]
+                others = {sys.state_names[m]: "estimate" for m in measured_state if m != i}
+                notes.append(
+                    f"{st} is taken as measured exactly (equation-error regime): its sensor noise "
+                    f"{sig[j]:.3g} is on its floor or below {PINNED_FRACTION:g} of the record's "
+                    f"white-noise level {sig_start[j]:.3g} while the process noise on {st} is "
+                    f"estimated ({q[i]:.3g}), so the filter resets {st} to every measured sample "
+                    "and the derivatives of the other equations rest on that channel's timing "
+                    "and noise as if it were an exact input (HFB-320: Cm_q moves by "
+                    "Cm_alpha 2V/c = 90 per second of alpha-q time skew, docs/time_domain.md), "
+                    "which their bounds do not cover; compare with output error (state_noise=0)"
+                    + (f" or state_noise={others}" if others else ""))
+            at_floor_rest = [o for o in at_floor if o not in {outputs[j] for j in pinned.values()}]
+            if at_floor_rest:
                 levels = ", ".join(f"{o} {f:.3g}" for o, f in zip(outputs, floor, strict=True)
-                                   if o in at_floor)
+                                   if o in at_floor_rest)
                 notes.append(
                     f"measurement noise estimated at its floor ({levels}): the innovations are "
                     "smaller than the filter's own predicted output spread (too much process "
@@ -1388,16 +1463,9 @@ class _AugmentedKalman(Estimator):
         theta = z_end[ns:ns + k]
         mean_nis = float(np.mean(nis))
         band = list(chi2_mean_band(n_done, ny))
-        if not band[0] <= mean_nis <= band[1]:
-            side = "above" if mean_nis > band[1] else "below"
-            what = ("the filter is overconfident: innovations larger than predicted (model error, "
-                    "unmodelled process noise such as turbulence, or too little measurement noise)"
-                    if side == "above" else
-                    "the filter is underconfident: innovations smaller than predicted (too much "
-                    "process or measurement noise)")
-            notes.append(f"mean NIS {mean_nis:.3g} is {side} its 95 % chi-square band "
-                         f"[{band[0]:.3g}, {band[1]:.3g}] for {n_done} steps of {ny} outputs: "
-                         f"{what}; the covariance is not reliable")
+        nis_check = nis_band_check(mean_nis, band, n_done, ny)
+        if nis_check["failed"] and not self.adequacy:
+            notes.append(nis_check["message"])
         if n_clipped:
             notes.append(f"parameters were clipped to their bounds at {n_clipped} samples")
         nees_info: dict[str, Any] = {}
@@ -1450,14 +1518,22 @@ class _AugmentedKalman(Estimator):
         # plain lists: the result's JSON summary (to_dict/save) carries the histories as well
         info = {key: (v.tolist() if isinstance(v, np.ndarray) else v) for key, v in info.items()}
         units = model.parameters.units
-        return EstimationResult(
+        result = EstimationResult(
             model_name=model.name or type(model).__name__, estimator_name=self.name or "kalman",
-            parameter_names=names, theta=theta.copy(), covariance=cov,
+            parameter_names=names, theta=theta.copy(), covariance=cov, covariance_kind="filter",
             units={n: units[n] for n in names}, cost=float(np.sum(nis)),
             log_likelihood=float(run.loglik), residuals=innov[sl], predicted=None,
             converged=not diverged, n_iterations=n_done,
             message=diverged or f"filtered {n_done} samples; mean NIS {mean_nis:.3g} (expected {ny})",
             warnings=notes, info=info)
+        if self.adequacy:
+            # innovation whiteness per output (each innovation over its predicted std) and the
+            # mean NIS in its band: failures are model-adequacy warnings (study column `flagged`)
+            from aeframe.inference.diagnostics import adequacy
+            s_diag = np.diagonal(S[sl], axis1=1, axis2=2)
+            adequacy(result, weights=1.0 / np.where(s_diag > 0, s_diag, np.inf),
+                     estimator_checks=[nis_check], stacklevel=3)
+        return result
 
     # -- noise estimation ------------------------------------------------------------------------
     def _match_covariance(self, run_with, sig, floor, q):
@@ -1581,12 +1657,12 @@ class UnscentedKalman(_AugmentedKalman):
                  state_noise: Any = 0.0, measurement_noise: Any = None, initial_std: Any = 0.5,
                  initial_state: str = "measured", initial_state_std: Any = None,
                  biases: bool = False, bias_std: Any = None, smoother: bool = False,
-                 noise_passes: int | None = None, noise_method: str = "likelihood",
-                 noise_floor: Any = 0.1, jacobian_tol: float = 1e-3, alpha: float = 1.0,
-                 beta: float = 2.0, kappa: float = 0.0) -> None:
+                 noise_passes: int | None = None, noise_method: str = "auto",
+                 noise_floor: Any = 0.1, jacobian_tol: float = 1e-3, adequacy: bool = True,
+                 alpha: float = 1.0, beta: float = 2.0, kappa: float = 0.0) -> None:
         super().__init__(propagation, parameter_noise, state_noise, measurement_noise,
                          initial_std, initial_state, initial_state_std, biases, bias_std, smoother,
-                         noise_passes, noise_method, noise_floor, jacobian_tol)
+                         noise_passes, noise_method, noise_floor, jacobian_tol, adequacy)
         self.alpha = alpha
         self.beta = beta
         self.kappa = kappa
