@@ -409,7 +409,12 @@ def test_covariance_auto_follows_the_data():
     rough = aeframe.get_datasource("simulated-time", aircraft="c2", model="rigid", sample_rate=20,
                                    noise_snr=20, turbulence={"sigma": 1.0, "length": 533.0},
                                    seed=8).load()
-    assert quiet_fit(TimeDomainMLE(), model, rough).info["covariance_kind"] == "coloured"
+    coloured = quiet_fit(TimeDomainMLE(), model, rough)
+    assert coloured.info["covariance_kind"] == "coloured"
+    # the whiteness check is the result's adequacy check: turbulence flags it, white noise not
+    assert coloured.flagged and not res.flagged
+    assert any(w.startswith("model adequacy: residuals are not white") for w in coloured.warnings)
+    assert [c["channel"] for c in coloured.adequacy["checks"]] == ["alpha", "q", "a_z"]
     # a record that is not a simulation: initial states and biases free, coloured bounds
     rec = aeframe.TimeSeriesData(quiet.t, quiet.inputs, quiet.outputs, quiet.input_names,
                                  quiet.output_names, metadata={"source": "a recording",

@@ -753,9 +753,10 @@ class TimeDomainMLE(Estimator):
                     ratio = f" (coloured/white std: {fac:.2g}x in the median)"
                 tail = ("the reported std is colour-corrected" if kind_used != "white"
                         else "use covariance='coloured' for honest bounds")
-                notes.append(f"residuals are not white: {desc}. Unmodelled dynamics, turbulence or "
-                             f"sensor dynamics: the white-residual Cramér-Rao bounds are too "
-                             f"small{ratio}; {tail}")
+                whit_info["message"] = (
+                    f"residuals are not white: {desc}. Unmodelled dynamics, turbulence or "
+                    f"sensor dynamics: the white-residual Cramér-Rao bounds are too "
+                    f"small{ratio}; {tail}")
         if k:
             s = np.sqrt(np.clip(np.diag(cov), 1e-300, None))
             corr = cov / np.outer(s, s)
@@ -826,13 +827,27 @@ class TimeDomainMLE(Estimator):
         }
         if not any_delay:
             info.pop("delays")
-        return EstimationResult(
+        result = EstimationResult(
             model_name=model.name or type(model).__name__, estimator_name=self.name or "td-mle",
             parameter_names=names, theta=theta.copy(), covariance=cov,
             units={nm: units[nm] for nm in names}, cost=cost, log_likelihood=loglik,
             residuals=np.concatenate(e_all, axis=0) if len(e_all) > 1 else e_all[0],
             predicted=None, converged=converged, n_iterations=n_jac, message=message,
             warnings=notes, info=info)
+        # the whiteness test above (records pooled, its own lags) is the adequacy check of this
+        # result: a failure is a "model adequacy:" warning, counted by result.flagged and studies
+        checks = []
+        if whit_info.get("tested"):
+            for o, v in whit_info["outputs"].items():
+                failed = v["p_value"] < 0.01 or v["lags_outside"] > whit_info["allowed_outside"]
+                checks.append({"name": "whiteness:ljung_box", "channel": o,
+                               "statistic": v["ljung_box_q"], "p_value": v["p_value"],
+                               "threshold": 0.01, "failed": bool(failed),
+                               "lags": whit_info["lags"],
+                               "message": whit_info.get("message", "") if failed else ""})
+        from aeframe.inference.diagnostics import adequacy
+        adequacy(result, estimator_checks=checks, test_residuals=False, stacklevel=3)
+        return result
 
 
 def _per_channel(Gs: list[np.ndarray], chan: list[np.ndarray], ny: int) -> list[np.ndarray]:

@@ -390,8 +390,8 @@ def _channels(result: Any, e: np.ndarray) -> list[str]:
 def adequacy(result: Any, richer: Any = None, *, weights: np.ndarray | None = None,
              alpha: float = ADEQUACY_ALPHA, max_lag: int | None = None,
              bic_margin: float = BIC_MARGIN, warn: bool = True,
-             stacklevel: int = 2, estimator_checks: Sequence[Mapping[str, Any]] = ()
-             ) -> dict[str, Any]:
+             stacklevel: int = 2, estimator_checks: Sequence[Mapping[str, Any]] = (),
+             test_residuals: bool = True) -> dict[str, Any]:
     """Model-adequacy checks of an estimation result; failures become warnings on the result.
 
     Checks (each only when its ingredients are there):
@@ -411,8 +411,10 @@ def adequacy(result: Any, richer: Any = None, *, weights: np.ndarray | None = No
         four standard errors.
     ``estimator_checks``
         Checks the estimator computed itself, in the form below (the Kalman filters' mean NIS
-        against its chi-square 95 % band); a failed one is reported like the others, its
-        message prefixed ``"model adequacy: "`` when it is not already.
+        against its chi-square 95 % band; td-mle's residual whiteness over pooled records, with
+        ``test_residuals=False`` so that the residuals are not tested twice); a failed one is
+        reported like the others, its message prefixed ``"model adequacy: "`` when it is not
+        already.
 
     The family-wise false-alarm level ``alpha`` is split (Bonferroni) over channels and tests
     (``estimator_checks`` keep their own levels).
@@ -430,7 +432,7 @@ def adequacy(result: Any, richer: Any = None, *, weights: np.ndarray | None = No
         if c.get("message") and not str(c["message"]).startswith(ADEQUACY_PREFIX):
             c["message"] = ADEQUACY_PREFIX + str(c["message"])
     checks: list[dict[str, Any]] = []
-    x = _standardized(result, weights)
+    x = _standardized(result, weights) if test_residuals else None
     exact = _exact_fit(result)
     if x is not None and x.shape[0] >= 8 and not exact.all():
         w = whiteness(x, max_lag)
