@@ -380,6 +380,19 @@ def test_hfb320_longitudinal_measured_dynamic_pressure_fit_and_validate(tmp_path
         assert abs(rec["estimates"][n] - v) < rec["std"][n], n
     assert set(val["metrics"]) >= {"alpha", "q", "a_z", "V", "theta", "a_x", "q_dot"}
     assert val["metrics"]["alpha"]["fit_percent"] > 25
+    assert not any("airspeed changes" in w for w in rec["warnings"])
+    # held constant, the fit says what the speed change does and names the option
+    data, _ = fitting.load_data(HFB, None, aircraft=REPO / "examples/aircraft/hfb320.toml",
+                                channels=REPO / "examples/aircraft/hfb320_channels.toml")
+    const = aeframe.get_model("rigid", REPO / "examples/aircraft/hfb320.toml",
+                              rigid_body="longitudinal")
+    (note,) = fitting.speed_notes(const, data)
+    raw = np.loadtxt(HFB)[:, 4]                          # the record's airspeed column
+    first = raw[:10].mean()                              # the trim: mean of the first second
+    assert f"airspeed changes by {100 * np.ptp(raw) / first:.1f} %" in note, note
+    assert "dynamic_pressure" in note
+    assert fitting.speed_notes(aeframe.get_model("rigid", REPO / "examples/aircraft/hfb320.toml",
+                                                 dynamic_pressure="measured"), data) == []
 
 
 @pytest.mark.slow
