@@ -87,9 +87,9 @@ def test_ekf_longitudinal_matches_the_book():
     The sensor noise by the default noise method, which without process noise to estimate is
     innovation-covariance matching (the innovation-likelihood search drives R too small on this
     six-output record and does not converge: see docs/time_domain.md). With the dynamic pressure
-    held constant: measured, the filter's estimates move away from the book (Cm_q -25.6 +- 0.7,
-    Cm_delta -1.388 +- 0.018, while td-mle's move towards it; not understood yet, see
-    docs/aircraft_file.md)."""
+    held constant: measured, the filter's estimates move the same way as td-mle's, from about
+    two s.e. on the other side of output error, to Cm_q -25.6 +- 0.7, Cm_delta -1.388 +- 0.018
+    (docs/aircraft_file.md)."""
     res = aeframe.get_estimator("ekf", biases=True,
                                 measurement_noise="estimate").fit(_model("constant"), _data())
     assert res.info["noise_estimation"]["method"] == "matching"
