@@ -33,6 +33,7 @@ This is exactly ``control.modred(..., 'matchdc')`` on the states :math:`(\eta_R,
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
@@ -231,6 +232,18 @@ def equivalent_coefficients(gamma: np.ndarray, stiffness: np.ndarray,
     return (reduced, eta_ss) if return_eta else reduced
 
 
+@functools.lru_cache(maxsize=16)
+def _statespace_layout(n: int, tau: float):
+    """Column scaling from state ``x`` to ``v`` (``q`` and eta-dot carry ``c/2u``), the state
+    columns of Gamma, and the rows of ``A`` that Gamma's rows feed (alpha, q, the eta-dots)."""
+    scale = np.r_[1.0, tau, np.ones(n), np.full(n, tau)]
+    state_cols = np.r_[0, 1, 3 + np.arange(2 * n)]
+    rows = np.r_[0, 1, 2 + n + np.arange(n)]
+    for a in (scale, state_cols, rows):
+        a.setflags(write=False)
+    return scale, state_cols, rows
+
+
 def modal_statespace(sys: ModalSystem) -> StateSpace:
     """Build the state-space matrices of Eqs. (1), (2) and (5). Complex-step safe.
 
@@ -244,25 +257,24 @@ def modal_statespace(sys: ModalSystem) -> StateSpace:
     lead = np.broadcast_shapes(g.shape[:-2], np.shape(sys.omega)[:-1], np.shape(sys.zeta)[:-1],
                                np.shape(sys.k_eta)[:-1])
     dtype = np.result_type(g, sys.omega, sys.zeta, sys.k_eta, float)
-    # column scaling from state x to v: q and eta-dot carry c/2u
-    scale = np.r_[1.0, sys.tau, np.ones(n), np.full(n, sys.tau)]
-    state_cols = np.r_[0, 1, 3 + np.arange(2 * n)]
+    scale, state_cols, rows = _statespace_layout(n, sys.tau)
     gx = g[..., state_cols] * scale
     gd = g[..., 2]
+    # every row of Gamma times its factor k_z, k_m, k_eta_i in one product (the same arithmetic
+    # entry by entry as row by row)
+    k = np.empty(lead + (2 + n,), dtype=dtype)
+    k[..., 0], k[..., 1] = sys.kz, sys.km
+    k[..., 2:] = sys.k_eta
     A = np.zeros(lead + (ns, ns), dtype=dtype)
     B = np.zeros(lead + (ns, 1), dtype=dtype)
-    A[..., 0, :] = sys.kz * gx[..., 0, :]
+    A[..., rows, :] = k[..., :, None] * gx
+    B[..., rows, 0] = k * gd
     A[..., 0, 1] += 1.0
-    A[..., 1, :] = sys.km * gx[..., 1, :]
-    B[..., 0, 0] = sys.kz * gd[..., 0]
-    B[..., 1, 0] = sys.km * gd[..., 1]
     if n:
         i = np.arange(n)
         A[..., 2 + i, 2 + n + i] = 1.0
-        A[..., 2 + n:, :] = sys.k_eta[..., :, None] * gx[..., 2:, :]
         A[..., 2 + n + i, 2 + i] -= sys.omega**2
         A[..., 2 + n + i, 2 + n + i] -= 2.0 * sys.zeta * sys.omega
-        B[..., 2 + n:, 0] = sys.k_eta * gd[..., 2:]
     # outputs alpha, q, a_z = (u/g)(alpha' - q)   (Eq. 5)
     C = np.zeros(lead + (3, ns), dtype=dtype)
     D = np.zeros(lead + (3, 1), dtype=dtype)
@@ -490,6 +502,53 @@ def structure_for(aircraft: Aircraft, values: Mapping[str, complex | np.ndarray]
         static=np.zeros((len(ac.sensors), 3 + 2 * n)))
 
 
+@functools.lru_cache(maxsize=16)
+def _system_layout(n: int):
+    """Where :func:`modal_system` puts every quantity of an ``n``-mode aircraft: the names, their
+    positions in the flat vector ``[gamma (2 + n, 3 + 2n) | omega | zeta | M]`` and a function
+    reading the aircraft's own value (the default)."""
+    ncol = 3 + 2 * n
+    names: list[str] = []
+    pos: list[int] = []
+    default: list = []
+
+    def add(name, row, col, fn):
+        names.append(name)
+        pos.append(row * ncol + col)
+        default.append(fn)
+
+    for r, axis in enumerate(("z", "m")):
+        for c, x in enumerate(("alpha", "q", "delta")):
+            name = f"C{axis}_{x}"
+            add(name, r, c, lambda ac, name=name: ac.derivatives[name])
+    ng = (2 + n) * ncol
+    for i in range(n):
+        k = i + 1
+
+        def mode(attr, i=i, j=None):
+            if j is None:
+                return lambda ac: getattr(ac.modes[i], attr)
+            return lambda ac: getattr(ac.modes[i], attr)[j]
+
+        for slot, (name, attr) in enumerate(((f"omega_{k}", "omega"), (f"zeta_{k}", "zeta"),
+                                             (f"M_{k}", "generalized_mass"))):
+            names.append(name)
+            pos.append(ng + slot * n + i)
+            default.append(mode(attr))
+        add(f"Cz_eta_{k}", 0, 3 + i, mode("Cz_eta"))
+        add(f"Cz_etadot_{k}", 0, 3 + n + i, mode("Cz_etadot"))
+        add(f"Cm_eta_{k}", 1, 3 + i, mode("Cm_eta"))
+        add(f"Cm_etadot_{k}", 1, 3 + n + i, mode("Cm_etadot"))
+        add(f"Ceta_{k}_alpha", 2 + i, 0, mode("C_alpha"))
+        add(f"Ceta_{k}_q", 2 + i, 1, mode("C_q"))
+        add(f"Ceta_{k}_delta", 2 + i, 2, mode("C_delta"))
+        for j in range(n):
+            add(f"Ceta_{k}_eta_{j + 1}", 2 + i, 3 + j, mode("C_eta", j=j))
+            add(f"Ceta_{k}_etadot_{j + 1}", 2 + i, 3 + n + j, mode("C_etadot", j=j))
+    positions = np.asarray(pos, dtype=int)
+    return tuple(names), positions, tuple(default)
+
+
 def modal_system(aircraft: Aircraft, values: Mapping[str, complex | np.ndarray] | None = None,
                  structure: Structure | None = None) -> ModalSystem:
     """Coefficient-matrix form of the aircraft's Eqs. (1)-(2).
@@ -505,38 +564,29 @@ def modal_system(aircraft: Aircraft, values: Mapping[str, complex | np.ndarray] 
     ac = aircraft
     v = values or {}
     n = ac.n_modes
-
-    def get(name, default):
-        return v.get(name, default)
-
+    names, positions, defaults = _system_layout(n)
     qsc = ac.dynamic_pressure * ac.wing_area * ac.chord
     # (plain floats answered first: a batch passes ~80 fixed scalars beside its arrays)
     dtype = complex if any(isinstance(x, complex) or (not isinstance(x, float) and np.iscomplexobj(x))
                            for x in v.values()) else float
     lead = np.broadcast_shapes(*{np.shape(x) for x in v.values() if not isinstance(x, float)})
-    gamma = np.zeros(lead + (2 + n, 3 + 2 * n), dtype=dtype)
-    for r, axis in enumerate(("z", "m")):
-        for c, x in enumerate(("alpha", "q", "delta")):
-            name = f"C{axis}_{x}"
-            gamma[..., r, c] = get(name, ac.derivatives[name])
-    omega = np.zeros(lead + (n,), dtype=dtype)
-    zeta = np.zeros(lead + (n,), dtype=dtype)
-    mass = np.zeros(lead + (n,), dtype=dtype)
-    for i, m in enumerate(ac.modes):
-        k = i + 1
-        omega[..., i] = get(f"omega_{k}", m.omega)
-        zeta[..., i] = get(f"zeta_{k}", m.zeta)
-        mass[..., i] = get(f"M_{k}", m.generalized_mass)
-        gamma[..., 0, 3 + i] = get(f"Cz_eta_{k}", m.Cz_eta)
-        gamma[..., 0, 3 + n + i] = get(f"Cz_etadot_{k}", m.Cz_etadot)
-        gamma[..., 1, 3 + i] = get(f"Cm_eta_{k}", m.Cm_eta)
-        gamma[..., 1, 3 + n + i] = get(f"Cm_etadot_{k}", m.Cm_etadot)
-        gamma[..., 2 + i, 0] = get(f"Ceta_{k}_alpha", m.C_alpha)
-        gamma[..., 2 + i, 1] = get(f"Ceta_{k}_q", m.C_q)
-        gamma[..., 2 + i, 2] = get(f"Ceta_{k}_delta", m.C_delta)
-        for j in range(n):
-            gamma[..., 2 + i, 3 + j] = get(f"Ceta_{k}_eta_{j + 1}", m.C_eta[j])
-            gamma[..., 2 + i, 3 + n + j] = get(f"Ceta_{k}_etadot_{j + 1}", m.C_etadot[j])
+    # every quantity's value (the aircraft's where ``values`` has none); scalars go into one
+    # unbatched vector, which is broadcast over the batch once before the arrays are written
+    missing = object()
+    got = [v.get(name, missing) for name in names]
+    scalar = [i for i, x in enumerate(got)
+              if x is missing or isinstance(x, float | int | complex) or np.ndim(x) == 0]
+    flat = np.zeros(positions.size, dtype=dtype)
+    flat[positions[scalar]] = [defaults[i](ac) if got[i] is missing else got[i] for i in scalar]
+    if lead:
+        full = np.empty(lead + flat.shape, dtype=dtype)
+        full[...] = flat
+        for i in sorted(set(range(len(got))) - set(scalar)):
+            full[..., positions[i]] = got[i]
+        flat = full
+    ng = (2 + n) * (3 + 2 * n)
+    gamma = flat[..., :ng].reshape(lead + (2 + n, 3 + 2 * n))
+    omega, zeta, mass = (flat[..., ng + k * n:ng + (k + 1) * n] for k in range(3))
     return ModalSystem(
         kz=ac.density * ac.airspeed * ac.wing_area / (2 * ac.mass),
         km=qsc / ac.pitch_inertia,

@@ -308,7 +308,8 @@ class ModalModel(Model):
                            biases=self.bias_outputs)
         sys = modal_system(self.aircraft, values, st)
         retained = sorted(self.dynamic_modes + self.residualized_modes)
-        sub = sys.subset(retained)
+        # (every mode kept: the subset is the system itself, without copying its arrays)
+        sub = sys if retained == list(range(sys.n_modes)) else sys.subset(retained)
         local_res = [retained.index(i) for i in self.residualized_modes]
         return sub.residualize(local_res)
 

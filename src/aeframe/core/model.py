@@ -257,9 +257,12 @@ class Model(ABC):
         """``{name: column}`` of full parameter vectors ``(..., n_params)`` for
         :meth:`assemble_batch`: free parameters as arrays, fixed ones as scalars (the same for
         every set, so a batch-aware assembly broadcasts them)."""
-        free = set(self.parameters.free_index.tolist())
-        return {n: full[..., i] if i in free else full.reshape(-1, full.shape[-1])[0, i]
-                for i, n in enumerate(self.parameters.names)}
+        names = self.parameters.names
+        # fixed values as Python scalars from the first set (the same in all), free ones as arrays
+        out = dict(zip(names, full.reshape(-1, full.shape[-1])[0].tolist(), strict=True))
+        for i in self.parameters.free_index.tolist():
+            out[names[i]] = full[..., i]
+        return out
 
     def _batch_value_and_jacobian(self, full: np.ndarray) -> tuple[np.ndarray, ...]:
         """``A, B, C, D`` ``(b, ...)`` and their derivatives ``(b, k, ...)`` at full vectors

@@ -877,35 +877,28 @@ class SchurFrequencyResponse:
                 A0, B0, C0, D0, np.arange(A0.shape[0]), self.omega, row_partition=True)
         return eng
 
-    #: largest rounding amplification (see MultiAffinePlan.condition) accepted on the monomial
-    #: route; batches above it are solved by elimination
-    MULTIAFFINE_MAX_CONDITION = 1e4
+    #: largest rounding amplification of a denominator (``sum_m |V_m d_m| / |d|``, see
+    #: :meth:`MultiAffinePlan.response`) accepted on the monomial route; a batch above it anywhere
+    #: is solved by elimination. Measured on C2 with omega_i x [0.05, 10], zeta_i in [1e-4, 0.99]:
+    #: at most 4e4, errors <= 5e-12 against python-control.
+    MULTIAFFINE_MAX_CONDITION = 1e6
 
-    def _multiaffine(self, A, B, C, D) -> MultiAffinePlan | None:
-        """The monomial plan (:mod:`aeframe.lti.multiaffine`) covering the entries this batch
-        changes in the rows ``p``, built on first use; ``None`` when ``C`` or ``D`` differ from
-        the base or the plan would need more than ``MAX_MONOMIALS`` monomials."""
-        A0, B0, C0, D0 = self._base_full
-        if not (np.array_equal(C, np.broadcast_to(C0, C.shape))
-                and np.array_equal(D, np.broadcast_to(D0, D.shape))):
-            return None
-        p = self.p
-        mask = np.concatenate([(A[:, p] != A0[p]).any(axis=0), (B[:, p] != B0[p]).any(axis=0)],
-                              axis=1)
+    def _multiaffine(self, mask: np.ndarray) -> MultiAffinePlan | None:
+        """The monomial plan (:mod:`aeframe.lti.multiaffine`) for a batch that changes the entries
+        ``mask (p, n + nu)`` of the rows ``p`` of ``[A B]`` (and nothing else), built on first
+        use; ``None`` when it would need more than ``MAX_MONOMIALS`` monomials."""
         plans = self.__dict__.setdefault("_multiaffine_plans", [])
         for plan in plans:
             if plan.covers(mask):
                 return plan
         if int(np.prod(1 + mask.sum(axis=1))) > MAX_MONOMIALS:
             return None
-        plan = MultiAffinePlan(A0, B0, C0, D0, p, mask, self.s)
+        A0, B0, C0, D0 = self._base_full
+        plan = MultiAffinePlan(A0, B0, C0, D0, self.p, mask, self.s)
         plans.append(plan)
         if len(plans) > 4:
             plans.pop(0)
         return plan
-
-    def _well_conditioned(self, plan: MultiAffinePlan, V: np.ndarray) -> bool:
-        return True
 
     def evaluate_varying(self, A, B, C, D) -> np.ndarray:
         """Responses ``(b, nf, ny, nu)`` of a batch of full matrices ``A (b, n, n)``, ``B (b, n, nu)``,
@@ -913,23 +906,32 @@ class SchurFrequencyResponse:
         ``e`` of ``A, B`` (engines built with ``row_partition=True``; a batch that changes those
         rows too is computed with all states in the varying block).
 
-        No per-set Python: frequency-only products prepared with the engine, a few rank-one
-        updates for the entries the batch changes, and a batched elimination over the
-        ``p x p`` systems (see :func:`_solve_stack`).
+        No per-set Python. When the batch changes only a few entries of the rows ``p`` (and
+        neither ``C`` nor ``D``), as modal parameters do, the responses are ratios of monomial
+        sums, one matrix product for the whole batch (:mod:`aeframe.lti.multiaffine`; plans
+        built on first use per pattern of changed entries). Otherwise: frequency-only products
+        prepared with the engine, a few rank-one updates for the entries the batch changes, and
+        a batched elimination over the ``p x p`` systems (see :func:`_solve_stack`).
         """
         A, B, C, D = (np.asarray(x) for x in (A, B, C, D))
-        if not self._check_rows(A, B):
+        A0, B0, C0, D0 = self._base_full
+        mA, mB = (A != A0).any(axis=0), (B != B0).any(axis=0)     # entries the batch changes
+        e = self.e
+        if e.size and (mA[e].any() or mB[e].any()):
             return self._general_engine().evaluate_varying(A, B, C, D)
-        plan = self._multiaffine(A, B, C, D)
+        plan = None
+        if A.dtype.kind != "c" and B.dtype.kind != "c" and not ((C != C0).any() or (D != D0).any()):
+            plan = self._multiaffine(np.concatenate([mA[self.p], mB[self.p]], axis=1))
         if plan is not None:
-            V = plan.monomials(A, B)
-            if self._well_conditioned(plan, V):
-                ws = self._acquire()
-                try:
-                    return plan.response(V, _matmul_one_thread,
-                                         lambda name, shape: ws(name, shape, float))
-                finally:
-                    self._release(ws)
+            ws = self._acquire()
+            try:
+                H = plan.response(plan.monomials(A, B), _matmul_one_thread,
+                                  lambda name, shape: ws(name, shape, float),
+                                  self.MULTIAFFINE_MAX_CONDITION)
+            finally:
+                self._release(ws)
+            if H is not None:
+                return H
         ws = self._acquire()
         try:
             _, xp, K, E = self._row_schur(A, B, C, D, False, ws)

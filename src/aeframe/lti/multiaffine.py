@@ -106,25 +106,30 @@ class MultiAffinePlan:
             if all(c < n for _, c in picked):
                 den[i] = np.linalg.det(Z[:, 0, 0, :t, :t])
         self.den, self.num = den, num
-        #: outputs whose numerators enter the product; every other output ``y`` is
-        #: ``sum_j coef[y][j] H_kept[j] + offset[y]`` (frequency-only, see :func:`_dependent`)
-        self.kept, self.derived = _dependent(den, num, np.moveaxis(H0, 0, -1))
-        G = np.concatenate([den[:, None], num[:, self.kept].reshape(m, -1, nf)], axis=1)
+        # (an output that is a frequency-only combination of others, like a_z = (u0/g)(s alpha
+        # - q), could skip its numerator; measured: near that output's zeros the combination
+        # cancels to 4e-11 relative against 4e-12 for its own numerator, so every output keeps one)
+        G = np.concatenate([den[:, None], num.reshape(m, -1, nf)], axis=1)
         #: ``F.T``: rows ``(function, re|im, frequency)``, for the product ``F.T @ V.T`` whose
         #: every real or imaginary part is one contiguous ``(nf, b)`` block
         self.FT = np.ascontiguousarray(np.stack([G.real, G.imag], axis=2).reshape(m, -1).T)
         #: ``|F|`` entrywise, ``(m, n_functions * nf)``, for :meth:`condition`
         self.Fabs = np.abs(G).reshape(m, -1)
+        #: ``|den|`` coefficients frequency-first, ``(nf, m)``, for the check in :meth:`response`
+        self.den_abs_T = np.ascontiguousarray(np.abs(den).T)
         self.dims = (nf, ny, nu)
         # flat positions of every varying entry in A (then B), and their base values
         self._takeA = np.concatenate(self.flatA) if q else np.zeros(0, int)
         self._takeB = np.concatenate(self.flatB) if q else np.zeros(0, int)
         self._base = np.r_[np.concatenate(self.baseA) if q else [], np.concatenate(self.baseB) if q else []]
-        # where row k's offsets sit in [A entries | B entries]
+        # monomial i is the product over rows k of [1, offsets][:, pick[k, i]]: the offsets of
+        # row k sit in [A entries | B entries] at cols_k, shifted by one for the leading 1
         offA = np.cumsum([0] + [f.size for f in self.flatA])
         offB = offA[-1] + np.cumsum([0] + [f.size for f in self.flatB])
-        self._row_cols = [np.r_[np.arange(offA[k], offA[k + 1]), np.arange(offB[k], offB[k + 1])]
-                          for k in range(q)]
+        row_cols = [np.r_[np.arange(offA[k], offA[k + 1]), np.arange(offB[k], offB[k + 1])]
+                    for k in range(q)]
+        grids = np.meshgrid(*[np.r_[0, 1 + c] for c in row_cols], indexing="ij")
+        self._pick = [g.reshape(-1) for g in grids]             # row 0 slowest
 
     def covers(self, mask: np.ndarray) -> bool:
         """Whether this plan's varying entries include every entry ``mask`` marks."""
@@ -134,69 +139,64 @@ class MultiAffinePlan:
         """``V (b, m)``: every product of one factor per varying row (``1`` or one offset of the
         batch's entry from the base), row 0 slowest."""
         b = A.shape[0]
-        d = np.concatenate([A.reshape(b, -1)[:, self._takeA], B.reshape(b, -1)[:, self._takeB]],
-                           axis=1)
-        d -= self._base
-        V = np.ones((b, 1))
-        for cols in self._row_cols:
-            v = np.empty((b, 1 + cols.size))
-            v[:, 0] = 1.0
-            v[:, 1:] = d[:, cols]
-            V = (V[:, :, None] * v[:, None, :]).reshape(b, -1)
+        d = np.empty((b, 1 + self._base.size))
+        d[:, 0] = 1.0
+        na = self._takeA.size
+        np.take(A.reshape(b, -1), self._takeA, axis=1, out=d[:, 1:1 + na])
+        np.take(B.reshape(b, -1), self._takeB, axis=1, out=d[:, 1 + na:])
+        d[:, 1:] -= self._base
+        if not self._pick:
+            return d[:, :1].copy()
+        V = d[:, self._pick[0]]
+        for pick in self._pick[1:]:
+            V *= d[:, pick]
         return V
 
-    def response(self, V: np.ndarray, matmul, scratch) -> np.ndarray:
-        """``H (b, nf, ny, nu)`` (a view of an ``(nf, ny, nu, b)`` array) for monomials ``V``.
+    def response(self, V: np.ndarray, matmul, scratch, max_condition: float = np.inf
+                 ) -> np.ndarray | None:
+        """``H (b, nf, ny, nu)`` (a view of an ``(nf, ny, nu, b)`` array) for monomials ``V``;
+        ``None`` when a denominator's rounding amplification ``sum_m |V_m d_m| / |d|`` exceeds
+        ``max_condition`` somewhere (a set far from the base, right at a lightly damped pole).
 
         ``matmul(X, Y, out)`` is the product to use, ``scratch(name, shape)`` hands out reusable
         float arrays. All arithmetic is real, on contiguous ``(nf, b)`` blocks.
         """
         nf, ny, nu = self.dims
         b = V.shape[0]
-        nk = len(self.kept)
-        R = matmul(self.FT, np.ascontiguousarray(V.T), scratch("ma_R", (self.FT.shape[0], b)))
-        R = R.reshape(1 + nk * nu, 2, nf, b)
+        VT = np.ascontiguousarray(V.T)
+        R = matmul(self.FT, VT, scratch("ma_R", (self.FT.shape[0], b)))
+        R = R.reshape(1 + ny * nu, 2, nf, b)
         dr, di = R[0, 0], R[0, 1]
         g = scratch("ma_g", (nf, b))
         t = scratch("ma_t", (nf, b))
         np.multiply(dr, dr, out=g)
         g += np.multiply(di, di, out=t)
+        if np.isfinite(max_condition):
+            mag = matmul(self.den_abs_T, np.abs(VT, out=VT), t)      # sum_m |V_m| |d_m|
+            mag *= mag
+            if not np.all(mag <= (max_condition * max_condition) * g):
+                return None
         np.divide(1.0, g, out=g)                                  # 1 / |d|^2
         np.multiply(dr, g, out=dr)                                # conj(d) / |d|^2
         np.multiply(di, g, out=di)
         out = np.empty((nf, ny, nu, b), complex)
-        # real and imaginary parts of the kept outputs in contiguous scratch (strided writes into
-        # the complex result cost ~3x), copied into it once
-        Hk = scratch("ma_H", (nk, nu, 2, nf, b))
-        for c, y in enumerate(self.kept):
+        # real and imaginary parts in contiguous scratch (strided writes into the complex result
+        # cost ~3x), copied into it once
+        hr, hi = scratch("ma_hr", (nf, b)), scratch("ma_hi", (nf, b))
+        for y in range(ny):
             for u in range(nu):
-                nr, ni = R[1 + c * nu + u]
-                hr, hi = Hk[c, u]
+                nr, ni = R[1 + y * nu + u]
                 np.multiply(nr, dr, out=hr)
                 hr += np.multiply(ni, di, out=t)
                 np.multiply(ni, dr, out=hi)
                 hi -= np.multiply(nr, di, out=t)
                 out[:, y, u].real = hr
                 out[:, y, u].imag = hi
-        hr, hi = g, scratch("ma_hi", (nf, b))           # (g no longer needed)
-        for y, (coef, off, j) in self.derived.items():
-            for u in range(nu):
-                hr[...] = off[u].real[:, None]
-                hi[...] = off[u].imag[:, None]
-                for c in range(j):
-                    xr, xi = Hk[c, u]
-                    cr, ci = coef[c].real[:, None], coef[c].imag[:, None]
-                    hr += np.multiply(xr, cr, out=t)
-                    hr -= np.multiply(xi, ci, out=t)
-                    hi += np.multiply(xi, cr, out=t)
-                    hi += np.multiply(xr, ci, out=t)
-                out[:, y, u].real = hr
-                out[:, y, u].imag = hi
         return out.transpose(3, 0, 1, 2)
 
     def condition(self, V: np.ndarray) -> np.ndarray:
-        """``sum_m |V_m F_m| / |sum_m V_m F_m|`` per set, denominator and the kept numerators
-        ``(b, 1 + n_kept nu, nf)``: the factor by which rounding in the sums is amplified."""
+        """``sum_m |V_m F_m| / |sum_m V_m F_m|`` per set, denominator and numerators
+        ``(b, 1 + ny nu, nf)``: the factor by which rounding in the sums is amplified."""
         nf = self.dims[0]
         b = V.shape[0]
         mag = (np.abs(V) @ self.Fabs).reshape(b, -1, nf)
@@ -204,48 +204,4 @@ class MultiAffinePlan:
         val = np.hypot(R[:, :, 0], R[:, :, 1])
         with np.errstate(divide="ignore", invalid="ignore"):
             return mag / val
-
-
-def _dependent(den: np.ndarray, num: np.ndarray, H0: np.ndarray, rtol: float = 1e-12):
-    """Outputs whose numerators are frequency-only combinations of earlier outputs' and ``den``.
-
-    ``num (m, ny, nu, nf)``: output ``y`` is *derived* when for every frequency
-    ``num[:, y, u] = sum_j c_j num[:, kept_j, u] + e_u den`` (all monomials and inputs at once,
-    least squares on equilibrated rows, residual at rounding level), so that
-    ``H_y = sum_j c_j H_kept_j + e_u`` after the division -- for instance
-    :math:`a_z = (u_0/g)(\dot\alpha - q)` with :math:`\dot\alpha = s\alpha` when the
-    :math:`\alpha` row does not vary. The rewrite is kept only if it reproduces ``H0``
-    (``(ny, nu, nf)``, the base point) to ``rtol`` (no cancellation there). Returns
-    ``kept`` (output indices) and ``{y: (c (n_kept_y, nf), e (nu, nf), n_kept_y)}``.
-    """
-    m, ny, nu, nf = num.shape
-    kept: list[int] = []
-    derived: dict[int, tuple[np.ndarray, np.ndarray, int]] = {}
-    for y in range(ny):
-        if kept:
-            j = len(kept)
-            # rows (f, m, u), columns: kept outputs, then one offset per input
-            basis = np.zeros((nf, m, nu, j + nu), complex)
-            for c, yk in enumerate(kept):
-                basis[..., c] = np.moveaxis(num[:, yk], -1, 0)
-            for u in range(nu):
-                basis[:, :, u, j + u] = den.T
-            target = np.moveaxis(num[:, y], -1, 0)            # (nf, m, nu)
-            basis = basis.reshape(nf, m * nu, j + nu)
-            target = target.reshape(nf, m * nu)
-            scale = np.maximum(np.abs(basis).max(axis=-1), np.abs(target))
-            ok = scale > 0
-            scale = np.where(ok, scale, 1.0)
-            Qm, Rm = np.linalg.qr(basis / scale[..., None])
-            x = np.linalg.solve(Rm, np.einsum("fmk,fm->fk", Qm.conj(), target / scale)[..., None])
-            x = x[..., 0]                                     # (nf, j + nu)
-            resid = np.abs(np.einsum("fmk,fk->fm", basis, x) - target) / scale
-            if np.all(np.isfinite(x)) and resid.max() <= 1e-10:
-                coef, off = x[:, :j].T, x[:, j:].T            # (j, nf), (nu, nf)
-                approx = np.einsum("jf,juf->uf", coef, H0[kept]) + off
-                if np.all(np.abs(approx - H0[y]) <= rtol * np.abs(H0[y])):
-                    derived[y] = (np.ascontiguousarray(coef), np.ascontiguousarray(off), j)
-                    continue
-        kept.append(y)
-    return kept, derived
 
