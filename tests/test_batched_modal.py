@@ -70,8 +70,9 @@ def test_non_affine_batch_matches_python_control(name, kw):
     np.testing.assert_allclose(H1, H[3], rtol=1e-13)
 
 
-def test_modal_sensitivities_match_the_closed_form_derivative():
-    model = _model(*MODELS[1])
+@pytest.mark.parametrize("name,kw", [MODELS[1], MODELS[0]])
+def test_modal_sensitivities_match_the_closed_form_derivative(name, kw):
+    model = _model(name, kw)
     th = scatter(model, 5, 0.1, 3)
     H, dH = model.sensitivities(OMEGA, th)
     assert dH.shape == H.shape + (th.shape[1],)
@@ -131,6 +132,119 @@ def test_batch_changing_fixed_rows_falls_back_to_all_states():
     for b in range(4):
         ref = control_response(aeframe.StateSpace(A[b], B[b], C[b], D[b]))
         assert np.max(np.abs(H[b] - ref) / np.abs(ref)) < 1e-10
+
+
+# -- the multi-affine (monomial) route: modal parameters change a few entries of a few rows -------
+GRID = np.logspace(-1, 2, 200)
+MONOMIAL_MODELS = [
+    ("full", dict(free=MODAL)),                                               # 3**4 = 81 monomials
+    ("truncated", dict(modes=[1, 2], free=["omega_1", "zeta_1", "omega_2", "zeta_2"])),
+    ("residualized", dict(dynamic=[1, 2], residualized=[3, 4],
+                          free=["omega_1", "zeta_1", "omega_2", "zeta_2"])),
+    # an entry of B (Ceta_1_delta) and a whole row scaled (M_2) beside omega_1, zeta_3
+    ("full", dict(free=["omega_1", "Ceta_1_delta", "M_2", "zeta_3"])),
+]
+
+
+def _plans(model, omega):
+    return model._engine(omega)[1].__dict__.get("_multiaffine_plans", [])
+
+
+def _wide_draws(model, n, seed):
+    """omega_i x U(0.5, 2), zeta_i ~ U(0.002, 0.6), anything else x U(0.7, 1.3)."""
+    rng = np.random.default_rng(seed)
+    th = model.theta0 * np.ones((n, 1))
+    for k, name in enumerate(model.free_names):
+        if name.startswith("omega_"):
+            th[:, k] *= rng.uniform(0.5, 2.0, n)
+        elif name.startswith("zeta_"):
+            th[:, k] = rng.uniform(0.002, 0.6, n)
+        else:
+            th[:, k] *= rng.uniform(0.7, 1.3, n)
+    return th
+
+
+@pytest.mark.parametrize("name,kw", MONOMIAL_MODELS)
+def test_random_modal_batches_on_the_monomial_route_match_python_control(name, kw):
+    model = _model(name, kw)
+    th = _wide_draws(model, 16, 11)
+    H = model.frequency_response(GRID, th)
+    assert _plans(model, GRID), "the batch should take the monomial route"
+    for b in range(th.shape[0]):
+        ref = control_response(model.statespace(th[b]), GRID)
+        assert np.max(np.abs(H[b] - ref) / np.abs(ref)) < 1e-10
+    # a single set and a small-spread batch (the benchmark's 5 %) on the same plan
+    H1 = model.frequency_response(GRID, th[5])
+    np.testing.assert_allclose(H1, H[5], rtol=1e-12)
+    th5 = model.theta0 * (1.0 + 0.05 * np.random.default_rng(12).standard_normal((8, th.shape[1])))
+    H5 = model.frequency_response(GRID, th5)
+    for b in range(th5.shape[0]):
+        ref = control_response(model.statespace(th5[b]), GRID)
+        assert np.max(np.abs(H5[b] - ref) / np.abs(ref)) < 1e-10
+
+
+@pytest.mark.parametrize("name,kw", MONOMIAL_MODELS[:3])
+def test_monomial_route_at_the_resonances_of_every_set(name, kw):
+    """The grid holds every set's damped natural frequencies (lightly damped: zeta down to 0.002):
+    each set is evaluated right at its own resonance peaks and at the others'."""
+    model = _model(name, kw)
+    th = _wide_draws(model, 8, 13)
+    for k, n in enumerate(model.free_names):
+        if n.startswith("zeta_"):
+            th[:, k] = np.random.default_rng(14).uniform(0.002, 0.03, th.shape[0])
+    poles = [np.linalg.eigvals(model.statespace(t).A) for t in th]
+    omega = np.unique(np.concatenate([np.abs(p.imag[p.imag > 0]) for p in poles]))
+    H = model.frequency_response(omega, th)
+    assert _plans(model, omega)
+    for b in range(th.shape[0]):
+        ref = control_response(model.statespace(th[b]), omega)
+        assert np.max(np.abs(H[b] - ref) / np.abs(ref)) < 1e-10
+
+
+def test_badly_conditioned_batches_fall_back_to_elimination(monkeypatch):
+    model = _model(*MONOMIAL_MODELS[0])
+    th = _wide_draws(model, 6, 15)
+    H = model.frequency_response(GRID, th)
+    _, eng = model._engine(GRID)
+    calls = []
+    original = eng._row_schur
+    monkeypatch.setattr(eng, "_row_schur", lambda *a, **k: calls.append(1) or original(*a, **k))
+    monkeypatch.setattr(eng, "MULTIAFFINE_MAX_CONDITION", 1.0)     # nothing is that well scaled
+    He = model.frequency_response(GRID, th)
+    assert calls, "the elimination should have run"
+    for b in range(th.shape[0]):
+        ref = control_response(model.statespace(th[b]), GRID)
+        assert np.max(np.abs(He[b] - ref) / np.abs(ref)) < 1e-10
+    np.testing.assert_allclose(He, H, rtol=1e-10)
+
+
+def test_multiaffine_engine_on_random_systems_against_dense_solves():
+    """The engine alone (no aircraft): random stable systems whose rows 3 and 5 change in some
+    entries of A and B per set, against C (sI - A)^-1 B + D by dense solves."""
+    rng = np.random.default_rng(16)
+    n, nu, ny, b = 7, 2, 3, 5
+    A0 = rng.standard_normal((n, n)) - 4.0 * np.eye(n)
+    B0, C0, D0 = rng.standard_normal((n, nu)), rng.standard_normal((ny, n)), rng.standard_normal((ny, nu))
+    omega = np.logspace(-1, 1.5, 40)
+    eng = eng_mod.SchurFrequencyResponse(A0, B0, C0, D0, [3, 5], omega, row_partition=True)
+    A = np.repeat(A0[None], b, axis=0)
+    B = np.repeat(B0[None], b, axis=0)
+    A[:, 3, [0, 3, 6]] += 0.5 * rng.standard_normal((b, 3))
+    A[:, 5, [5]] += 0.5 * rng.standard_normal((b, 1))
+    B[:, 5, 1] += rng.standard_normal(b)
+    C = np.repeat(C0[None], b, axis=0)
+    D = np.repeat(D0[None], b, axis=0)
+    H = eng.evaluate_varying(A, B, C, D)
+    assert eng._multiaffine_plans[0].n_monomials == 4 * 3
+    s = 1j * omega[:, None, None]
+    for k in range(b):
+        ref = C0 @ np.linalg.solve(s * np.eye(n) - A[k], B[k]) + D0
+        np.testing.assert_allclose(H[k], ref, rtol=1e-11, atol=0)
+    # C changed in one set: the monomial route does not apply, the elimination answers
+    C[2, 0, 1] += 0.3
+    H2 = eng.evaluate_varying(A, B, C, D)
+    ref = C[2] @ np.linalg.solve(s * np.eye(n) - A[2], B[2]) + D0
+    np.testing.assert_allclose(H2[2], ref, rtol=1e-11, atol=0)
 
 
 # -- per-fit overhead: parse once, linearize once per model --------------------------------------

@@ -37,6 +37,7 @@ import functools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
+from typing import Any
 
 import numpy as np
 
@@ -572,8 +573,8 @@ def modal_system(aircraft: Aircraft, values: Mapping[str, complex | np.ndarray] 
     lead = np.broadcast_shapes(*{np.shape(x) for x in v.values() if not isinstance(x, float)})
     # every quantity's value (the aircraft's where ``values`` has none); scalars go into one
     # unbatched vector, which is broadcast over the batch once before the arrays are written
-    missing = object()
-    got = [v.get(name, missing) for name in names]
+    missing: Any = object()
+    got: list[Any] = [v.get(name, missing) for name in names]
     scalar = [i for i, x in enumerate(got)
               if x is missing or isinstance(x, float | int | complex) or np.ndim(x) == 0]
     flat = np.zeros(positions.size, dtype=dtype)
