@@ -73,7 +73,7 @@ class MultiAffinePlan:
         self.flatB = [rows[k] * nu + (c[c >= n] - n) for k, c in enumerate(self.cols)]
         self.baseA = [A0.reshape(-1)[i] for i in self.flatA]
         self.baseB = [B0.reshape(-1)[i] for i in self.flatB]
-        self.n_monomials = m = int(np.prod([1 + c.size for c in self.cols]))
+        self.n_monomials = int(np.prod([1 + c.size for c in self.cols]))
         # G E_R and G B0 by one solve per frequency, then C0 G E_R and H0
         M = s[:, None, None] * np.eye(n) - A0
         rhs = np.concatenate([np.eye(n)[:, rows], B0], axis=1)
@@ -81,30 +81,35 @@ class MultiAffinePlan:
         Gc, GB = X[..., :q], X[..., q:]                        # (nf, n, q), (nf, n, nu)
         CG = C0 @ Gc                                           # (nf, ny, q)
         H0 = C0 @ GB + D0                                      # (nf, ny, nu)
-        den = np.zeros((m, nf), complex)
-        num = np.zeros((m, ny, nu, nf), complex)
+        rep = [[_integral_of(A0, B0, rows, c, cols) for c in cols] for cols in self.cols]
+        keys: dict[tuple, int] = {}
+        dets: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+        fns: list[tuple[np.ndarray, np.ndarray]] = []
+        pick = []
         choices = itertools.product(*[range(-1, c.size) for c in self.cols])   # row 0 slowest
-        for i, choice in enumerate(choices):
-            picked = [(k, int(self.cols[k][j])) for k, j in enumerate(choice) if j >= 0]
-            t = len(picked)
-            if not t:
-                den[i] = 1.0
-                num[i] = np.moveaxis(H0, 0, -1)
-                continue
-            ks = [k for k, _ in picked]
-            # the bordered matrix for every (y, u) at once: (nf, ny, nu, t + 1, t + 1)
-            Z = np.zeros((nf, ny, nu, t + 1, t + 1), complex)
-            for a, (_, c) in enumerate(picked):
-                if c < n:                                      # an entry of A: -row c of G E_R
-                    Z[:, :, :, a, :t] = -Gc[:, c, ks][:, None, None, :]
-                    Z[:, :, :, a, t] = -GB[:, c][:, None, :]
-                else:                                          # an entry of B: -e_u on input u
-                    Z[:, :, c - n, a, t] = -1.0
-            Z[:, :, :, t, :t] = CG[:, :, ks][:, :, None, :]
-            Z[:, :, :, t, t] = H0
-            num[i] = np.moveaxis(np.linalg.det(Z), 0, -1)
-            if all(c < n for _, c in picked):
-                den[i] = np.linalg.det(Z[:, 0, 0, :t, :t])
+        for choice in choices:
+            # an entry whose state integrates another entry's state has that entry's
+            # coefficients over s (see _integral_of): only the power of 1/s is new
+            base = tuple(-1 if j < 0 else rep[k][j][0] for k, j in enumerate(choice))
+            power = sum(rep[k][j][1] for k, j in enumerate(choice) if j >= 0)
+            key = (base, power)
+            if key not in keys:
+                if base not in dets:
+                    dets[base] = self._coefficients(base, Gc, GB, CG, H0)
+                d, nm = dets[base]
+                w = s ** -power if power else 1.0
+                keys[key] = len(fns)
+                fns.append((d * w, nm * w))
+            pick.append(keys[key])
+        m = len(fns)
+        den = np.array([f[0] for f in fns]).reshape(m, nf)
+        num = np.array([f[1] for f in fns]).reshape(m, ny, nu, nf)
+        #: ``(n_monomials, m)`` 0/1: which coefficient function every monomial multiplies
+        #: (``None``: one each)
+        self.P = None
+        if m < self.n_monomials:
+            self.P = np.zeros((self.n_monomials, m))
+            self.P[np.arange(self.n_monomials), pick] = 1.0
         self.den, self.num = den, num
         # (an output that is a frequency-only combination of others, like a_z = (u0/g)(s alpha
         # - q), could skip its numerator; measured: near that output's zeros the combination
@@ -131,6 +136,31 @@ class MultiAffinePlan:
         grids = np.meshgrid(*[np.r_[0, 1 + c] for c in row_cols], indexing="ij")
         self._pick = [g.reshape(-1) for g in grids]             # row 0 slowest
 
+    def _coefficients(self, choice, Gc, GB, CG, H0) -> tuple[np.ndarray, np.ndarray]:
+        """Denominator ``(nf,)`` and numerator ``(ny, nu, nf)`` coefficient of the monomial
+        picking, in row ``k``, entry ``choice[k]`` (an index into ``cols[k]``; ``-1``: none)."""
+        nf, n, _ = Gc.shape
+        ny, nu = H0.shape[1:]
+        picked = [(k, int(self.cols[k][j])) for k, j in enumerate(choice) if j >= 0]
+        t = len(picked)
+        if not t:
+            return np.ones(nf, complex), np.moveaxis(H0, 0, -1).astype(complex)
+        ks = [k for k, _ in picked]
+        # the bordered matrix for every (y, u) at once: (nf, ny, nu, t + 1, t + 1)
+        Z = np.zeros((nf, ny, nu, t + 1, t + 1), complex)
+        for a, (_, c) in enumerate(picked):
+            if c < n:                                          # an entry of A: -row c of G E_R
+                Z[:, :, :, a, :t] = -Gc[:, c, ks][:, None, None, :]
+                Z[:, :, :, a, t] = -GB[:, c][:, None, :]
+            else:                                              # an entry of B: -e_u on input u
+                Z[:, :, c - n, a, t] = -1.0
+        Z[:, :, :, t, :t] = CG[:, :, ks][:, :, None, :]
+        Z[:, :, :, t, t] = H0
+        num = np.moveaxis(np.linalg.det(Z), 0, -1)
+        den = (np.linalg.det(Z[:, 0, 0, :t, :t]) if all(c < n for _, c in picked)
+               else np.zeros(nf, complex))
+        return den, num
+
     def covers(self, mask: np.ndarray) -> bool:
         """Whether this plan's varying entries include every entry ``mask`` marks."""
         return bool(not np.any(mask & ~self.mask))
@@ -146,11 +176,11 @@ class MultiAffinePlan:
         np.take(B.reshape(b, -1), self._takeB, axis=1, out=d[:, 1 + na:])
         d[:, 1:] -= self._base
         if not self._pick:
-            return d[:, :1].copy()
+            return d[:, :1].copy()           # (the one monomial, 1)
         V = d[:, self._pick[0]]
         for pick in self._pick[1:]:
             V *= d[:, pick]
-        return V
+        return V if self.P is None else V @ self.P
 
     def response(self, V: np.ndarray, matmul, scratch, max_condition: float = np.inf
                  ) -> np.ndarray | None:
@@ -205,3 +235,27 @@ class MultiAffinePlan:
         with np.errstate(divide="ignore", invalid="ignore"):
             return mag / val
 
+
+
+def _integral_of(A0, B0, rows, c: int, cols: np.ndarray) -> tuple[int, int]:
+    r"""``(j, p)``: entry ``c`` of a varying row stands for entry ``cols[j]`` times :math:`s^{-p}`.
+
+    When the state ``c`` is the integral of the state ``c2`` (row ``c`` of ``A_0`` is
+    :math:`e_{c_2}^T`, ``B_0`` zero there, the row fixed: :math:`\dot x_c = x_{c_2}`, a modal
+    displacement and its rate), :math:`G_{c,R} = G_{c_2,R}/s` and :math:`(GB_0)_c = (GB_0)_{c_2}/s`,
+    so a monomial picking ``c`` in a row has the coefficients of the one picking ``c2`` over ``s``:
+    with both varying (``omega_i`` and ``zeta_i`` in the row of :math:`\ddot\eta_i`) the monomials
+    collapse to products of :math:`\Delta_{c_2} + \Delta_c/s`, expanded in powers of
+    :math:`1/s` (48 coefficient functions instead of 81 for four modes).
+    """
+    n = A0.shape[0]
+    where = {int(x): i for i, x in enumerate(cols)}
+    power, cur = 0, int(c)
+    for _ in range(n):
+        if cur >= n or cur in set(rows.tolist()) or np.any(B0[cur]):
+            break
+        nz = np.flatnonzero(A0[cur])
+        if nz.size != 1 or A0[cur, nz[0]] != 1.0 or int(nz[0]) not in where or nz[0] == cur:
+            break
+        cur, power = int(nz[0]), power + 1
+    return where[cur], power
