@@ -81,7 +81,7 @@ class MultiAffinePlan:
         Gc, GB = X[..., :q], X[..., q:]                        # (nf, n, q), (nf, n, nu)
         CG = C0 @ Gc                                           # (nf, ny, q)
         H0 = C0 @ GB + D0                                      # (nf, ny, nu)
-        rep = [[_integral_of(A0, B0, rows, c, cols) for c in cols] for cols in self.cols]
+        rep = [[_integral_of(A0, B0, rows, int(c), cols) for c in cols] for cols in self.cols]
         keys: dict[tuple, int] = {}
         dets: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
         fns: list[tuple[np.ndarray, np.ndarray]] = []
