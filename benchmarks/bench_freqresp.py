@@ -20,7 +20,9 @@ values:
 * ``general_*``: a model that is not affine in its free parameters (``Cz_alpha, omega_1``), which
   assembles every parameter set in Python.
 * ``modal_*``: ``omega_1..4`` and ``zeta_1..4`` free (not affine): ``modal_batched_per_set`` one
-  call with a batch of 64 (batched assembly, row-partition Schur complement, batched elimination),
+  call with a batch of 64 (batched assembly, then the multi-affine route of
+  :mod:`aeframe.lti.multiaffine`: monomials of the changed entries times frequency-only
+  coefficients, one matrix product; the row-partition elimination when that does not apply),
   ``modal_single``, ``modal_sensitivities_batched_per_set``; ``modal_before_batched_per_set`` the
   route this replaced (one ``assemble`` per set, the rows-and-columns Schur engine), re-run here;
   ``control_modal`` python-control on one of those sets.
