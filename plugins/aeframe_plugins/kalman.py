@@ -890,36 +890,32 @@ class _PointMap:
     point in a Python loop. The smallest wrapper that keeps filterpy's public ``predict()`` /
     ``update()``: before each call the sigma points are mapped in one vectorized call
     (:meth:`prepare`; one batched matrix exponential for all of them), and each of filterpy's
-    calls returns its row. A point that was not prepared (checked through a projection) is mapped
-    on its own, so the callable is correct for any caller."""
+    calls returns its row. A point that was not prepared (its bytes differ from the prepared
+    point's) is mapped on its own, so the callable is correct for any caller."""
 
     def __init__(self, single) -> None:
         self.single = single
-        self.pts = np.zeros((0, 0))
         self.rows: list[np.ndarray] = []
-        self.keys: list[float] = []
-        self.tols: list[float] = []
+        self.keys: list[bytes] = []
+        self.index: dict[bytes, int] = {}
         self.args: tuple = ()
         self.i = 0
-        self.w: np.ndarray = np.zeros(0)
 
     def prepare(self, pts: np.ndarray, out: np.ndarray, *args: Any) -> None:
-        if self.w.size != pts.shape[1]:
-            self.w = np.random.default_rng(0).standard_normal((pts.shape[1],))
-        self.pts, self.rows, self.args, self.i = pts, list(out), args, 0
-        self.keys = (pts @ self.w).tolist()
-        self.tols = (1e-9 * (np.abs(pts) @ np.abs(self.w)) + 1e-300).tolist()
+        self.rows, self.args, self.i = list(out), args, 0
+        self.keys = [np.ascontiguousarray(p, dtype=float).tobytes() for p in pts]
+        self.index = {}
 
     def __call__(self, s: np.ndarray, *_: Any, **__: Any) -> np.ndarray:
         i = self.i
         self.i = i + 1
-        v = float(s @ self.w)
-        if i < len(self.keys) and abs(v - self.keys[i]) <= self.tols[i]:
+        key = s.tobytes() if s.dtype == np.float64 else np.asarray(s, dtype=float).tobytes()
+        if i < len(self.keys) and key == self.keys[i]:      # filterpy's order: the usual case
             return self.rows[i]
-        for j, (key, tol) in enumerate(zip(self.keys, self.tols, strict=True)):
-            if abs(v - key) <= tol and np.array_equal(s, self.pts[j]):
-                return self.rows[j]
-        return self.single(s, *self.args)
+        if not self.index:
+            self.index = {k: j for j, k in enumerate(self.keys)}
+        j = self.index.get(key)
+        return self.rows[j] if j is not None else self.single(s, *self.args)
 
 
 class _CachedPoints:
@@ -940,9 +936,28 @@ class _CachedPoints:
         lx, lP, sig = self._last
         if lx is not None and np.array_equal(x, lx) and np.array_equal(P, lP):
             return sig.copy()
-        sig = self.points.sigma_points(x, P)
+        sig = self._merwe(x, P)
         self._last = (np.array(x, copy=True), np.array(P, copy=True), sig)
         return sig.copy()
+
+    def _merwe(self, x: np.ndarray, P: np.ndarray) -> np.ndarray:
+        """``MerweScaledSigmaPoints.sigma_points`` with its loop over the ``2n`` points as two
+        array operations: the same factor (the object's own ``sqrt``) and the same elementwise
+        subtractions, so the same bits (falls back to the object's method for a custom
+        ``subtract`` or a non-vector ``x``)."""
+        pt = self.points
+        x = np.asarray(x)
+        n = pt.n
+        if pt.subtract is not np.subtract or x.size != n:
+            return pt.sigma_points(x, P)
+        lambda_ = pt.alpha**2 * (n + pt.kappa) - n
+        U = pt.sqrt((lambda_ + n) * np.asarray(P))
+        sig = np.empty((2 * n + 1, n))
+        sig[0] = x.ravel()
+        np.subtract(x.ravel(), -U, out=sig[1:n + 1])
+        np.subtract(x.ravel(), U, out=sig[n + 1:])
+        return sig
+
 
 
 def run_ukf(sys: AugmentedModel, z0: np.ndarray, P0: np.ndarray, Q: np.ndarray, R: np.ndarray,
