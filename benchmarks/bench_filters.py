@@ -23,6 +23,8 @@
   - ``filterpy_floor``: filterpy's own ``update()``/``predict()`` alone with constant (stable)
     16 x 16 ``F`` and 3 x 16 ``H``: the per-step cost of filterpy's Python, which any filter built
     on it pays; ``ratio_to_floor`` = aeframe's time / the floor's (>= 1).
+  - ``ukf_filterpy_floor``: the same for filterpy's ``UnscentedKalmanFilter`` (33 sigma points,
+    linear ``fx``/``hx``): the ``ukf`` cases' ``ratio_to_floor`` is against this one.
 
   Each case also reports the largest |theta - truth| / std of its estimate.
 * ``fourier``: the finite Fourier transform (cubic end-corrected) of a 10-minute 100 Hz record
@@ -84,6 +86,25 @@ def filterpy_floor(z: np.ndarray, L: int) -> None:
     for zk in z:
         f.update(zk[:, None], hj, hx)
         f.predict()
+
+
+def ukf_filterpy_floor(z: np.ndarray, L: int) -> None:
+    """filterpy's ``UnscentedKalmanFilter`` (``MerweScaledSigmaPoints``, 2L + 1 points) with a
+    constant, stable linear ``fx`` and ``hx``: filterpy's own per-step Python (its loops over the
+    sigma points in ``predict``, ``update``, ``cross_variance`` and the sigma points), which any
+    unscented filter built on it pays."""
+    from filterpy.kalman import MerweScaledSigmaPoints, UnscentedKalmanFilter
+
+    rng = np.random.default_rng(0)
+    F = scipy.linalg.expm(0.01 * (rng.standard_normal((L, L)) - 3 * np.eye(L)))
+    H = rng.standard_normal((z.shape[1], L))
+    f = UnscentedKalmanFilter(dim_x=L, dim_z=z.shape[1], dt=0.01, hx=lambda x: H @ x,
+                              fx=lambda x, dt: F @ x,
+                              points=MerweScaledSigmaPoints(L, alpha=1.0, beta=2.0, kappa=0.0))
+    f.Q, f.R, f.P = 1e-8 * np.eye(L), 1e-4 * np.eye(z.shape[1]), np.eye(L)
+    for zk in z:
+        f.predict()
+        f.update(zk)
 
 
 def user_loop(model, data, P0: np.ndarray, R: np.ndarray, lean: bool) -> np.ndarray:
@@ -176,6 +197,7 @@ def bench_filters(repeat: int) -> dict:
 
     runs = {
         "filterpy_floor": lambda: filterpy_floor(data.outputs, L),
+        "ukf_filterpy_floor": lambda: ukf_filterpy_floor(data.outputs, L),
         "user_loop": lambda: user_loop(aeframe.get_model("full", "c2", values=start), data, P0, R,
                                        lean=False),
         "lean_user_loop": lambda: user_loop(aeframe.get_model("full", "c2", values=start), data,
@@ -197,6 +219,7 @@ def bench_filters(repeat: int) -> dict:
         out[key] = {"us_per_step": 1e6 * best[key],
                     "max_abs_z_vs_truth": float(np.max(np.abs((th - truth) / sd)))}
     out["filterpy_floor"] = {"us_per_step": 1e6 * best["filterpy_floor"]}
+    out["ukf_filterpy_floor"] = {"us_per_step": 1e6 * best["ukf_filterpy_floor"]}
     for key in cases:
         r = outs[key]
         t = best[key]
@@ -204,7 +227,8 @@ def bench_filters(repeat: int) -> dict:
             "us_per_step": 1e6 * t, "steps_per_s": 1.0 / t,
             "ratio_to_user_loop": best["user_loop"] / t,
             "ratio_to_lean_user_loop": best["lean_user_loop"] / t,
-            "ratio_to_floor": t / best["filterpy_floor"],
+            "ratio_to_floor": t / best["ukf_filterpy_floor" if key.startswith("ukf")
+                                      else "filterpy_floor"],
             "jacobian_updates": r.info.get("jacobian_updates"),
             "max_abs_z_vs_truth": float(np.max(np.abs((r.theta - truth)
                                                       / np.sqrt(np.diag(r.covariance)))))}

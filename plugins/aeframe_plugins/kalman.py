@@ -170,8 +170,13 @@ def expm_small(M: np.ndarray, degree: int | None = None, norm: float | None = No
     basis[1] = X
     basis[2] = X2
     groups = (coef @ basis.reshape(3, -1)).reshape((top + 1,) + M.shape)
-    E = groups[top]
-    for i in range(top - 1, -1, -1):
+    # the top group is c_degree I (degree a multiple of 3): its product with X^3 is a scaling
+    # (the same numbers as the matrix product: the other terms are exact zeros)
+    if top and not coef[top, 1:].any():
+        E, first = coef[top, 0] * X3 + groups[top - 1], top - 2
+    else:
+        E, first = groups[top], top - 1
+    for i in range(first, -1, -1):
         E = X3 @ E + groups[i]
     for _ in range(s):
         E = E @ E
