@@ -332,6 +332,8 @@ class SchurFrequencyResponse:
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
         state["_pool"] = []          # scratch memory is not worth pickling
+        # nor the monomial plans (~1 MB each, rebuilt on first use)
+        state.pop("_multiaffine_plans", None)
         return state
 
     @property

@@ -29,7 +29,7 @@ its monomials ``V (b, m)``, one real matrix product ``V @ F`` giving every denom
 numerator, and one division: exact (no linearization), no per-set or per-frequency solves.
 
 At the base point ``d = 1`` and ``N = H_0``: the monomials are the offsets from the base, so
-their sums stay well scaled for batches around it (see :func:`condition`).
+their sums stay well scaled for batches around it (see :meth:`MultiAffinePlan.condition`).
 """
 
 from __future__ import annotations
@@ -110,7 +110,6 @@ class MultiAffinePlan:
         if m < self.n_monomials:
             self.P = np.zeros((self.n_monomials, m))
             self.P[np.arange(self.n_monomials), pick] = 1.0
-        self.den, self.num = den, num
         # (an output that is a frequency-only combination of others, like a_z = (u0/g)(s alpha
         # - q), could skip its numerator; measured: near that output's zeros the combination
         # cancels to 4e-11 relative against 4e-12 for its own numerator, so every output keeps one)
@@ -118,8 +117,6 @@ class MultiAffinePlan:
         #: ``F.T``: rows ``(function, re|im, frequency)``, for the product ``F.T @ V.T`` whose
         #: every real or imaginary part is one contiguous ``(nf, b)`` block
         self.FT = np.ascontiguousarray(np.stack([G.real, G.imag], axis=2).reshape(m, -1).T)
-        #: ``|F|`` entrywise, ``(m, n_functions * nf)``, for :meth:`condition`
-        self.Fabs = np.abs(G).reshape(m, -1)
         #: ``|den|`` coefficients frequency-first, ``(nf, m)``, for the check in :meth:`response`
         self.den_abs_T = np.ascontiguousarray(np.abs(den).T)
         self.dims = (nf, ny, nu)
@@ -229,7 +226,9 @@ class MultiAffinePlan:
         ``(b, 1 + ny nu, nf)``: the factor by which rounding in the sums is amplified."""
         nf = self.dims[0]
         b = V.shape[0]
-        mag = (np.abs(V) @ self.Fabs).reshape(b, -1, nf)
+        parts = self.FT.reshape(-1, 2, nf, self.FT.shape[1])           # (function, re|im, f, m)
+        Fabs = np.hypot(parts[:, 0], parts[:, 1]).reshape(-1, self.FT.shape[1])
+        mag = (np.abs(V) @ Fabs.T).reshape(b, -1, nf)
         R = (V @ self.FT.T).reshape(b, -1, 2, nf)
         val = np.hypot(R[:, :, 0], R[:, :, 1])
         with np.errstate(divide="ignore", invalid="ignore"):
