@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .multiaffine import MAX_MONOMIALS, MultiAffinePlan
 from .statespace import _check_omega
 
 
@@ -331,6 +332,8 @@ class SchurFrequencyResponse:
     def __getstate__(self) -> dict:
         state = self.__dict__.copy()
         state["_pool"] = []          # scratch memory is not worth pickling
+        # nor the monomial plans (~1 MB each, rebuilt on first use)
+        state.pop("_multiaffine_plans", None)
         return state
 
     @property
@@ -673,9 +676,13 @@ class SchurFrequencyResponse:
         return True
 
     def _rational_response(self, rat: _Rational, delta: np.ndarray) -> np.ndarray:
+        return self._ratio_response(rat.monomials(delta), rat.F)
+
+    def _ratio_response(self, V: np.ndarray, F: np.ndarray) -> np.ndarray:
+        """``H (b, nf, ny, nu) = N / d`` from monomials ``V (b, m)`` and coefficients ``F`` whose
+        rows are ``[d | N]`` over frequency as interleaved complex (see :class:`_Rational`)."""
         nf, _, ny, nu = self._dims
-        H = np.empty((delta.shape[0], nf, ny, nu), complex)
-        V = rat.monomials(delta)
+        H = np.empty((V.shape[0], nf, ny, nu), complex)
         ws = self._acquire()
         try:
             # blocks of RATIONAL_BLOCK sets keep the scratch rows in cache for large batches
@@ -683,7 +690,7 @@ class SchurFrequencyResponse:
             for i in range(0, V.shape[0], self.RATIONAL_BLOCK):
                 Vi = V[i:i + self.RATIONAL_BLOCK]
                 b = Vi.shape[0]
-                R = np.matmul(Vi, rat.F, out=ws("rational", (b, rat.F.shape[1]), float)).view(complex)
+                R = _matmul_one_thread(Vi, F, ws("rational", (b, F.shape[1]), float)).view(complex)
                 # numpy's division: _reciprocal's real arithmetic is slower on these strided rows
                 inv = np.divide(1.0, R[:, :nf], out=ws("rational_inv", (b, nf)))
                 # frequency-last arithmetic (long inner loops), written into the (b, nf, ny, nu) result
@@ -872,19 +879,61 @@ class SchurFrequencyResponse:
                 A0, B0, C0, D0, np.arange(A0.shape[0]), self.omega, row_partition=True)
         return eng
 
+    #: largest rounding amplification of a denominator (``sum_m |V_m d_m| / |d|``, see
+    #: :meth:`MultiAffinePlan.response`) accepted on the monomial route; a batch above it anywhere
+    #: is solved by elimination. Measured on C2 with omega_i x [0.05, 10], zeta_i in [1e-4, 0.99]:
+    #: at most 4e4, errors <= 5e-12 against python-control.
+    MULTIAFFINE_MAX_CONDITION = 1e6
+
+    def _multiaffine(self, mask: np.ndarray) -> MultiAffinePlan | None:
+        """The monomial plan (:mod:`aeframe.lti.multiaffine`) for a batch that changes the entries
+        ``mask (p, n + nu)`` of the rows ``p`` of ``[A B]`` (and nothing else), built on first
+        use; ``None`` when it would need more than ``MAX_MONOMIALS`` monomials."""
+        plans = self.__dict__.setdefault("_multiaffine_plans", [])
+        for plan in plans:
+            if plan.covers(mask):
+                return plan
+        if int(np.prod(1 + mask.sum(axis=1))) > MAX_MONOMIALS:
+            return None
+        A0, B0, C0, D0 = self._base_full
+        plan = MultiAffinePlan(A0, B0, C0, D0, self.p, mask, self.s)
+        plans.append(plan)
+        if len(plans) > 4:
+            plans.pop(0)
+        return plan
+
     def evaluate_varying(self, A, B, C, D) -> np.ndarray:
         """Responses ``(b, nf, ny, nu)`` of a batch of full matrices ``A (b, n, n)``, ``B (b, n, nu)``,
         ``C (b, ny, n)``, ``D (b, ny, nu)`` that differ from set to set anywhere but in the rows
         ``e`` of ``A, B`` (engines built with ``row_partition=True``; a batch that changes those
         rows too is computed with all states in the varying block).
 
-        No per-set Python: frequency-only products prepared with the engine, a few rank-one
-        updates for the entries the batch changes, and a batched elimination over the
-        ``p x p`` systems (see :func:`_solve_stack`).
+        No per-set Python. When the batch changes only a few entries of the rows ``p`` (and
+        neither ``C`` nor ``D``), as modal parameters do, the responses are ratios of monomial
+        sums, one matrix product for the whole batch (:mod:`aeframe.lti.multiaffine`; plans
+        built on first use per pattern of changed entries). Otherwise: frequency-only products
+        prepared with the engine, a few rank-one updates for the entries the batch changes, and
+        a batched elimination over the ``p x p`` systems (see :func:`_solve_stack`).
         """
         A, B, C, D = (np.asarray(x) for x in (A, B, C, D))
-        if not self._check_rows(A, B):
+        A0, B0, C0, D0 = self._base_full
+        mA, mB = (A != A0).any(axis=0), (B != B0).any(axis=0)     # entries the batch changes
+        e = self.e
+        if e.size and (mA[e].any() or mB[e].any()):
             return self._general_engine().evaluate_varying(A, B, C, D)
+        plan = None
+        if A.dtype.kind != "c" and B.dtype.kind != "c" and not ((C != C0).any() or (D != D0).any()):
+            plan = self._multiaffine(np.concatenate([mA[self.p], mB[self.p]], axis=1))
+        if plan is not None:
+            ws = self._acquire()
+            try:
+                H = plan.response(plan.monomials(A, B), _matmul_one_thread,
+                                  lambda name, shape: ws(name, shape, float),
+                                  self.MULTIAFFINE_MAX_CONDITION)
+            finally:
+                self._release(ws)
+            if H is not None:
+                return H
         ws = self._acquire()
         try:
             _, xp, K, E = self._row_schur(A, B, C, D, False, ws)
@@ -935,6 +984,36 @@ class SchurFrequencyResponse:
             return H.transpose(2, 3, 0, 1), dH.transpose(3, 4, 1, 2, 0)     # views, no copies
         finally:
             self._release(ws)
+
+
+#: largest ``m * n * k`` of one matrix product in :func:`_matmul_one_thread` (OpenBLAS computes
+#: products up to ``2**18`` in the calling thread)
+ONE_THREAD_MNK = 2**18
+
+
+def _matmul_one_thread(X: np.ndarray, Y: np.ndarray, out: np.ndarray) -> np.ndarray:
+    """``X @ Y`` into ``out``, in blocks small enough for the BLAS to stay in the calling thread:
+    blocks of columns of ``Y``, or of rows of ``X`` when ``X`` is the taller.
+
+    The products here (a batch of monomials times frequency-only coefficients, ~0.5 ms) are
+    just large enough for OpenBLAS to hand them to its thread pool; on a machine whose cores
+    other processes keep busy, waking those threads costs 10-30x the arithmetic (measured:
+    16 ms against 0.6 ms in blocks, 2 cores at load 2). Blocks also stay in cache.
+    """
+    (r, k), c = X.shape, Y.shape[1]
+    if X.shape[0] >= c:                      # blocks of rows of X
+        step = max(8, ONE_THREAD_MNK // max(1, k * c))
+        if step >= r:
+            return np.matmul(X, Y, out=out)
+        for j in range(0, r, step):
+            np.matmul(X[j:j + step], Y, out=out[j:j + step])
+        return out
+    step = max(8, ONE_THREAD_MNK // max(1, r * k))
+    if step >= c:
+        return np.matmul(X, Y, out=out)
+    for j in range(0, c, step):
+        np.matmul(X, Y[:, j:j + step], out=out[:, j:j + step])
+    return out
 
 
 def _contract(K: np.ndarray, X: np.ndarray, E: np.ndarray | None, ws: _Workspace | None = None,
