@@ -1,6 +1,7 @@
 r"""The note's equations as matrices: Eqs. (1)-(2) assembled, Eqs. (3)-(4) residualization, F.
 
-This module is the one place where the aeroelastic equations become matrices (the estimation
+This module is one idea -- the one place where the aeroelastic equations become matrices, kept
+whole so that every model family shares one assembly (the estimation
 model class built on it is :class:`aeframe.aero.modal.ModalModel`). Every estimation
 model (full, truncated, residualized, rigid) is the same :class:`ModalSystem` with a different
 set of modes kept, dropped or residualized; every estimator sees only the resulting

@@ -33,6 +33,7 @@ from typing import Any
 
 import numpy as np
 
+from ..core.data import TimeSeriesData
 from ..core.errors import DataError, InputError
 from ..signals.simulation import hold_matrices
 
@@ -371,3 +372,29 @@ def metrics_table(metrics: dict[str, dict[str, float]], units: Sequence[str] | N
         m = metrics[n]
         lines.append(f"{n:<10} {u:<7} {m['rms']:13.4g} {m['fit_percent']:8.2f} {m['theil']:8.4f}")
     return "\n".join(lines)
+
+
+#: airspeed change over a record (relative to the trim) above which the constant-q̄
+#: linearization's error is worth a note (HFB-320: 8 % gives ~4 % on the moment derivatives)
+SPEED_CHANGE_NOTE = 0.03
+
+
+def speed_notes(model: Any, data: Any) -> list[str]:
+    """A note when the record's airspeed changes by more than :data:`SPEED_CHANGE_NOTE` of the
+    trim and the model holds the dynamic pressure constant (docs/aircraft_file.md)."""
+    if not isinstance(data, TimeSeriesData) or "V" not in data.output_names:
+        return []
+    if getattr(model, "dynamic_pressure", "measured") != "constant":
+        return []
+    v0 = (data.metadata.get("trim") or {}).get("V")
+    if not v0:
+        return []
+    dv = data.outputs[:, data.output_names.index("V")]
+    change = float(np.ptp(dv)) / float(v0)
+    if change <= SPEED_CHANGE_NOTE:
+        return []
+    return [f"the airspeed changes by {100 * change:.1f} % of the trim over this record while the "
+            f"model holds the dynamic pressure at the trim: the aerodynamic terms are then off by "
+            f"up to {100 * (2 * change + change**2):.0f} %, which biases the derivatives (HFB-320: "
+            "8 % -> ~4 % on Cm); use -o 'dynamic_pressure=\"measured\"' (model option "
+            "dynamic_pressure='measured')"]
