@@ -34,11 +34,14 @@ def _fsync_path(path: Path, directory: bool = False) -> None:
         os.close(fd)
 
 
-def atomic_write(path: str | Path, writer: Callable[[Path], object]) -> Path:
+def atomic_write(path: str | Path, writer: Callable[[Path], object], *,
+                 sync_folder: bool = True) -> Path:
     """Call ``writer(tmp_path)`` then rename onto ``path`` (same directory, so the rename is atomic).
 
     The temporary file is fsynced before the rename and the folder after it, so after a power
-    loss ``path`` holds either the old or the new content, never a torn or empty file."""
+    loss ``path`` holds either the old or the new content, never a torn or empty file.
+    ``sync_folder=False`` leaves the folder's fsync to a later atomic write into the same folder
+    (its fsync makes both renames durable together)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
@@ -52,7 +55,8 @@ def atomic_write(path: str | Path, writer: Callable[[Path], object]) -> Path:
         writer(tmp_path)
         _fsync_path(tmp_path)
         os.replace(tmp_path, path)
-        _fsync_path(path.parent, directory=True)
+        if sync_folder:
+            _fsync_path(path.parent, directory=True)
     finally:
         if tmp_path.exists():
             tmp_path.unlink()
@@ -64,9 +68,10 @@ def atomic_write_text(path: str | Path, text: str) -> Path:
     return atomic_write(path, lambda p: p.write_text(text, encoding="utf-8"))
 
 
-def atomic_write_bytes(path: str | Path, data: bytes) -> Path:
-    """Write ``data`` to ``path`` atomically; returns the path."""
-    return atomic_write(path, lambda p: p.write_bytes(data))
+def atomic_write_bytes(path: str | Path, data: bytes, *, sync_folder: bool = True) -> Path:
+    """Write ``data`` to ``path`` atomically; returns the path (``sync_folder``: see
+    :func:`atomic_write`)."""
+    return atomic_write(path, lambda p: p.write_bytes(data), sync_folder=sync_folder)
 
 
 def read_text(path: str | Path, what: str = "file", fix: str | None = None,
@@ -132,7 +137,13 @@ def _jsonable(obj: Any) -> Any:
     return obj
 
 
+def json_bytes(obj: Any) -> bytes:
+    """``obj`` as indented UTF-8 JSON (numpy arrays and scalars, complex numbers and non-finite
+    floats converted to plain JSON values), as :func:`atomic_write_json` writes it."""
+    return (json.dumps(_jsonable(obj), indent=2, sort_keys=False) + "\n").encode("utf-8")
+
+
 def atomic_write_json(path: str | Path, obj: Any) -> Path:
     """Write ``obj`` as indented JSON atomically (numpy arrays and scalars, complex numbers and
     non-finite floats are converted to plain JSON values); returns the path."""
-    return atomic_write_text(path, json.dumps(_jsonable(obj), indent=2, sort_keys=False) + "\n")
+    return atomic_write_bytes(path, json_bytes(obj))

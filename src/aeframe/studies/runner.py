@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import socket
@@ -17,6 +18,7 @@ from ..core.errors import InputError
 from .jobs import Job, _init_params, _sha, derive_seed, expand_jobs
 from .spec import SPEC_VERSION, DataSection, StudySpec, _build_model, _data_options
 from .store import (
+    PreparedOutcome,
     StudyLock,
     _log,
     _now,
@@ -24,6 +26,7 @@ from .store import (
     job_paths,
     job_problem,
     manifest_hash,
+    prepare_outcome,
     read_manifest,
     read_run_log,
     study_hash,
@@ -107,6 +110,20 @@ def run_job(job: Job) -> dict[str, Any]:
         return {**base, "status": "error", "phase": phase, "error_type": type(exc).__name__,
                 "message": str(exc), "traceback": traceback.format_exc(),
                 "elapsed": time.perf_counter() - t0}
+
+
+def run_job_prepared(job: Job) -> PreparedOutcome:
+    """:func:`run_job` with its record and netCDF encoded where it ran
+    (:func:`~aeframe.studies.store.prepare_outcome`): what a study's workers return, so that the
+    client only writes the bytes."""
+    return prepare_outcome(job, run_job(job))
+
+
+def run_job_written(out_dir: Path, job: Job) -> dict[str, Any]:
+    """:func:`run_job`, its files written into the study folder ``out_dir`` where it ran (a
+    worker sharing the client's file system); returns the status the client logs."""
+    rec = _write_outcome(out_dir, job, run_job_prepared(job))
+    return {**rec, "written_by": os.getpid()}
 
 
 #: what a job writing netCDF imports on its first call (arviz pulls in matplotlib and
@@ -358,9 +375,14 @@ def _run_locked(spec: StudySpec, out: Path, jobs: list[Job], lock: StudyLock, ex
         bar = Progress(len(todo), f"study {spec.study.name}", "job")
     try:
         if todo:
-            for i, outcome in ex.imap_unordered(run_job, todo):
+            # workers on this machine write their own files (the client only logs); a
+            # cluster's workers may not see this folder and send the encoded files back
+            fn = (functools.partial(run_job_written, out)
+                  if getattr(ex, "kind", "") in ("serial", "local") else run_job_prepared)
+            for i, outcome in ex.imap_unordered(fn, todo):
                 job = todo[i]
-                rec = _write_outcome(out, job, outcome)
+                rec = (outcome if isinstance(outcome, dict) and "written_by" in outcome
+                       else _write_outcome(out, job, outcome))
                 ok = rec.get("status") == "ok"
                 n_ok += ok
                 n_failed += not ok

@@ -11,6 +11,7 @@ import json
 import os
 import socket
 import traceback
+from dataclasses import dataclass
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any, TextIO
@@ -96,9 +97,48 @@ def _file_sha256(path: Path) -> str:
     return h.hexdigest()
 
 
+@dataclass
+class PreparedOutcome:
+    """A finished job's files, encoded where the job ran (:func:`prepare_outcome`): the client
+    only writes bytes, which keeps its share of each job small when many workers feed it."""
+
+    status: str
+    elapsed: float | None
+    record: bytes                 # the completion (or error) record, JSON
+    netcdf: bytes | None
+
+
+def prepare_outcome(job: Job, outcome: dict[str, Any]) -> PreparedOutcome:
+    """Encode ``run_job``'s outcome as :func:`_write_outcome` writes it (the netCDF's name, size
+    and SHA-256 in the record), in the worker."""
+    from ..core.io import json_bytes
+    nc = None
+    if outcome.get("status") == "ok":
+        nc = outcome.pop("netcdf_bytes", None)
+        outcome["netcdf"] = None
+        if nc:
+            outcome["netcdf"] = f"{job.id}.nc"
+            # checked on resume: a netCDF damaged later (disk, copy) is found and rerun
+            outcome["netcdf_size"] = len(nc)
+            outcome["netcdf_sha256"] = hashlib.sha256(nc).hexdigest()
+    outcome["written"] = _now()
+    return PreparedOutcome(str(outcome.get("status")), outcome.get("elapsed"),
+                           json_bytes(outcome), nc)
+
+
 def _write_outcome(out_dir: Path, job: Job, outcome: Any) -> dict[str, Any]:
     from ..core.io import atomic_write_bytes, atomic_write_json
     p = job_paths(out_dir, job.id)
+    if isinstance(outcome, PreparedOutcome):
+        if outcome.status == "ok":
+            if outcome.netcdf:          # the netCDF first: the JSON marks completion
+                atomic_write_bytes(p["nc"], outcome.netcdf, sync_folder=False)
+            atomic_write_bytes(p["json"], outcome.record)
+            if p["error"].exists():
+                p["error"].unlink()
+        else:
+            atomic_write_bytes(p["error"], outcome.record)
+        return {"status": outcome.status, "elapsed": outcome.elapsed}
     if isinstance(outcome, BaseException):      # the worker itself died (or Dask lost it)
         outcome = {"job": job.record(), "status": "error", "phase": "executor",
                    "error_type": type(outcome).__name__, "message": str(outcome),
@@ -106,8 +146,8 @@ def _write_outcome(out_dir: Path, job: Job, outcome: Any) -> dict[str, Any]:
     if outcome.get("status") == "ok":
         nc = outcome.pop("netcdf_bytes", None)
         outcome["netcdf"] = None
-        if nc:
-            atomic_write_bytes(p["nc"], nc)       # the netCDF first: the JSON marks completion
+        if nc:       # the netCDF first: the JSON marks completion (its folder fsync covers both)
+            atomic_write_bytes(p["nc"], nc, sync_folder=False)
             outcome["netcdf"] = p["nc"].name
             # checked on resume: a netCDF damaged later (disk, copy) is found and rerun
             outcome["netcdf_size"] = len(nc)
