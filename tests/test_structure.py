@@ -544,5 +544,18 @@ def test_measured_dynamic_pressure_columns_by_hand():
 
 
 def test_measured_dynamic_pressure_option_errors(tmp_path):
+    from aeframe.core.errors import DataError, InputError
     with pytest.raises(ParameterError, match="dynamic_pressure"):
         aeframe.get_model("rigid", lon_aircraft(), dynamic_pressure="varying")
+    path = tmp_path / "lon.toml"
+    path.write_text(aircraft_toml(lon_spec()))
+    with pytest.raises(InputError, match="dynamic_pressure"):
+        aeframe.get_datasource("simulated-time", aircraft=path, model="rigid",
+                               model_options={"rigid_body": "longitudinal",
+                                              "dynamic_pressure": "measured"}).load()
+    # a record without the airspeed: the error names the channel and the fix
+    data = aeframe.get_datasource("simulated-time", aircraft=path, model="rigid", sample_rate=20,
+                                  seed=1).load()
+    model = aeframe.get_model("rigid", path, dynamic_pressure="measured")
+    with pytest.raises(DataError, match="channels.V"):
+        aeframe.get_estimator("td-mle").fit(model, data)

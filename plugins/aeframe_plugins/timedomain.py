@@ -114,6 +114,12 @@ class SimulatedTime(DataSource):
                              field="sample_rate", fix="e.g. sample_rate=100")
         dt = 1.0 / fs
         ac, model = simulation_model(self.aircraft, self.model, self.model_options, self.values)
+        if getattr(model, "dynamic_pressure", "constant") != "constant":
+            raise InputError("dynamic_pressure='measured' takes the dynamic pressure from a "
+                             "recording's airspeed; a simulated record is flown by the linear "
+                             "model itself", field="model_options.dynamic_pressure",
+                             fix="simulate with dynamic_pressure='constant' (the default) and "
+                                 "fit either model to it, or fit a recording")
         ss = model.statespace()
         spec = DEFAULT_INPUT if self.input is None else self.input
         if isinstance(spec, np.ndarray) or (isinstance(spec, list | tuple) and spec
