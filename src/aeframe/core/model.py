@@ -200,7 +200,6 @@ class Model(ABC):
         D = self.statespace_batch(th)[3]                                    # (b, n_out, n_in)
         H = H + D[:, None, :, :] * diff[:, :, None, :]
         if dH is not None:
-            k = dH.shape[-1]
             if jac is None:
                 lin = self._linearization()
                 if lin.affine:
@@ -216,7 +215,6 @@ class Model(ABC):
                     q = free.index(p)
                     dH[..., j, q] = dH[..., j, q] + (1j * wv[..., 0] * F[..., j])[:, :, None] \
                         * D[:, None, :, j]
-            assert dH.shape[-1] == k
         return H, dH
 
     def describe(self) -> str:
