@@ -369,9 +369,13 @@ class TimeSeriesData:
     def with_model_inputs(self, names: Sequence[str], constant: Sequence[str] = ()
                           ) -> TimeSeriesData:
         """The record with its inputs in a model's order; ``constant`` inputs (a model's offsets
-        and biases act through them) are supplied as columns of ones, and a model input that the
+        and biases act through them) are supplied as columns of ones, a model input that the
         record holds as an output channel (``V``, ``theta``: measured-variable inputs) is taken
-        from it.
+        from it, and a dynamic-pressure product (``"qbar*alpha"``, ``"qbar/V*q"``, ...: a model
+        with ``dynamic_pressure="measured"``) is computed from the recorded V and the channel.
+
+        This is the one place where every estimator and the model check take a model's inputs
+        from a record.
 
         Raises
         ------
