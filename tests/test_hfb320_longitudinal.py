@@ -176,3 +176,22 @@ def test_tutorial_script_validates_the_fit(capsys):
     for ch in ("alpha", "q", "a_z", "theta", "a_x"):
         assert val[ch]["fit %"] > 25 and val[ch]["theil"] < 0.35, ch
     assert "fd-mle model flown" in capsys.readouterr().out
+
+
+def test_short_period_with_measured_dynamic_pressure_takes_v_from_the_record():
+    """A constant-speed model can still follow the recorded dynamic pressure: the record's V
+    feeds the products and is not an unmatched channel for any estimator."""
+    data = _data()
+    model = aeframe.get_model("rigid", EXAMPLES / "hfb320.toml", dynamic_pressure="measured",
+                              fixed=list(FIXED), values=FIXED)
+    assert "V" not in model.output_names
+    short = data.select_outputs(["alpha", "q", "a_z", "V"])
+    res = {name: aeframe.get_estimator(name, **opts).fit(model, short)
+           for name, opts in (("td-mle", {}), ("fd-mle", {}),
+                              ("ekf", {"measurement_noise": "estimate"}))}
+    for r in res.values():
+        assert set(r.info.get("output_names", ["alpha", "q", "a_z"])) <= {"alpha", "q", "a_z"}
+        assert r.estimates["Cm_alpha"] < 0 and r.estimates["Cm_delta"] < 0
+    td, fd = res["td-mle"], res["fd-mle"]
+    for n in BOOK:
+        assert abs(td.estimates[n] - fd.estimates[n]) < np.hypot(td.std[n], fd.std[n]), n

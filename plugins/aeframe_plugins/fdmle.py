@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from aeframe.core.data import FrequencyResponseData
+from aeframe.core.data import FrequencyResponseData, input_channels
 from aeframe.core.errors import DataError, EstimationWarning, InputError
 from aeframe.core.estimator import Estimator, require_model
 from aeframe.core.model import Model, sampled_response_options
@@ -75,7 +75,7 @@ def as_frequency_data(data: Any, model: Model, outputs: Sequence[str] | None = N
     elif any(n in model.output_names for n in data.output_names):
         # a recorded channel the model takes as a measured input (V, theta) is used, not dropped
         unmatched = [n for n in data.output_names
-                     if n not in model.output_names and n not in model.input_names]
+                     if n not in model.output_names and n not in input_channels(model.input_names)]
         if unmatched:
             raise DataError(
                 f"data channel(s) {unmatched} are not outputs of the model {model.output_names}",

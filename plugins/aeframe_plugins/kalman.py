@@ -60,7 +60,7 @@ from typing import Any
 import numpy as np
 import scipy.linalg
 
-from aeframe.core.data import TimeSeriesData, values_by_name
+from aeframe.core.data import TimeSeriesData, input_channels, values_by_name
 from aeframe.core.errors import DataError, EstimationWarning, InputError
 from aeframe.core.estimator import Estimator, require_model
 from aeframe.core.model import Model
@@ -112,7 +112,7 @@ def as_time_data(data: Any, model: Model) -> tuple[TimeSeriesData, list[int]]:
     # never drop a channel silently (it may be the one seeing the modes); a recorded channel the
     # model takes as a measured input (V, theta) is used, not dropped
     unmatched = [n for n in data.output_names
-                 if n not in model.output_names and n not in model.input_names]
+                 if n not in model.output_names and n not in input_channels(model.input_names)]
     if unmatched:
         raise DataError(f"data channel(s) {unmatched} are not outputs of the model "
                         f"{model.output_names}", source=src, field="output_names",

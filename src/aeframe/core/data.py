@@ -248,6 +248,17 @@ class FrequencyResponseData:
                    None if input_units is None else list(input_units), noise_std, meta)
 
 
+def input_channels(names: Sequence[str]) -> set[str]:
+    """The record channels :meth:`TimeSeriesData.with_model_inputs` reads for a model's inputs
+    ``names``: the names themselves, and V plus the variable of each dynamic-pressure product
+    (so that estimators do not take the recorded V of such a model for an unmatched channel)."""
+    out = set(names)
+    for n in names:
+        if _is_scheduled(n):
+            out |= {"V", n.partition("*")[2]}
+    return out
+
+
 def _is_scheduled(name: str) -> bool:
     """Whether an input name is a dynamic-pressure product (``"qbar*alpha"``, ``"qbar/V*q"``)."""
     scale, star, var = name.partition("*")
