@@ -9,9 +9,11 @@ independent of the shipped data. Tests that need the numbers themselves use ``ti
 from __future__ import annotations
 
 import copy
+import importlib.util
 import os
 from collections.abc import Callable
 from pathlib import Path
+from types import ModuleType
 
 import numpy as np
 import pytest
@@ -56,6 +58,17 @@ def flight_data_dir() -> Path:
 
 
 FLIGHT = flight_data_dir()
+EXAMPLES_DIR = Path(__file__).resolve().parents[1] / "examples"
+
+
+def load_example(name: str) -> ModuleType:
+    """Run ``examples/<name>.py`` as a fresh module (its ``__main__`` block not executed) and
+    return it: the tests call the example's functions as a user's script would."""
+    spec = importlib.util.spec_from_file_location(f"example_{name}", EXAMPLES_DIR / f"{name}.py")
+    assert spec is not None and spec.loader is not None
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
 
 
 def _fmt(v) -> str:

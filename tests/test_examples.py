@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 
 import aeframe
+from conftest import load_example
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 
@@ -25,13 +26,9 @@ def test_quickstart_runs_and_full_model_is_consistent():
 
 def test_registered_model_is_the_decorated_partition():
     """The decorator-registered model of the quickstart equals python-control's matchdc reduction."""
-    import importlib.util
-
     import control
 
-    spec = importlib.util.spec_from_file_location("quickstart", EXAMPLES / "quickstart.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    load_example("quickstart")
     assert "quickstart-mode1-dynamic" in aeframe.available("model")
     model = aeframe.get_model("quickstart-mode1-dynamic", "c2")
     assert "omega_1" in model.free_names

@@ -4,8 +4,6 @@ variables and a SIDPAC-style fdata matrix), every bad-file error, and the two re
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 import scipy.io
@@ -13,7 +11,7 @@ import scipy.io
 import aeframe
 from aeframe.core.errors import DataError, InputError
 from aeframe.core.units import G0
-from conftest import FLIGHT
+from conftest import FLIGHT, load_example
 
 N, FS = 400, 50.0
 
@@ -285,18 +283,8 @@ def test_attas_recording():
     np.testing.assert_allclose(raw.inputs[:, 0], np.deg2rad(m[:, 21]))
 
 
-def _recorded_example():
-    import importlib.util
-
-    path = Path(__file__).resolve().parents[1] / "examples" / "recorded_flight.py"
-    spec = importlib.util.spec_from_file_location("example_recorded_flight", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
 def test_recorded_flight_example_without_data(tmp_path, capsys):
-    assert _recorded_example().main(["--data", str(tmp_path / "absent")]) == 0
+    assert load_example("recorded_flight").main(["--data", str(tmp_path / "absent")]) == 0
     assert "nothing to do" in capsys.readouterr().out
 
 
@@ -304,7 +292,7 @@ def test_recorded_flight_example_without_data(tmp_path, capsys):
 def test_recorded_flight_example(capsys):
     """Two estimators in two domains on one real record: their moment derivatives agree within
     their combined uncertainty, and have the signs of a statically stable, damped aircraft."""
-    res = _recorded_example().run(FLIGHT)
+    res = load_example("recorded_flight").run(FLIGHT)
     fd, ekf = res["fd-mle"], res["ekf"]
     assert fd.parameter_names == ["Cz_alpha", "Cm_alpha", "Cm_q", "Cm_delta"]
     for n in ("Cm_alpha", "Cm_q", "Cm_delta"):

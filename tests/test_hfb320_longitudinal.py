@@ -24,7 +24,7 @@ import pytest
 
 import aeframe
 import hfb320_book as book
-from conftest import FLIGHT
+from conftest import FLIGHT, load_example
 
 RECORD = FLIGHT / "hfb320_1_10.asc"
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples" / "aircraft"
@@ -165,11 +165,7 @@ def test_dynamic_pressure_is_the_linear_models_bias(tmp_path, monkeypatch):
 def test_tutorial_script_validates_the_fit(capsys):
     """examples/hfb320_longitudinal.py (docs/aircraft_file.md's tutorial), fd-mle only: the model
     flown through the recorded elevator reproduces the short-period channels."""
-    import importlib.util
-    path = EXAMPLES.parent / "hfb320_longitudinal.py"
-    spec = importlib.util.spec_from_file_location("example_hfb320_longitudinal", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_example("hfb320_longitudinal")
     res = mod.run(FLIGHT, ekf=False)
     val = res["validation"]
     # better than the trim (fit 0 %) on every channel that the 3-2-1-1 and the pulse drive

@@ -4,15 +4,13 @@ a_z noise estimates used to fall to ~1e-20 with a mean NIS below its band and no
 
 from __future__ import annotations
 
-import importlib.util
 import warnings
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 import aeframe
-from conftest import FLIGHT
+from conftest import FLIGHT, load_example
 
 pytestmark = pytest.mark.skipif(not (FLIGHT / "hfb320_1_10.asc").is_file(),
                                 reason="flight data absent")
@@ -20,11 +18,7 @@ pytestmark = pytest.mark.skipif(not (FLIGHT / "hfb320_1_10.asc").is_file(),
 
 @pytest.fixture(scope="module")
 def example():
-    path = Path(__file__).resolve().parents[1] / "examples" / "recorded_flight.py"
-    spec = importlib.util.spec_from_file_location("example_recorded_flight_kalman", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_example("recorded_flight")
 
 
 @pytest.fixture(scope="module")

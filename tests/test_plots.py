@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import warnings
 from pathlib import Path
 
@@ -18,6 +17,7 @@ from aeframe.aero.equations import equivalent_derivatives  # noqa: E402
 from aeframe.cli import main as cli_main  # noqa: E402
 from aeframe.core.errors import EstimationWarning, InputError, ParameterError  # noqa: E402
 from aeframe.inference import plotting
+from conftest import load_example
 
 REPO = Path(__file__).resolve().parents[1]
 PNG = b"\x89PNG\r\n\x1a\n"
@@ -140,10 +140,7 @@ def test_cli_plot_writes_images_and_names_errors(fits, tmp_path, capsys):
 
 @pytest.mark.slow
 def test_uncertainty_comparison_example_runs_quick(tmp_path, capsys):
-    spec = importlib.util.spec_from_file_location("uncertainty_comparison",
-                                                  REPO / "examples" / "uncertainty_comparison.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_example("uncertainty_comparison")
     assert mod.main(["--quick", "--out", str(tmp_path)]) == 0
     text = capsys.readouterr().out
     assert (tmp_path / "forest.png").read_bytes()[:8] == PNG

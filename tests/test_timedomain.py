@@ -11,6 +11,7 @@ from scipy import signal as sps
 import aeframe
 from aeframe import signals
 from aeframe.core.errors import DataError, InputError
+from conftest import load_example
 
 
 def _random_system(rng, n=4, m=1, p=2):
@@ -212,22 +213,11 @@ def test_remove_trim(tiny):
         shifted.remove_trim("median")
 
 
-def _load_example(name: str):
-    import importlib.util
-    from pathlib import Path
-
-    path = Path(__file__).resolve().parents[1] / "examples" / f"{name}.py"
-    spec = importlib.util.spec_from_file_location(f"example_{name}", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
 @pytest.mark.slow
 def test_time_domain_example(tmp_path, capsys):
     import matplotlib
     matplotlib.use("Agg")
-    ex = _load_example("time_domain")
+    ex = load_example("time_domain")
     results = ex.run(tmp_path, quick=True, seed=1)
     assert (tmp_path / "forest.png").stat().st_size > 10_000
     out = capsys.readouterr().out
