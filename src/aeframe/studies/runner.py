@@ -122,8 +122,7 @@ def run_job_prepared(job: Job) -> PreparedOutcome:
 def run_job_written(out_dir: Path, job: Job) -> dict[str, Any]:
     """:func:`run_job`, its files written into the study folder ``out_dir`` where it ran (a
     worker sharing the client's file system); returns the status the client logs."""
-    rec = _write_outcome(out_dir, job, run_job_prepared(job))
-    return {**rec, "written_by": os.getpid()}
+    return _write_outcome(out_dir, job, run_job_prepared(job))
 
 
 #: what a job writing netCDF imports on its first call (arviz pulls in matplotlib and
@@ -381,8 +380,8 @@ def _run_locked(spec: StudySpec, out: Path, jobs: list[Job], lock: StudyLock, ex
                   if getattr(ex, "kind", "") in ("serial", "local") else run_job_prepared)
             for i, outcome in ex.imap_unordered(fn, todo):
                 job = todo[i]
-                rec = (outcome if isinstance(outcome, dict) and "written_by" in outcome
-                       else _write_outcome(out, job, outcome))
+                # a dict: the status of files the worker wrote; else bytes or an exception
+                rec = outcome if isinstance(outcome, dict) else _write_outcome(out, job, outcome)
                 ok = rec.get("status") == "ok"
                 n_ok += ok
                 n_failed += not ok

@@ -110,14 +110,14 @@ class PreparedOutcome:
 
 def prepare_outcome(job: Job, outcome: dict[str, Any]) -> PreparedOutcome:
     """Encode ``run_job``'s outcome as :func:`_write_outcome` writes it (the netCDF's name, size
-    and SHA-256 in the record), in the worker."""
+    and SHA-256 in the record): done where the job ran, so that the client only writes bytes."""
     from ..core.io import json_bytes
     nc = None
     if outcome.get("status") == "ok":
         nc = outcome.pop("netcdf_bytes", None)
         outcome["netcdf"] = None
         if nc:
-            outcome["netcdf"] = f"{job.id}.nc"
+            outcome["netcdf"] = job_paths(Path(), job.id)["nc"].name
             # checked on resume: a netCDF damaged later (disk, copy) is found and rerun
             outcome["netcdf_size"] = len(nc)
             outcome["netcdf_sha256"] = hashlib.sha256(nc).hexdigest()
@@ -127,39 +127,25 @@ def prepare_outcome(job: Job, outcome: dict[str, Any]) -> PreparedOutcome:
 
 
 def _write_outcome(out_dir: Path, job: Job, outcome: Any) -> dict[str, Any]:
-    from ..core.io import atomic_write_bytes, atomic_write_json
-    p = job_paths(out_dir, job.id)
-    if isinstance(outcome, PreparedOutcome):
-        if outcome.status == "ok":
-            if outcome.netcdf:          # the netCDF first: the JSON marks completion
-                atomic_write_bytes(p["nc"], outcome.netcdf, sync_folder=False)
-            atomic_write_bytes(p["json"], outcome.record)
-            if p["error"].exists():
-                p["error"].unlink()
-        else:
-            atomic_write_bytes(p["error"], outcome.record)
-        return {"status": outcome.status, "elapsed": outcome.elapsed}
+    """Write a job's files (a :class:`PreparedOutcome`, a ``run_job`` outcome, or the exception
+    the executor reported for it); returns its status and elapsed time."""
+    from ..core.io import atomic_write_bytes
     if isinstance(outcome, BaseException):      # the worker itself died (or Dask lost it)
         outcome = {"job": job.record(), "status": "error", "phase": "executor",
                    "error_type": type(outcome).__name__, "message": str(outcome),
                    "traceback": "".join(traceback.format_exception(outcome))}
-    if outcome.get("status") == "ok":
-        nc = outcome.pop("netcdf_bytes", None)
-        outcome["netcdf"] = None
-        if nc:       # the netCDF first: the JSON marks completion (its folder fsync covers both)
-            atomic_write_bytes(p["nc"], nc, sync_folder=False)
-            outcome["netcdf"] = p["nc"].name
-            # checked on resume: a netCDF damaged later (disk, copy) is found and rerun
-            outcome["netcdf_size"] = len(nc)
-            outcome["netcdf_sha256"] = hashlib.sha256(nc).hexdigest()
-        outcome["written"] = _now()
-        atomic_write_json(p["json"], outcome)
+    if not isinstance(outcome, PreparedOutcome):
+        outcome = prepare_outcome(job, outcome)
+    p = job_paths(out_dir, job.id)
+    if outcome.status == "ok":
+        if outcome.netcdf:     # the netCDF first: the JSON marks completion (its folder fsync
+            atomic_write_bytes(p["nc"], outcome.netcdf, sync_folder=False)   # covers both)
+        atomic_write_bytes(p["json"], outcome.record)
         if p["error"].exists():
             p["error"].unlink()
     else:
-        outcome["written"] = _now()
-        atomic_write_json(p["error"], outcome)
-    return outcome
+        atomic_write_bytes(p["error"], outcome.record)
+    return {"status": outcome.status, "elapsed": outcome.elapsed}
 
 
 def _now() -> str:
