@@ -725,6 +725,8 @@ class TimeDomainMLE(Estimator):
         # -- checks -----------------------------------------------------------------------------
         theta = phi[:k]
         whit_info: dict[str, Any] = {}
+        # the whiteness test (records pooled, its own lags) is this result's adequacy check
+        checks: list[dict[str, Any]] = []
         if at_floor:
             whit_info = {"tested": False, "reason": "residuals at the noise floor (exact fit)"}
         else:
@@ -742,6 +744,7 @@ class TimeDomainMLE(Estimator):
                             for j, o in enumerate(ny_names)},
                 "white": not bad,
             }
+            message = ""
             if bad:
                 desc = ", ".join(f"{ny_names[j]} (Ljung-Box p = {wstat['p_ljung_box'][j]:.2g}, "
                                  f"{int(wstat['outside'][j])} of {L} lags outside the 95 % band)"
@@ -753,10 +756,14 @@ class TimeDomainMLE(Estimator):
                     ratio = f" (coloured/white std: {fac:.2g}x in the median)"
                 tail = ("the reported std is colour-corrected" if kind_used != "white"
                         else "use covariance='coloured' for honest bounds")
-                whit_info["message"] = (
-                    f"residuals are not white: {desc}. Unmodelled dynamics, turbulence or "
-                    f"sensor dynamics: the white-residual Cramér-Rao bounds are too "
-                    f"small{ratio}; {tail}")
+                message = (f"residuals are not white: {desc}. Unmodelled dynamics, turbulence "
+                           f"or sensor dynamics: the white-residual Cramér-Rao bounds are too "
+                           f"small{ratio}; {tail}")
+            checks = [{"name": "whiteness:ljung_box", "channel": o,
+                       "statistic": float(wstat["ljung_box"][j]),
+                       "p_value": float(wstat["p_ljung_box"][j]), "threshold": 0.01,
+                       "failed": j in bad, "lags": int(L), "message": message if j in bad else ""}
+                      for j, o in enumerate(ny_names)]
         if k:
             s = np.sqrt(np.clip(np.diag(cov), 1e-300, None))
             corr = cov / np.outer(s, s)
@@ -834,17 +841,7 @@ class TimeDomainMLE(Estimator):
             residuals=np.concatenate(e_all, axis=0) if len(e_all) > 1 else e_all[0],
             predicted=None, converged=converged, n_iterations=n_jac, message=message,
             warnings=notes, info=info)
-        # the whiteness test above (records pooled, its own lags) is the adequacy check of this
-        # result: a failure is a "model adequacy:" warning, counted by result.flagged and studies
-        checks = []
-        if whit_info.get("tested"):
-            for o, v in whit_info["outputs"].items():
-                failed = v["p_value"] < 0.01 or v["lags_outside"] > whit_info["allowed_outside"]
-                checks.append({"name": "whiteness:ljung_box", "channel": o,
-                               "statistic": v["ljung_box_q"], "p_value": v["p_value"],
-                               "threshold": 0.01, "failed": bool(failed),
-                               "lags": whit_info["lags"],
-                               "message": whit_info.get("message", "") if failed else ""})
+        # a failed whiteness check is a "model adequacy:" warning, counted by result.flagged
         from aeframe.inference.diagnostics import adequacy
         adequacy(result, estimator_checks=checks, test_residuals=False, stacklevel=3)
         return result
