@@ -173,7 +173,7 @@ class Model(ABC):
         return H, dH
 
     def _sampled_feedthrough(self, w, theta, H, dH=None, sample_time: float | None = None,
-                             jac=None):
+                             D=None, dD=None):
         r"""The response as the Fourier transform of a record sampled every ``sample_time``
         with mid-interval held inputs sees it (``H`` and ``dH`` batched, delays applied).
 
@@ -183,8 +183,8 @@ class Model(ABC):
         samples nearest to :math:`\tau`: its transform carries
         :math:`e^{-j\omega\tau_s}`, :math:`\tau_s = \Delta t\,\mathrm{round}(\tau/\Delta t)`.
         (Without this, a feed-through output such as ``a_z`` has a timing error of
-        :math:`\tau - \tau_s`, up to half a sample, which biases the fit.) ``jac``: the
-        ``(b, k, n_out, n_in)`` derivatives of ``D`` when the caller has them."""
+        :math:`\tau - \tau_s`, up to half a sample, which biases the fit.) ``D`` (batched) and
+        its derivatives ``dD`` (``(k, ...)`` or batched ``(b, k, ...)``) when the caller has them."""
         if sample_time is None or not self.delay_parameters():
             return H, dH
         tau = np.atleast_2d(self.input_delays(theta))                     # (b, n_in)
@@ -197,17 +197,20 @@ class Model(ABC):
         if not np.any(np.abs(diff) > 0):
             return H, dH
         th = np.atleast_2d(self.theta0 if theta is None else theta)
-        D = self.statespace_batch(th)[3]                                    # (b, n_out, n_in)
+        if D is None:
+            D = self.statespace_batch(th)[3]                                # (b, n_out, n_in)
         H = H + D[:, None, :, :] * diff[:, :, None, :]
         if dH is not None:
-            if jac is None:
+            if dD is None:
                 lin = self._linearization()
                 if lin.affine:
-                    jac = np.broadcast_to(lin.dD[None], (th.shape[0],) + lin.dD.shape)
+                    dD = lin.dD
                 else:
                     full, _ = self._full_vectors(th)
-                    jac = self._batch_value_and_jacobian(full)[7]
-            dH = dH + np.einsum("bkoi,bfi->bfoik", jac, diff)
+                    dD = self._batch_value_and_jacobian(full)[7]
+            if dD.ndim == 3:        # the same for every set (affine models)
+                dD = np.broadcast_to(dD[None], (th.shape[0],) + dD.shape)
+            dH = dH + np.einsum("bkoi,bfi->bfoik", dD, diff)
             free = self.free_names
             for j, u in enumerate(self.input_names):
                 p = f"delay_{u}"
@@ -548,7 +551,8 @@ class Model(ABC):
                 App, Bp, Cp = eng.blocks(A, B, C)
                 H = eng.evaluate(App, Bp, Cp, D)
         H, _ = self._apply_delays(omega, theta, H)
-        H, _ = self._sampled_feedthrough(omega, theta, H, None, sample_time)
+        H, _ = self._sampled_feedthrough(omega, theta, H, None, sample_time,
+                                         None if eng.linear else D)
         return H if batched else H[0]
 
     def sensitivities(self, omega, theta=None, *, sample_time: float | None = None
@@ -581,14 +585,13 @@ class Model(ABC):
             if eng.row_partition:
                 H, dH = eng.evaluate_varying_with_jacobian(A, B, C, D, dA, dB, dC, dD)
                 H, dH = self._apply_delays(omega, theta, H, dH)
-                H, dH = self._sampled_feedthrough(omega, theta, H, dH, sample_time, dD)
+                H, dH = self._sampled_feedthrough(omega, theta, H, dH, sample_time, D, dD)
                 return (H, dH) if batched else (H[0], dH[0])
         App, Bp, Cp = eng.blocks(A, B, C)
         dApp, dBp, dCp = eng.blocks(dA, dB, dC)
         H, dH = eng.evaluate_with_jacobian(App, Bp, Cp, D, dApp, dBp, dCp, dD)
         H, dH = self._apply_delays(omega, theta, H, dH)
-        jac = None if lin.affine else dD
-        H, dH = self._sampled_feedthrough(omega, theta, H, dH, sample_time, jac)
+        H, dH = self._sampled_feedthrough(omega, theta, H, dH, sample_time, D, dD)
         return (H, dH) if batched else (H[0], dH[0])
 
     # -- state-space derivatives (time-domain estimators) -----------------------------------------
