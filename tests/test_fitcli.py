@@ -212,6 +212,20 @@ def test_fit_validate_round_trip(files, tmp_path):
     assert "validation metrics" in fitting.validation_report(other)
 
 
+def test_trim_zero_round_trips(files, tmp_path, capsys):
+    """``--trim-zero q``: the fit keeps q's trim-window mean, says so in result.json, and
+    validate reads the other record the same way."""
+    out = tmp_path / "fit"
+    assert _fit(files, out, "--window", "0", "20", "--trim-zero", "q") == 0
+    rec = json.loads((out / "result.json").read_text())
+    assert rec["settings"]["trim_zero"] == ["q"]
+    assert rec["data"]["trim_values"]["q"] == 0.0 and rec["data"]["trim_values"]["alpha"] != 0.0
+    same = fitting.validate_file(out / "result.json", files["csv"], window=(0, 20))
+    assert same.record["data"]["trim_zero"] == ["q"]
+    assert same.record["data"]["trim_values"]["q"] == 0.0
+    assert same.record["metrics"] == rec["metrics"]          # read as the fit read it
+
+
 @pytest.mark.slow
 def test_fit_validate_cli_writes_everything(files, tmp_path, capsys):
     out, vout = tmp_path / "fit", tmp_path / "val"
@@ -286,6 +300,7 @@ def _one_error(err: str, *needles: str) -> None:
     (["-o", "kep=[1]"], 1, ["kep", "valid options"]),
     (["-s", "max_iterations=3"], 1, ["max_iterations", "valid options"]),
     (["--band", "8", "0.5"], 1, ["band"]),
+    (["--trim-zero", "r"], 1, ["trim_zero", "'r'"]),
 ])
 def test_fit_bad_flags_are_named_errors(files, tmp_path, capsys, extra, code, needles):
     with pytest.raises(SystemExit) if code == 2 else _nullcontext() as exc:

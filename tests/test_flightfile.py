@@ -327,3 +327,30 @@ def test_time_gap_names_the_fix(tmp_path, rec_cols):
     with pytest.raises(DataError, match="irregular sampling") as e:
         _bad(tmp_path, rec_cols).load()
     assert "sample_rate=" in e.value.fix and 'time = {column = "t"}' in e.value.fix
+
+
+def test_trim_zero_keeps_a_rates_mean(tmp_path):
+    """``trim_zero``: the named channels keep their trim-window mean (steady flight has q = 0);
+    every other channel loses it; an unknown name is a DataError naming the field."""
+    t = np.arange(0.0, 10.0, 0.1)
+    q = 0.01 + 0.02 * np.sin(t)
+    alpha = 0.05 + 0.001 * t
+    path = tmp_path / "rec.csv"
+    np.savetxt(path, np.column_stack([t, 0.01 * np.ones_like(t), alpha, q]), delimiter=",",
+               header="t,de,al,qq", comments="")
+    chans = {"time": {"column": "t"}, "delta": {"column": "de"}, "alpha": {"column": "al"},
+             "q": {"column": "qq"}}
+    base = dict(path=path, channels=chans, check_ranges=False)
+    data = aeframe.get_datasource("flight-file", trim_zero=["q"], **base).load()
+    iq, ia = data.output_names.index("q"), data.output_names.index("alpha")
+    np.testing.assert_allclose(data.outputs[:, iq], q)                # kept
+    np.testing.assert_allclose(data.outputs[:, ia], alpha - alpha[:10].mean())
+    assert data.metadata["trim"]["q"] == 0.0
+    assert data.metadata["trim"]["alpha"] == pytest.approx(alpha[:10].mean())
+    plain = aeframe.get_datasource("flight-file", **base).load()
+    np.testing.assert_allclose(plain.outputs[:, iq], q - q[:10].mean())
+    with pytest.raises(DataError, match="trim_zero") as err:
+        aeframe.get_datasource("flight-file", trim_zero=["r"], **base).load()
+    assert "q" in str(err.value)
+    with pytest.raises(InputError, match="trim_zero"):
+        aeframe.get_datasource("flight-file", trim=None, trim_zero=["q"], **base).load()

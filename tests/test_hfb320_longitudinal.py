@@ -37,11 +37,11 @@ FIXED = {"Cz_q": 0.0, "Cz_delta": 0.0}
 pytestmark = pytest.mark.skipif(not RECORD.is_file(), reason="flight data absent")
 
 
-def _data(path=RECORD):
+def _data(path=RECORD, **options):
     return aeframe.get_datasource("flight-file", path=path,
                                   channels=EXAMPLES / "hfb320_channels.toml",
                                   aircraft=EXAMPLES / "hfb320.toml", trim="initial",
-                                  band=(0.1, 8.0)).load()
+                                  band=(0.1, 8.0), **options).load()
 
 
 def _model(dynamic_pressure="measured"):
@@ -121,6 +121,34 @@ def test_tdmle_longitudinal_matches_the_book_and_fdmle():
     assert fd.covariance_kind == "coloured"                 # both report colour-corrected bounds
     for n in BOOK:
         assert abs(td.estimates[n] - fd.estimates[n]) < np.hypot(td.std[n], fd.std[n]), n
+
+
+def test_tdmle_in_the_books_setup_reproduces_it():
+    """td-mle set up as the book's fit is -- x0 fixed at the start of the record, no output
+    biases, force and moment offsets (the book's C_D0, C_L0, C_m0) estimated, and the pitch rate's
+    trim zero as steady flight has it (``trim_zero``: the first second's mean q, -0.0049 rad/s,
+    is not a trim; subtracted, theta' = q would drift by 0.29 rad over the record) -- within one
+    combined white standard error of the book on the three moment derivatives (measured:
+    Cm_alpha -0.95, Cm_q +0.19, Cm_delta +0.82). The same set-up with the pitch rate's mean
+    subtracted leaves q an offset no trimmed model has (fit 48 % instead of 76 %, the residual
+    RMS doubled) and misses Cm_q and Cm_delta by 1.3 and 1.5."""
+    model = aeframe.get_model("rigid", EXAMPLES / "hfb320.toml", rigid_body="longitudinal",
+                              fixed=list(FIXED), values=FIXED, dynamic_pressure="measured",
+                              biases=["Cz_0", "Cm_0", "Cx_0"])
+    est = aeframe.get_estimator("td-mle", estimate_x0=False, estimate_bias=False)
+    data = _data(trim_zero=["q", "q_dot"])
+    assert data.metadata["trim"]["q"] == 0.0 and data.metadata["trim_zero"] == ["q", "q_dot"]
+    res = est.fit(model, data)
+    assert res.converged
+    white = res.info["std_crb"]
+    miss = {n: (res.estimates[n] - _book(n)[0]) / np.hypot(_book(n)[1], white[n]) for n in BOOK}
+    assert all(abs(v) < 1.0 for v in miss.values()), miss
+    subtracted = est.fit(model, _data())
+    rms = {r: f.info["fit_metrics"]["q"]["rms"] for r, f in (("zero", res), ("mean", subtracted))}
+    assert rms["mean"] > 1.8 * rms["zero"], rms
+    w2 = subtracted.info["std_crb"]
+    assert abs(subtracted.estimates["Cm_delta"] - _book("Cm_delta")[0]) > 1.2 * np.hypot(
+        _book("Cm_delta")[1], w2["Cm_delta"]), subtracted.estimates["Cm_delta"]
 
 
 @pytest.mark.slow

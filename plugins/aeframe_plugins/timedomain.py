@@ -715,6 +715,11 @@ class FlightFile(DataSource):
         output biases).
     trim_duration
         Window for ``trim="initial"``, s.
+    trim_zero
+        Channels whose trim is zero in steady flight and is not subtracted (e.g.
+        ``["q", "q_dot"]``: the trim-window mean of a rate is a gyro bias or a not quite steady
+        start; a longitudinal model integrates q into theta, so without a bias on q that mean
+        would become a drift). Default none.
     band
         Frequency band (rad/s) for the Fourier transform (``metadata["band"]``).
     """
@@ -724,7 +729,7 @@ class FlightFile(DataSource):
                  variable: str | None = None, delimiter: str | None = None,
                  start: float | None = None, stop: float | None = None,
                  trim: str | None = "initial", trim_duration: float = 1.0,
-                 band: tuple[float, float] | None = None,
+                 trim_zero: Sequence[str] = (), band: tuple[float, float] | None = None,
                  noise_std: Mapping[str, float] | None = None,
                  check_ranges: bool = True) -> None:
         self.path = path
@@ -737,6 +742,7 @@ class FlightFile(DataSource):
         self.stop = stop
         self.trim = trim
         self.trim_duration = trim_duration
+        self.trim_zero = trim_zero
         self.band = band
         self.noise_std = noise_std
         self.check_ranges = check_ranges
@@ -771,5 +777,15 @@ class FlightFile(DataSource):
                 raise InputError("trim='initial' needs a trim_duration", field="trim_duration",
                                  fix="e.g. trim_duration=1.0 (s), or trim='mean'")
             # "mean" uses no window: any number stands for the missing one
-            data = data.remove_trim(self.trim, 1.0 if duration is None else duration)
+            zero = [self.trim_zero] if isinstance(self.trim_zero, str) else self.trim_zero
+            try:
+                zero = [str(z) for z in zero]
+            except TypeError:
+                raise InputError(f"trim_zero must be a list of channel names, got "
+                                 f"{self.trim_zero!r}", field="trim_zero",
+                                 fix="e.g. trim_zero=['q', 'q_dot']") from None
+            data = data.remove_trim(self.trim, 1.0 if duration is None else duration, zero)
+        elif self.trim_zero:
+            raise InputError("trim_zero applies to a trim removal, but trim=None keeps every "
+                             "trim", field="trim_zero", fix="drop trim_zero or give trim='initial'")
         return data

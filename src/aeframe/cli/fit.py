@@ -76,6 +76,10 @@ def add_arguments_fit(p: argparse.ArgumentParser) -> None:
     p.add_argument("--band", nargs=2, type=float, default=None, metavar=("LOW", "HIGH"),
                    help="frequency band (rad/s) of a recording's Fourier transform for a "
                         "frequency-domain estimator (default: the band the input excites)")
+    p.add_argument("--trim-zero", action="append", default=None, metavar="CHANNEL",
+                   help="a channel whose trim is zero in steady flight and is kept, not "
+                        "subtracted (e.g. --trim-zero q --trim-zero q_dot: a longitudinal model "
+                        "fitted without a bias on q; repeatable)")
     p.add_argument("--out", type=Path, default=None,
                    help="directory for result.json, result.nc, summary.txt and the plots")
 
@@ -90,7 +94,7 @@ def run_fit(args: argparse.Namespace) -> int:
     outcome = fitting.fit_file(args.data, args.aircraft, channels=args.channels, model=args.model,
                                model_options=model_options, estimator=args.estimator,
                                settings=settings, window=args.window, source=args.source,
-                               band=args.band)
+                               band=args.band, trim_zero=args.trim_zero or ())
     print(fitting.fit_report(outcome))
     if args.out is not None:
         paths = fitting.write_fit(outcome, args.out)

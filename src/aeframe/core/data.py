@@ -341,7 +341,8 @@ class TimeSeriesData:
         (:func:`aeframe.signals.fourier.h1_estimate`)."""
         return extensions.call("h1_estimate", self, **options)
 
-    def remove_trim(self, method: str = "initial", duration: float = 1.0) -> TimeSeriesData:
+    def remove_trim(self, method: str = "initial", duration: float = 1.0,
+                    zero: Sequence[str] = ()) -> TimeSeriesData:
         """The record with each channel's trim value subtracted.
 
         Parameters
@@ -351,6 +352,12 @@ class TimeSeriesData:
             maneuver; the usual choice); ``"mean"``: mean of the whole record.
         duration
             Averaging window for ``"initial"``, s.
+        zero
+            Channels whose trim is zero by the kinematics of steady flight (pitch rate ``q``,
+            ``q_dot``): their trim-window mean is a sensor bias or a not quite steady start, not
+            a trim, and is kept in the record. Subtracting it would make a model whose attitude
+            integrates the rate (``theta' = q``) drift by that mean times the record length
+            unless a bias on the rate is estimated.
 
         Returns
         -------
@@ -369,10 +376,20 @@ class TimeSeriesData:
         else:
             raise DataError(f"unknown trim method {method!r}", source=src, field="trim",
                             fix="use 'initial', 'mean' or None")
+        zero = list(zero)
+        unknown = [z for z in zero if z not in self.input_names and z not in self.output_names]
+        if unknown:
+            raise DataError(f"trim_zero names channel(s) {unknown} the record does not have "
+                            f"(its channels are {self.input_names + self.output_names})",
+                            source=src, field="trim_zero",
+                            fix="name recorded channels, e.g. trim_zero=['q', 'q_dot']")
         ui, yo = self.inputs[sl].mean(axis=0), self.outputs[sl].mean(axis=0)
+        ui[[self.input_names.index(z) for z in zero if z in self.input_names]] = 0.0
+        yo[[self.output_names.index(z) for z in zero if z in self.output_names]] = 0.0
         trim = {**dict(zip(self.input_names, ui.tolist(), strict=True)),
                 **dict(zip(self.output_names, yo.tolist(), strict=True))}
-        meta = {**self.metadata, "trim": trim, "trim_method": method}
+        meta = {**self.metadata, "trim": trim, "trim_method": method,
+                **({"trim_zero": zero} if zero else {})}
         return TimeSeriesData(self.t, self.inputs - ui, self.outputs - yo, self.input_names,
                               self.output_names, self.input_units, self.output_units,
                               self.noise_std, meta)

@@ -136,7 +136,8 @@ def _channel_table(channels: Mapping[str, Any] | str | Path | None) -> dict[str,
 def load_data(path: str | Path, source: str | None = None, *, aircraft: Any = None,
               channels: Mapping[str, Any] | str | Path | None = None,
               window: Sequence[float] | None = None, trim: str | None = "initial",
-              trim_duration: float = 1.0) -> tuple[TimeSeriesData | FrequencyResponseData,
+              trim_duration: float = 1.0, trim_zero: Sequence[str] = ()
+              ) -> tuple[TimeSeriesData | FrequencyResponseData,
                                                     dict[str, Any]]:
     """Read a data file with the ``flight-file`` or ``frequency-file`` data source.
 
@@ -152,7 +153,7 @@ def load_data(path: str | Path, source: str | None = None, *, aircraft: Any = No
         Channel map of a recording (dict or TOML file with a ``[channels]`` table).
     window
         ``(T0, T1)``: keep the recording's samples with ``T0 <= t <= T1`` (s, the file's time).
-    trim, trim_duration
+    trim, trim_duration, trim_zero
         Trim removal of a recording (see the ``flight-file`` data source).
 
     Returns
@@ -179,11 +180,12 @@ def load_data(path: str | Path, source: str | None = None, *, aircraft: Any = No
         data = get_datasource("flight-file", path=path, channels=channels, aircraft=aircraft,
                               start=None if win is None else win[0],
                               stop=None if win is None else win[1], trim=trim,
-                              trim_duration=trim_duration).load()
+                              trim_duration=trim_duration, trim_zero=list(trim_zero)).load()
     spec: dict[str, Any] = {"source": source, **file_provenance(path)}
     if source == "flight-file":
         spec.update({"channels": _channel_table(channels), "window": win, "trim": trim,
-                     "trim_duration": trim_duration, "n_samples": int(data.n_samples),
+                     "trim_duration": trim_duration, "trim_zero": list(trim_zero),
+                     "n_samples": int(data.n_samples),
                      "sample_rate": float(1.0 / data.dt), "t_start": float(data.t[0]),
                      "t_end": float(data.t[-1]),
                      "trim_values": data.metadata.get("trim", {})})
@@ -278,7 +280,7 @@ def fit_file(data_path: str | Path, aircraft: Any, *, channels: Any = None,
              estimator: str | None = None, settings: Mapping[str, Any] | None = None,
              window: Sequence[float] | None = None, source: str | None = None,
              band: Sequence[float] | None = None, trim: str | None = "initial",
-             trim_duration: float = 1.0) -> FitOutcome:
+             trim_duration: float = 1.0, trim_zero: Sequence[str] = ()) -> FitOutcome:
     """Fit ``model`` of ``aircraft`` to a data file with ``estimator`` and check the result.
 
     Parameters
@@ -287,7 +289,7 @@ def fit_file(data_path: str | Path, aircraft: Any, *, channels: Any = None,
         Recording or frequency-response file (see :func:`load_data`).
     aircraft
         Built-in name, TOML path or :class:`~aeframe.aero.aircraft.Aircraft`.
-    channels, window, source, trim, trim_duration
+    channels, window, source, trim, trim_duration, trim_zero
         See :func:`load_data`.
     model, model_options
         Model plugin and its options (``keep``, ``free``, ``fixed``, ``values``, ...).
@@ -304,7 +306,7 @@ def fit_file(data_path: str | Path, aircraft: Any, *, channels: Any = None,
     """
     ac = load_aircraft(aircraft)
     data, spec = load_data(data_path, source, aircraft=ac, channels=channels, window=window,
-                           trim=trim, trim_duration=trim_duration)
+                           trim=trim, trim_duration=trim_duration, trim_zero=trim_zero)
     recording = isinstance(data, TimeSeriesData)
     name = estimator or (RECORD_ESTIMATOR if recording else FREQUENCY_ESTIMATOR)
     est = get_estimator(name, **dict(settings or {}))
@@ -346,7 +348,8 @@ def fit_file(data_path: str | Path, aircraft: Any, *, channels: Any = None,
         "estimator_settings": dict(settings or {}), "source": spec["source"],
         "window": spec.get("window"), "band": band_t,
         "fitted_domain": "frequency" if isinstance(fitted, FrequencyResponseData) else "time",
-        "trim": spec.get("trim"), "trim_duration": spec.get("trim_duration")}
+        "trim": spec.get("trim"), "trim_duration": spec.get("trim_duration"),
+        "trim_zero": spec.get("trim_zero", [])}
     if isinstance(fitted, FrequencyResponseData) and recording:
         run_settings["fitted_band"] = [float(fitted.omega[0]), float(fitted.omega[-1])]
         run_settings["fitted_n_freq"] = int(fitted.n_freq)
@@ -581,9 +584,10 @@ def validate_file(result_path: str | Path, data_path: str | Path, *, channels: A
         channels = fit["data"].get("channels")
     trim = s.get("trim", "initial") if source == "flight-file" else None
     trim_duration = s.get("trim_duration") or 1.0
+    trim_zero = s.get("trim_zero", []) if source == "flight-file" else []
     data, spec = load_data(data_path, source, aircraft=mdl.aircraft if hasattr(mdl, "aircraft")
                            else None, channels=channels, window=window, trim=trim,
-                           trim_duration=trim_duration)
+                           trim_duration=trim_duration, trim_zero=trim_zero)
     check = _check(mdl, data, None)
     notes = check_notes(check)
     same = (spec["sha256"] == fit["data"].get("sha256")
