@@ -9,6 +9,8 @@ simplified models"). Data: simulated-frequency, C2, every mode, 2 % noise, 100 f
 
 * ``full``: mcmc, noise marginalized (the reference widths);
 * ``rigid+gp``, ``residualized+gp``: mcmc with ``discrepancy=True`` (GP over log-frequency);
+  ``rigid+gp@0.05``: the discrepancy's amplitude prior starting at 5 % of each output's RMS
+  (``discrepancy={amplitude=[0.05, 1]}``: the model is stated to miss by at least that much);
 * ``residualized+gp+modal``: as above with the four modal frequencies freed under Normal priors
   of 5 % standard deviation about their (FEM) values;
 * ``rigid``, ``residualized``: plain mcmc (noise marginalized), for comparison;
@@ -54,6 +56,9 @@ def case(name: str):
     if base == "full":
         return aeframe.get_model("full", ac), {}
     settings = {"discrepancy": True} if "+gp" in name else {}
+    floor = re.search(r"\+gp@([0-9.eE-]+)", name)
+    if floor:
+        settings["discrepancy"] = {"amplitude": [float(floor.group(1)), 1.0]}
     if name.endswith("+modal"):
         omegas = {f"omega_{i}": ac.quantities()[f"omega_{i}"][0] for i in range(1, ac.n_modes + 1)}
         model = aeframe.get_model(base, ac, free=DERIVS + list(omegas), **opts)

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 import aeframe
+from aeframe.core.errors import InputError
 from aeframe.core.result import EstimationResult
 from aeframe.inference import covariance as robust
 from aeframe.inference import diagnostics
@@ -248,6 +249,32 @@ def test_discrepancy_likelihood_matches_dense_gaussian_density():
     white = FrequencyLikelihood(m, data, "known")
     like = DiscrepancyLikelihood(m, data, "known")
     assert np.isclose(like(th, np.full((1, 3), -60.0))[0], white(th)[0], rtol=1e-12)
+
+
+def test_discrepancy_amplitude_sets_the_prior_range_and_names_bad_values():
+    """``amplitude=(lo, hi)``: log_delta's prior is uniform over ln(lo RMS)..ln(hi RMS), the
+    start inside it; a bad range is a named InputError (also through mcmc's settings)."""
+    import math
+
+    from aeframe.inference.discrepancy import DiscrepancyLikelihood
+    data = aeframe.get_datasource("simulated-frequency", aircraft="c2", noise_relative=0.02,
+                                  seed=3, n_freq=40, omega_min=0.5, omega_max=60.0).load()
+    m = aeframe.get_model("rigid", "c2")
+    like = DiscrepancyLikelihood(m, data, "known", amplitude=(0.05, 0.5))
+    rms = like.output_rms()
+    for p, r in zip(like.nuisance_priors(), rms, strict=True):
+        d = p.to_dict()
+        assert d["lower"] == pytest.approx(math.log(0.05 * r)) and \
+            d["upper"] == pytest.approx(math.log(0.5 * r))
+    start = like.initial_nuisance(np.full(3, 1e-12))            # a tiny residual: clipped in
+    assert np.all(start > np.log(0.05 * np.asarray(rms)))
+    for bad in ((0.5, 0.05), (0.0, 1.0), "x"):
+        with pytest.raises(InputError, match="amplitude") as err:
+            DiscrepancyLikelihood(m, data, "known", amplitude=bad)
+        assert err.value.field == "discrepancy.amplitude"
+    with pytest.raises(InputError, match="amplitude"):
+        aeframe.get_estimator("mcmc", discrepancy={"amplitude": [2.0, 1.0]},
+                              predictive=False).fit(m, data)
 
 
 def test_mcmc_posterior_predictive_flags_the_rigid_model_only():

@@ -190,10 +190,12 @@ class EmceeSampler(Estimator):
         whiteness (``info["ppp"]``, 200 draws); a failure is a warning on the result. Not run
         with ``discrepancy`` (the residuals then contain the modelled discrepancy by design).
     discrepancy
-        ``True`` or ``{length_scales = [...]}``: sample with a Gaussian-process model discrepancy
-        per output over log-frequency (:class:`~aeframe.inference.discrepancy.DiscrepancyLikelihood`;
-        nuisance parameters ``log_delta_<out>`` and, unless the noise is known,
-        ``log_sigma_<out>``). For simplified models whose residuals are not white; needs
+        ``True`` or ``{length_scales = [...], amplitude = [low, high]}``: sample with a
+        Gaussian-process model discrepancy per output over log-frequency
+        (:class:`~aeframe.inference.discrepancy.DiscrepancyLikelihood`; nuisance parameters
+        ``log_delta_<out>`` and, unless the noise is known, ``log_sigma_<out>``; ``amplitude`` the
+        prior range of the discrepancy's size relative to the output RMS, default learned over
+        ``[1e-4, 1]``). For simplified models whose residuals are not white; needs
         ``predictive=False``. See ``docs/uncertainty.md``.
     """
 
@@ -296,11 +298,11 @@ class EmceeSampler(Estimator):
             return data
         if self.discrepancy:
             opts = dict(self.discrepancy) if isinstance(self.discrepancy, Mapping) else {}
-            unknown = set(opts) - {"length_scales"}
+            unknown = set(opts) - {"length_scales", "amplitude"}
             if unknown:
                 raise InputError(f"unknown discrepancy options {sorted(unknown)}",
                                  field="mcmc.discrepancy",
-                                 fix="use true or {length_scales = [...]}")
+                                 fix="use true or {length_scales = [...], amplitude = [lo, hi]}")
             return DiscrepancyLikelihood(model, as_frequency_data(data, model), self.noise, **opts)
         cls = likelihood_class(data)
         if cls is None or cls is FrequencyLikelihood:

@@ -57,11 +57,28 @@ class DiscrepancyLikelihood(FrequencyLikelihood):
     length_scales
         Grid of :math:`\ell` in natural-log frequency units; default 8 values log-spaced from
         twice the grid spacing to the grid's span.
+    amplitude
+        ``(low, high)``: the range of the uniform prior on :math:`\ln s_j`, relative to the
+        output's RMS; default ``(1e-4, 1)`` (learned from the data). A ``low`` of a few percent
+        states that the model is known to miss by at least that much (the size of the elastic
+        effects it lacks): without it the amplitude is learned, and a broadband misfit that a
+        parameter shift explains is explained by the shift (Occam), not by the discrepancy.
     """
 
     def __init__(self, model: Any, data: FrequencyResponseData, noise: str = "auto",
-                 length_scales: np.ndarray | None = None) -> None:
+                 length_scales: np.ndarray | None = None,
+                 amplitude: tuple[float, float] = (1e-4, 1.0)) -> None:
         super().__init__(model, data, noise)
+        try:
+            lo_a, hi_a = (float(a) for a in amplitude)
+        except (TypeError, ValueError):
+            raise InputError(f"amplitude must be (low, high) relative to the output RMS, got "
+                             f"{amplitude!r}", field="discrepancy.amplitude",
+                             fix="e.g. amplitude = [0.05, 1.0]") from None
+        if not 0.0 < lo_a < hi_a < np.inf:
+            raise InputError(f"amplitude must satisfy 0 < low < high, got {amplitude!r}",
+                             field="discrepancy.amplitude", fix="e.g. amplitude = [0.05, 1.0]")
+        self.amplitude = (lo_a, hi_a)
         if self.noise == "marginal":
             # the variance is not integrated out in closed form under a GP: sample it
             super().__init__(model, data, "sampled")
@@ -106,17 +123,22 @@ class DiscrepancyLikelihood(FrequencyLikelihood):
 
     def nuisance_priors(self) -> list[Any]:
         """Default priors: ``log_sigma`` uniform over 1e-6..10 times the output's RMS (as the
-        sampled mode), ``log_delta`` uniform over 1e-4..1 times the output's RMS."""
+        sampled mode), ``log_delta`` uniform over ``amplitude`` (default 1e-4..1) times the
+        output's RMS."""
         from ..core.priors import Uniform
         rms = self.output_rms()
         sig = [Uniform(math.log(1e-6 * r), math.log(10.0 * r)) for r in rms] \
             if self.noise == "sampled" else []
-        return sig + [Uniform(math.log(1e-4 * r), math.log(1.0 * r)) for r in rms]
+        lo, hi = self.amplitude
+        return sig + [Uniform(math.log(lo * r), math.log(hi * r)) for r in rms]
 
     def initial_nuisance(self, noise_variance: np.ndarray) -> np.ndarray:
         """A starting point: the noise at half of fd-mle's residual std, the discrepancy at it."""
         r = np.asarray(noise_variance, dtype=float)
-        ls = 0.5 * np.log(r)
+        lo, hi = self.amplitude
+        rms = np.asarray(self.output_rms(), dtype=float)
+        # inside the prior's support, however small the residual
+        ls = np.clip(0.5 * np.log(r), np.log(lo * rms) + 0.1, np.log(hi * rms) - 0.1)
         sig = ls - math.log(2.0) if self.noise == "sampled" else np.empty(0)
         return np.concatenate([sig, ls])
 
