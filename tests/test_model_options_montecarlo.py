@@ -10,8 +10,9 @@ sensor noise, seeds 1000..) and fitted. Checks, per free parameter:
   max(empirical, mean reported) std / sqrt(R) (fewer), z = 2 made family-wise over the case's parameters
   (:func:`bias_limit`, 2.8-3.0);
 * honest bounds: the mean reported std over the empirical std lies in the chi-square interval
-  of a std estimated from R samples (99 %), widened by the issue's 15 %: with R = 30 the
-  empirical std itself is uncertain by ~13 % (1 sigma), so a bare 15 % test would fail by chance.
+  of sigma/emp for a std estimated from R samples (family-wise 99 % over the case's
+  parameters, :func:`ratio_interval`), widened by the issue's 15 %: with R = 30 the empirical
+  std itself is uncertain by ~13 % (1 sigma), so a bare 15 % test would fail by chance.
 
 Replicates: R = 30 for td-mle and 60 for fd-mle (fits of 0.1-0.6 s and ~0.1 s); ekf and
 mcmc cost 10-20x more per record, so they run fewer (R = 8 and 5): ekf is checked with the
@@ -185,11 +186,17 @@ def bias_limit(k: int, level: float = 0.05) -> float:
     return float(scipy.stats.norm.ppf(1 - level / (2 * k)))
 
 
-def ratio_interval(n_rep: int, widen: float = 0.15, level: float = 0.99) -> tuple[float, float]:
-    """Interval of (true std)/(empirical std of n_rep samples), widened by ``widen``."""
+def ratio_interval(n_rep: int, k: int = 1, widen: float = 0.15, level: float = 0.01
+                   ) -> tuple[float, float]:
+    """Interval of (true std)/(empirical std of n_rep samples) -- what the mean reported std
+    over the empirical std estimates -- widened by ``widen``: the empirical variance is
+    sigma^2 chi2(dof)/dof, so sigma/emp lies in sqrt(dof/chi2) between the chi-square quantiles,
+    at a false-alarm rate ``level`` for the ``k`` parameters of a case together (Bonferroni;
+    R = 8: 0.44-4.4 for k = 11, a single parameter at 99 %: 0.50-3.1; R = 30: 0.59-1.95)."""
     dof = n_rep - 1
-    lo = np.sqrt(scipy.stats.chi2.ppf((1 - level) / 2, dof) / dof)
-    hi = np.sqrt(scipy.stats.chi2.ppf((1 + level) / 2, dof) / dof)
+    a = level / k
+    lo = np.sqrt(dof / scipy.stats.chi2.ppf(1 - a / 2, dof))
+    hi = np.sqrt(dof / scipy.stats.chi2.ppf(a / 2, dof))
     return lo * (1 - widen), hi * (1 + widen)
 
 
@@ -209,7 +216,7 @@ CASES = [pytest.param(o, e, r)
 def test_model_option_monte_carlo(option, estimator, n_rep, tmp_path):
     names, th, std, truth, crb = monte_carlo(option, estimator, n_rep, tmp_path)
     bias_se, ratio, to_crb = summarize(names, th, std, truth, crb)
-    lo, hi = ratio_interval(n_rep)
+    lo, hi = ratio_interval(n_rep, len(names))
     for i, n in enumerate(names):
         print(f"{option:16s} {estimator:7s} {n:12s} bias/se {bias_se[i]:+6.2f}  "
               f"std/emp {ratio[i]:5.2f}" + (f"  std/crb {to_crb[i]:5.2f}" if to_crb is not None
