@@ -99,7 +99,7 @@ def test_ekf_longitudinal_matches_the_book():
 def test_tdmle_longitudinal_matches_the_book_and_fdmle():
     """Time-domain output error (initial state and output biases estimated), dynamic pressure
     from the recorded speed, on the whole record: within 1.5 combined white-noise standard
-    errors of the book (measured: Cm_alpha -0.7, Cm_q -0.8, Cm_delta -1.2; with the dynamic
+    errors of the book (measured: Cm_alpha -0.7, Cm_q -1.3, Cm_delta -1.1; with the dynamic
     pressure constant -3.3, -1.9, -3.8), and in agreement with fd-mle on the same record within
     their combined colour-corrected s.e."""
     data = _data()
