@@ -11,7 +11,8 @@ import pytest
 
 import aeframe
 from aeframe.core.errors import DataError, InputError
-from aeframe_plugins.kalman import AugmentedModel, chi2_quantile, expm_small
+from aeframe.lti.discrete import expm_small
+from aeframe_plugins.kalman import AugmentedModel, chi2_quantile
 
 NOISE = {"alpha": 3e-4, "q": 6e-4, "a_z": 6e-3}
 

@@ -11,6 +11,7 @@ from scipy import signal as sps
 import aeframe
 from aeframe import signals
 from aeframe.core.errors import DataError, InputError
+from aeframe.lti.discrete import zoh
 from conftest import load_example
 
 
@@ -24,13 +25,13 @@ def test_zoh_discretization_matches_cont2discrete():
     rng = np.random.default_rng(0)
     A, B, C, D = _random_system(rng, 5, 2)
     for dt in (0.001, 0.05, 0.7):
-        Phi, Gam = signals.zoh_discretize(A, B, dt)
+        Phi, Gam = zoh(A, B, dt)
         Ad, Bd, *_ = sps.cont2discrete((A, B, C, D), dt, method="zoh")
         np.testing.assert_allclose(Phi, Ad, rtol=1e-12, atol=1e-13)
         np.testing.assert_allclose(Gam, Bd, rtol=1e-12, atol=1e-13)
     # batched
     As = np.stack([A, 0.5 * A])
-    Phi, Gam = signals.zoh_discretize(As, np.stack([B, B]), 0.1)
+    Phi, Gam = zoh(As, np.stack([B, B]), 0.1)
     Ad, Bd, *_ = sps.cont2discrete((0.5 * A, B, C, D), 0.1, method="zoh")
     np.testing.assert_allclose(Phi[1], Ad, rtol=1e-12, atol=1e-13)
 

@@ -52,7 +52,6 @@ whiteness per output and the mean NIS in its exact chi-square 95 % band
 
 from __future__ import annotations
 
-import functools
 import math
 import warnings
 from typing import Any
@@ -70,6 +69,7 @@ from aeframe.inference.filterplots import (  # noqa: F401  (re-exported: the plu
     plot_history,
     plot_innovations,
 )
+from aeframe.lti.discrete import expm_small
 
 PROPAGATIONS = ("expm", "rk4")
 NOISE_METHODS = ("auto", "likelihood", "matching")
@@ -133,82 +133,6 @@ def as_time_data(data: Any, model: Model) -> tuple[TimeSeriesData, list[int]]:
     if outs != list(data.output_names):
         data = data.select_outputs(outs)
     return data, [model.output_names.index(n) for n in outs]
-
-
-def expm_small(M: np.ndarray, degree: int | None = None, norm: float | None = None) -> np.ndarray:
-    r"""Matrix exponential of a small matrix or a stack of them (scaling and squaring).
-
-    :math:`X = M/2^s` with :math:`\|X\|_1 \le 1/2`, a Taylor series of degree 6, 9 or 12 (the
-    lowest whose truncation :math:`\|X\|^{d+1}/(d+1)!` is below :math:`10^{-16}`, else 12:
-    :math:`\le 2^{-13}/13! \approx 2\times10^{-14}` relative) by Paterson-Stockmeyer, then
-    :math:`s` squarings: numpy matrix products only, vectorized over a stack of matrices (the
-    sigma points of the unscented filter). For the few-state matrices of a filter step this
-    avoids the per-call overhead of the general ``scipy.linalg.expm`` (and its threaded BLAS,
-    which stalls on a loaded machine), with the same accuracy for these norms.
-
-    Parameters
-    ----------
-    M
-        ``(n, n)`` or ``(..., n, n)``.
-    degree
-        Taylor degree (a multiple of 3); default chosen from the norm as above.
-    norm
-        A bound on the 1-norm of the part of ``M`` the series has to converge for (for
-        block-triangular ``[[X, W], [0, 0]]`` the powers are ``[[X^j, X^(j-1) W], [0, 0]]``, so
-        the norm of ``X`` alone suffices); default the largest 1-norm in the stack.
-
-    Returns
-    -------
-    numpy.ndarray
-        ``exp(M)``, the shape of ``M``.
-    """
-    M = np.asarray(M, dtype=float)
-    nrm = float(np.max(np.sum(np.abs(M), axis=-2))) if norm is None else float(norm)
-    s = max(0, int(np.ceil(np.log2(nrm / 0.5)))) if nrm > 0.5 else 0
-    X = M / 2.0**s if s else M
-    if degree is None:
-        xn = nrm / 2.0**s
-        degree = 6 if xn < _DEGREE_6 else 9 if xn < _DEGREE_9 else 12
-    top = degree // 3
-    coef = _taylor_groups(degree)
-    # sum_j X^j/j! = sum_i (X^3)^i (c_3i I + c_3i+1 X + c_3i+2 X^2)
-    X2 = X @ X
-    X3 = X2 @ X
-    basis = np.empty((3,) + M.shape)
-    basis[0] = _eye(M.shape[-1])
-    basis[1] = X
-    basis[2] = X2
-    groups = (coef @ basis.reshape(3, -1)).reshape((top + 1,) + M.shape)
-    # the top group is c_degree I (degree a multiple of 3): its product with X^3 is a scaling
-    # (the same numbers as the matrix product: the other terms are exact zeros)
-    if top and not coef[top, 1:].any():
-        E, first = coef[top, 0] * X3 + groups[top - 1], top - 2
-    else:
-        E, first = groups[top], top - 1
-    for i in range(first, -1, -1):
-        E = X3 @ E + groups[i]
-    for _ in range(s):
-        E = E @ E
-    return E
-
-
-#: largest norms for which degrees 6 and 9 truncate below 1e-16: x^(d+1)/(d+1)! < 1e-16
-_DEGREE_6 = (1e-16 * math.factorial(7)) ** (1 / 7)
-_DEGREE_9 = (1e-16 * math.factorial(10)) ** (1 / 10)
-
-
-@functools.lru_cache(maxsize=8)
-def _taylor_groups(degree: int) -> np.ndarray:
-    """Taylor coefficients grouped in threes, ``(degree // 3 + 1, 3)``."""
-    c = [1.0 / math.factorial(j) for j in range(degree + 1)] + [0.0, 0.0]
-    return np.array([c[3 * i:3 * i + 3] for i in range(degree // 3 + 1)])
-
-
-@functools.lru_cache(maxsize=16)
-def _eye(n: int) -> np.ndarray:
-    e = np.eye(n)
-    e.flags.writeable = False
-    return e
 
 
 class AugmentedModel:

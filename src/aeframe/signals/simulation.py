@@ -8,29 +8,13 @@ import numpy as np
 import scipy.linalg
 
 from ..core.errors import InputError
+from ..lti.discrete import zoh
 from .inputs import _check_dt
 
 
-def zoh_discretize(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
-    r"""Exact zero-order-hold discretization by the matrix exponential of the augmented matrix.
-
-    .. math::
-
-        \exp\left(\begin{bmatrix} A & B \\ 0 & 0 \end{bmatrix}\Delta t\right)
-        = \begin{bmatrix} \Phi & \Gamma \\ 0 & I \end{bmatrix}
-
-    ``A`` ``(..., n, n)`` and ``B`` ``(..., n, m)`` may carry leading batch axes (one
-    ``scipy.linalg.expm`` call on the stack). Returns ``(Phi, Gamma)``.
-    """
-    dt = _check_dt(dt)
-    A = np.asarray(A, dtype=float)
-    B = np.asarray(B, dtype=float)
-    n, m = A.shape[-1], B.shape[-1]
-    M = np.zeros(A.shape[:-2] + (n + m, n + m))
-    M[..., :n, :n] = A * dt
-    M[..., :n, n:] = B * dt
-    E = scipy.linalg.expm(M)
-    return E[..., :n, :n], E[..., :n, n:]
+def _zoh(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`aeframe.lti.discrete.zoh` with the simulator's check of ``dt``."""
+    return zoh(A, B, _check_dt(dt))
 
 
 def van_loan(A: np.ndarray, G: np.ndarray, intensity: np.ndarray | float, dt: float
@@ -110,11 +94,11 @@ def hold_matrices(A: np.ndarray, B: np.ndarray, dt: float, hold: str = "zoh-mid"
     measured, smooth inputs this is also the better (midpoint) approximation.
     """
     if hold == "zoh":
-        Phi, Gam = zoh_discretize(A, B, dt)
+        Phi, Gam = _zoh(A, B, dt)
         return Phi, Gam, None
     if hold != "zoh-mid":
         raise InputError(f"unknown hold {hold!r}", field="hold", fix=f"use one of {HOLDS}")
-    Ph, Gh = zoh_discretize(A, B, 0.5 * dt)
+    Ph, Gh = _zoh(A, B, 0.5 * dt)
     return Ph @ Ph, Ph @ Gh, Gh
 
 
@@ -145,7 +129,7 @@ def delayed_hold_terms(A: np.ndarray, B: np.ndarray, dt: float, hold: str,
     if hold not in HOLDS:
         raise InputError(f"unknown hold {hold!r}", field="hold", fix=f"use one of {HOLDS}")
     eff = tau - (0.5 * dt if hold == "zoh-mid" else 0.0)
-    Phi, _ = zoh_discretize(A, B, dt)
+    Phi, _ = _zoh(A, B, dt)
     terms: dict[int, np.ndarray] = {}
     out_shift = np.zeros(m, dtype=int)
     for j in range(m):
@@ -154,10 +138,10 @@ def delayed_hold_terms(A: np.ndarray, B: np.ndarray, dt: float, hold: str,
         if s >= dt * (1 - 1e-12):
             d, s = d + 1, 0.0
         b = B[:, j:j + 1]
-        Ph_rest, G_rest = zoh_discretize(A, b, dt - s)
+        Ph_rest, G_rest = _zoh(A, b, dt - s)
         terms.setdefault(d, np.zeros((n, m)))[:, j] += G_rest[:, 0]
         if s > 0:
-            _, G_s = zoh_discretize(A, b, s)
+            _, G_s = _zoh(A, b, s)
             terms.setdefault(d + 1, np.zeros((n, m)))[:, j] += (Ph_rest @ G_s)[:, 0]
         out_shift[j] = d + 1 if s > 0 else d
     return Phi, sorted(terms.items()), out_shift
@@ -418,7 +402,6 @@ def sensor_noise(y: np.ndarray, rng: np.random.Generator, names: Sequence[str],
 
 
 __all__ = [
-    "zoh_discretize",
     "van_loan",
     "simulate",
     "simulate_delayed",
