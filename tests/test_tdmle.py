@@ -106,6 +106,14 @@ def test_bad_data_are_named_errors():
                                  data.output_names, metadata={"source": "renamed"})
     with pytest.raises(DataError, match="input channel"):
         aeframe.get_estimator("td-mle").fit(model, bad)
+    # a recorded channel the model has no output for is never dropped silently
+    extra = aeframe.TimeSeriesData(data.t, data.inputs,
+                                   np.column_stack([data.outputs, np.zeros(data.t.size)]),
+                                   data.input_names, data.output_names + ["theta"],
+                                   metadata={"source": "with theta"})
+    with pytest.raises(DataError, match=r"\['theta'\] are not outputs") as err:
+        aeframe.get_estimator("td-mle").fit(model, extra)
+    assert err.value.field == "output_names" and "select_outputs" in str(err.value)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -149,7 +157,8 @@ def test_noise_free_record_with_initial_state_and_biases_recovers_the_truth(name
 
 @pytest.mark.parametrize("name, rate, hold", [("rigid", 25.0, "zoh-mid"), ("full", 50.0, "zoh")])
 def test_noise_free_simulated_time_record_is_fitted_exactly(name, rate, hold):
-    """simulated-time's own sampled-data simulation (scipy expm, sequential loop) is an
+    """simulated-time's own sampled-data simulation (a sequential loop over the ZOH matrices of
+    lti.discrete.zoh, which test_timedomain checks against scipy's cont2discrete) is an
     independent reference for both holds."""
     data = aeframe.get_datasource("simulated-time", aircraft="c2", model=name, sample_rate=rate,
                                   hold=hold, seed=0).load()

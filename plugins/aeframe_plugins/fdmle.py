@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from aeframe.core.data import FrequencyResponseData, input_channels
+from aeframe.core.data import FrequencyResponseData, check_channels_used
 from aeframe.core.errors import DataError, EstimationWarning, InputError
 from aeframe.core.estimator import Estimator, require_model
 from aeframe.core.model import Model, sampled_response_options
@@ -74,15 +74,11 @@ def as_frequency_data(data: Any, model: Model, outputs: Sequence[str] | None = N
         outs = [n for n in model.output_names if n in outputs]
     elif any(n in model.output_names for n in data.output_names):
         # a recorded channel the model takes as a measured input (V, theta) is used, not dropped
-        unmatched = [n for n in data.output_names
-                     if n not in model.output_names and n not in input_channels(model.input_names)]
-        if unmatched:
-            raise DataError(
-                f"data channel(s) {unmatched} are not outputs of the model {model.output_names}",
-                source=src, field="output_names",
-                fix=f"rename the channel(s) to the model's names ({', '.join(model.output_names)}"
-                    f"), or pass outputs={[n for n in data.output_names if n in model.output_names]}"
-                    " to fit only the shared channels on purpose")
+        check_channels_used(
+            data.output_names, model.output_names, model.input_names, src,
+            fix=f"rename the channel(s) to the model's names ({', '.join(model.output_names)}"
+                f"), or pass outputs={[n for n in data.output_names if n in model.output_names]}"
+                " to fit only the shared channels on purpose")
         outs = [n for n in model.output_names if n in data.output_names]
     else:
         outs = []

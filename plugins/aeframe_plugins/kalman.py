@@ -59,7 +59,7 @@ from typing import Any
 import numpy as np
 import scipy.linalg
 
-from aeframe.core.data import TimeSeriesData, input_channels, values_by_name
+from aeframe.core.data import TimeSeriesData, check_channels_used, values_by_name
 from aeframe.core.errors import DataError, EstimationWarning, InputError
 from aeframe.core.estimator import Estimator, require_model
 from aeframe.core.model import Model
@@ -111,11 +111,7 @@ def as_time_data(data: Any, model: Model) -> tuple[TimeSeriesData, list[int]]:
                         fix="name the channels alpha, q and/or a_z")
     # never drop a channel silently (it may be the one seeing the modes); a recorded channel the
     # model takes as a measured input (V, theta) is used, not dropped
-    unmatched = [n for n in data.output_names
-                 if n not in model.output_names and n not in input_channels(model.input_names)]
-    if unmatched:
-        raise DataError(f"data channel(s) {unmatched} are not outputs of the model "
-                        f"{model.output_names}", source=src, field="output_names",
+    check_channels_used(data.output_names, model.output_names, model.input_names, src,
                         fix="rename them to the model's names, or select the shared channels on "
                             "purpose with data.select_outputs([...])")
     extra = [n for n in data.input_names if n not in model.input_names]

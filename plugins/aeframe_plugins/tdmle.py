@@ -41,7 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from aeframe.core.data import TimeSeriesData
+from aeframe.core.data import TimeSeriesData, check_channels_used
 from aeframe.core.errors import DataError, EstimationWarning, InputError
 from aeframe.core.estimator import Estimator
 from aeframe.core.model import Model
@@ -348,6 +348,11 @@ class TimeDomainMLE(Estimator):
                 raise DataError(f"the record's outputs {d.output_names} share none with the model's "
                                 f"{model.output_names}", source=src, field="output_names",
                                 fix="name the channels as the model does")
+            # never drop a recorded channel silently (as fd-mle and the filters)
+            check_channels_used(d.output_names, model.output_names, model.input_names, src,
+                                fix="rename them to the model's names, map only the channels "
+                                    "to fit, or select them on purpose with "
+                                    "data.select_outputs([...])")
             yi = [d.output_names.index(o) for o in outs]
             ui = [d.input_names.index(u) for u in model.input_names]
             hold = self.hold

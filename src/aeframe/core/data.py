@@ -259,6 +259,24 @@ def input_channels(names: Sequence[str]) -> set[str]:
     return out
 
 
+def check_channels_used(output_names: Sequence[str], model_outputs: Sequence[str],
+                        model_inputs: Sequence[str], source: str, fix: str) -> None:
+    """Refuse a record with an output channel that is neither a model output nor read for one
+    of the model's inputs (:func:`input_channels`): an estimator never drops a channel
+    silently -- it may be the one that sees the elastic modes.
+
+    Raises
+    ------
+    DataError
+        Naming the channels, the model's outputs and ``fix`` (how to select on purpose).
+    """
+    used = set(model_outputs) | input_channels(model_inputs)
+    unmatched = [n for n in output_names if n not in used]
+    if unmatched:
+        raise DataError(f"data channel(s) {unmatched} are not outputs of the model "
+                        f"{list(model_outputs)}", source=source, field="output_names", fix=fix)
+
+
 def _is_scheduled(name: str) -> bool:
     """Whether an input name is a dynamic-pressure product (``"qbar*alpha"``, ``"qbar/V*q"``)."""
     scale, star, var = name.partition("*")
