@@ -299,24 +299,35 @@ def test_nwalkers_not_an_integer_is_not_too_few():
 
 
 @pytest.mark.slow
-def test_workers_exit_when_the_parent_is_killed(tmp_path):
+@pytest.mark.parametrize("executor", ["local", "dask"])
+def test_workers_exit_when_the_parent_is_killed(tmp_path, executor):
+    """SIGKILL the study's process: no worker outlives it -- the local pool's by aeframe's
+    parent watch, a Dask LocalCluster's (nanny-started processes, all descendants counted) by
+    distributed's own (measured: gone within 1 s)."""
+    if executor == "dask":
+        pytest.importorskip("distributed")
     spec = _spec(tmp_path, reps=400)
     out = tmp_path / "out"
     proc = subprocess.Popen([sys.executable, "-m", "aeframe.cli", "study", str(spec), "--out",
-                             str(out), "--executor", "local", "--workers", "2", "--no-progress"],
+                             str(out), "--executor", executor, "--workers", "2", "--no-progress"],
                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
     def children(pid):
-        kids = []
+        """Every descendant of ``pid`` (Dask's workers are grandchildren)."""
+        kids: dict[int, list[int]] = {}
         for d in Path("/proc").iterdir():
             if d.name.isdigit():
                 try:
                     fields = (d / "stat").read_text().rsplit(")", 1)[1].split()
                 except OSError:
                     continue
-                if int(fields[1]) == pid:
-                    kids.append(int(d.name))
-        return kids
+                kids.setdefault(int(fields[1]), []).append(int(d.name))
+        out, stack = [], [pid]
+        while stack:
+            for c in kids.get(stack.pop(), []):
+                out.append(c)
+                stack.append(c)
+        return out
     try:
         deadline = time.time() + 120
         workers = []
