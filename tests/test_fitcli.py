@@ -224,6 +224,14 @@ def test_trim_zero_round_trips(files, tmp_path, capsys):
     assert same.record["data"]["trim_zero"] == ["q"]
     assert same.record["data"]["trim_values"]["q"] == 0.0
     assert same.record["metrics"] == rec["metrics"]          # read as the fit read it
+    # a validation record without the channel: named, pointing at the fit's result.json
+    noq = tmp_path / "noq.toml"
+    noq.write_text('[channels]\ntime = "t"\ndelta = "elev"\nalpha = "alpha"\n'
+                   'a_z = { column = "a_z", unit = "g" }\n')
+    with pytest.raises(DataError, match="trim_zero") as err:
+        fitting.validate_file(out / "result.json", files["csv"], channels=noq)
+    assert err.value.field == "settings.trim_zero" and "result.json" in str(err.value)
+    assert "--trim-zero" in err.value.fix
 
 
 @pytest.mark.slow
@@ -267,6 +275,8 @@ def test_frequency_file_fit_and_round_trip(tmp_path, tiny, capsys):
     # a time window or a channel map make no sense for frequency responses
     assert cli_main(["fit", str(f), "--aircraft", "c2", "--window", "0", "1"]) == 1
     assert "time window applies to recordings" in capsys.readouterr().err
+    assert cli_main(["fit", str(f), "--aircraft", "c2", "--trim-zero", "q"]) == 1
+    assert "trim_zero applies to recordings" in capsys.readouterr().err
 
 
 # ---------------------------------------------------------------------------------------------
@@ -301,6 +311,7 @@ def _one_error(err: str, *needles: str) -> None:
     (["-s", "max_iterations=3"], 1, ["max_iterations", "valid options"]),
     (["--band", "8", "0.5"], 1, ["band"]),
     (["--trim-zero", "r"], 1, ["trim_zero", "'r'"]),
+    (["--trim-zero", "alpha"], 1, ["trim_zero", "not zero in steady flight"]),
 ])
 def test_fit_bad_flags_are_named_errors(files, tmp_path, capsys, extra, code, needles):
     with pytest.raises(SystemExit) if code == 2 else _nullcontext() as exc:

@@ -346,7 +346,10 @@ def test_trim_zero_keeps_a_rates_mean(tmp_path):
     np.testing.assert_allclose(data.outputs[:, iq], q)                # kept
     np.testing.assert_allclose(data.outputs[:, ia], alpha - alpha[:10].mean())
     assert data.metadata["trim"]["q"] == 0.0
+    assert data.metadata["trim_kept"]["q"] == pytest.approx(q[:10].mean())   # the gyro's bias
     assert data.metadata["trim"]["alpha"] == pytest.approx(alpha[:10].mean())
+    one = aeframe.get_datasource("flight-file", trim_zero="q", **base).load()   # one name
+    np.testing.assert_array_equal(one.outputs, data.outputs)
     plain = aeframe.get_datasource("flight-file", **base).load()
     np.testing.assert_allclose(plain.outputs[:, iq], q - q[:10].mean())
     with pytest.raises(DataError, match="trim_zero") as err:
@@ -354,3 +357,11 @@ def test_trim_zero_keeps_a_rates_mean(tmp_path):
     assert "q" in str(err.value)
     with pytest.raises(InputError, match="trim_zero"):
         aeframe.get_datasource("flight-file", trim=None, trim_zero=["q"], **base).load()
+    for bad in (["alpha"], ["delta"]):     # a trim that is not zero in steady flight
+        with pytest.raises(DataError, match="not zero in steady flight") as err:
+            aeframe.get_datasource("flight-file", trim_zero=bad, **base).load()
+        assert err.value.field == "trim_zero" and "q_dot" in err.value.fix
+    for bad in (5, [1]):
+        with pytest.raises(InputError, match="list of channel names") as err:
+            aeframe.get_datasource("flight-file", trim_zero=bad, **base).load()
+        assert err.value.field == "trim_zero"

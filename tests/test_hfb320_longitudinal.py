@@ -127,7 +127,7 @@ def test_tdmle_in_the_books_setup_reproduces_it():
     """td-mle set up as the book's fit is -- x0 fixed at the start of the record, no output
     biases, force and moment offsets (the book's C_D0, C_L0, C_m0) estimated, and the pitch rate's
     trim zero as steady flight has it (``trim_zero``: the first second's mean q, -0.0049 rad/s,
-    is not a trim; subtracted, theta' = q would drift by 0.29 rad over the record) -- within one
+    is not a trim; subtracted, theta' = q would drift by 0.30 rad over the record) -- within one
     combined white standard error of the book on the three moment derivatives (measured:
     Cm_alpha -0.95, Cm_q +0.19, Cm_delta +0.82). The same set-up with the pitch rate's mean
     subtracted leaves q an offset no trimmed model has (fit 48 % instead of 76 %, the residual

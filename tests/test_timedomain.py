@@ -232,3 +232,12 @@ def test_time_domain_example(tmp_path, capsys):
         else:                        # the rigid model lands near the Eq. (4) prediction instead
             assert abs(r.estimates["Cm_alpha"] / eq4["Cm_alpha"] - 1) < 0.05, est
     assert {"fd-mle", "ekf", "ukf"} <= {e for _, e in results}
+
+
+def test_zoh_discretize_is_a_deprecated_alias():
+    A, B = np.array([[-1.0, 2.0], [0.0, -3.0]]), np.array([[0.0], [1.0]])
+    with pytest.warns(DeprecationWarning, match="lti.discrete.zoh"):
+        Phi, Gam = signals.zoh_discretize(A, B, 0.1)
+    ref = zoh(A, B, 0.1)
+    np.testing.assert_array_equal(Phi, ref[0])
+    np.testing.assert_array_equal(Gam, ref[1])

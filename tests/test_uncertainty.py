@@ -268,7 +268,11 @@ def test_discrepancy_amplitude_sets_the_prior_range_and_names_bad_values():
             d["upper"] == pytest.approx(math.log(0.5 * r))
     start = like.initial_nuisance(np.full(3, 1e-12))            # a tiny residual: clipped in
     assert np.all(start > np.log(0.05 * np.asarray(rms)))
-    for bad in ((0.5, 0.05), (0.0, 1.0), "x"):
+    narrow = DiscrepancyLikelihood(m, data, "known", amplitude=(0.1, 0.11))
+    st = narrow.initial_nuisance(np.full(3, 1e-12))
+    for p, v in zip(narrow.nuisance_priors(), st, strict=True):
+        assert p.to_dict()["lower"] < v < p.to_dict()["upper"]
+    for bad in ((0.5, 0.05), (0.0, 1.0), "x", "12", (True, 2), [0.1], None, 0.1):
         with pytest.raises(InputError, match="amplitude") as err:
             DiscrepancyLikelihood(m, data, "known", amplitude=bad)
         assert err.value.field == "discrepancy.amplitude"

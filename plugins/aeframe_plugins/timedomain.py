@@ -777,14 +777,8 @@ class FlightFile(DataSource):
                 raise InputError("trim='initial' needs a trim_duration", field="trim_duration",
                                  fix="e.g. trim_duration=1.0 (s), or trim='mean'")
             # "mean" uses no window: any number stands for the missing one
-            zero = [self.trim_zero] if isinstance(self.trim_zero, str) else self.trim_zero
-            try:
-                zero = [str(z) for z in zero]
-            except TypeError:
-                raise InputError(f"trim_zero must be a list of channel names, got "
-                                 f"{self.trim_zero!r}", field="trim_zero",
-                                 fix="e.g. trim_zero=['q', 'q_dot']") from None
-            data = data.remove_trim(self.trim, 1.0 if duration is None else duration, zero)
+            data = data.remove_trim(self.trim, 1.0 if duration is None else duration,
+                                    self.trim_zero)
         elif self.trim_zero:
             raise InputError("trim_zero applies to a trim removal, but trim=None keeps every "
                              "trim", field="trim_zero", fix="drop trim_zero or give trim='initial'")

@@ -259,6 +259,27 @@ def input_channels(names: Sequence[str]) -> set[str]:
     return out
 
 
+def _is_rate(name: str) -> bool:
+    """A channel zero in steady wings-level flight: the pitch rate, its derivative, a gyro."""
+    return name in ("q", "q_dot") or name.startswith("q@")
+
+
+def _trim_zero_names(zero: Any) -> list[str]:
+    """``trim_zero`` as a list of names (one name may be given as a string)."""
+    if zero is None:
+        return []
+    if isinstance(zero, str):
+        return [zero]
+    try:
+        names = list(zero)
+    except TypeError:
+        names = None
+    if names is None or not all(isinstance(z, str) for z in names):
+        raise InputError(f"trim_zero must be a list of channel names, got {zero!r}",
+                         field="trim_zero", fix="e.g. trim_zero=['q', 'q_dot']")
+    return names
+
+
 def check_channels_used(output_names: Sequence[str], model_outputs: Sequence[str],
                         model_inputs: Sequence[str], source: str, fix: str) -> None:
     """Refuse a record with an output channel that is neither a model output nor read for one
@@ -372,8 +393,9 @@ class TimeSeriesData:
             Averaging window for ``"initial"``, s.
         zero
             Channels whose trim is zero by the kinematics of steady flight (pitch rate ``q``,
-            ``q_dot``): their trim-window mean is a sensor bias or a not quite steady start, not
-            a trim, and is kept in the record. Subtracting it would make a model whose attitude
+            ``q_dot``, gyros ``q@<station>``; one name or a list): their trim-window mean is a
+            sensor bias or a not quite steady start, not a trim, and is kept in the record
+            (``metadata["trim_kept"]``). Subtracting it would make a model whose attitude
             integrates the rate (``theta' = q``) drift by that mean times the record length
             unless a bias on the rate is estimated.
 
@@ -394,20 +416,28 @@ class TimeSeriesData:
         else:
             raise DataError(f"unknown trim method {method!r}", source=src, field="trim",
                             fix="use 'initial', 'mean' or None")
-        zero = list(zero)
+        zero = _trim_zero_names(zero)
         unknown = [z for z in zero if z not in self.input_names and z not in self.output_names]
         if unknown:
             raise DataError(f"trim_zero names channel(s) {unknown} the record does not have "
                             f"(its channels are {self.input_names + self.output_names})",
                             source=src, field="trim_zero",
-                            fix="name recorded channels, e.g. trim_zero=['q', 'q_dot']")
+                            fix="name recorded rate channels, e.g. trim_zero=['q', 'q_dot']")
+        not_rates = [z for z in zero if not _is_rate(z) or z in self.input_names]
+        if not_rates:
+            raise DataError(f"trim_zero names channel(s) {not_rates} whose trim is not zero in "
+                            "steady flight (the trim speed, attitude and control positions "
+                            "are the linearization's reference)", source=src, field="trim_zero",
+                            fix="keep trim_zero to the rates: q, q_dot and gyros q@<station>")
         ui, yo = self.inputs[sl].mean(axis=0), self.outputs[sl].mean(axis=0)
-        ui[[self.input_names.index(z) for z in zero if z in self.input_names]] = 0.0
-        yo[[self.output_names.index(z) for z in zero if z in self.output_names]] = 0.0
+        jz = [self.output_names.index(z) for z in zero]
+        kept = {z: float(yo[j]) for z, j in zip(zero, jz, strict=True)}
+        yo[jz] = 0.0
         trim = {**dict(zip(self.input_names, ui.tolist(), strict=True)),
                 **dict(zip(self.output_names, yo.tolist(), strict=True))}
+        # the kept means are the gyro-bias diagnostic (a steady rate in the trim window)
         meta = {**self.metadata, "trim": trim, "trim_method": method,
-                **({"trim_zero": zero} if zero else {})}
+                **({"trim_zero": zero, "trim_kept": kept} if zero else {})}
         return TimeSeriesData(self.t, self.inputs - ui, self.outputs - yo, self.input_names,
                               self.output_names, self.input_units, self.output_units,
                               self.noise_std, meta)

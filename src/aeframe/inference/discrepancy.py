@@ -69,12 +69,14 @@ class DiscrepancyLikelihood(FrequencyLikelihood):
                  length_scales: np.ndarray | None = None,
                  amplitude: tuple[float, float] = (1e-4, 1.0)) -> None:
         super().__init__(model, data, noise)
-        try:
-            lo_a, hi_a = (float(a) for a in amplitude)
-        except (TypeError, ValueError):
+        pair = (list(amplitude) if not isinstance(amplitude, str | bytes)
+                and hasattr(amplitude, "__iter__") else None)
+        if (pair is None or len(pair) != 2
+                or not all(isinstance(a, int | float) and not isinstance(a, bool) for a in pair)):
             raise InputError(f"amplitude must be (low, high) relative to the output RMS, got "
                              f"{amplitude!r}", field="discrepancy.amplitude",
-                             fix="e.g. amplitude = [0.05, 1.0]") from None
+                             fix="e.g. amplitude = [0.05, 1.0]")
+        lo_a, hi_a = float(pair[0]), float(pair[1])
         if not 0.0 < lo_a < hi_a < np.inf:
             raise InputError(f"amplitude must satisfy 0 < low < high, got {amplitude!r}",
                              field="discrepancy.amplitude", fix="e.g. amplitude = [0.05, 1.0]")
@@ -137,9 +139,13 @@ class DiscrepancyLikelihood(FrequencyLikelihood):
         r = np.asarray(noise_variance, dtype=float)
         lo, hi = self.amplitude
         rms = np.asarray(self.output_rms(), dtype=float)
-        # inside the prior's support, however small the residual
-        ls = np.clip(0.5 * np.log(r), np.log(lo * rms) + 0.1, np.log(hi * rms) - 0.1)
-        sig = ls - math.log(2.0) if self.noise == "sampled" else np.empty(0)
+        half = 0.5 * np.log(r)
+        # the discrepancy inside its prior's support, however small the residual (a margin
+        # that fits a narrow range too); the noise from the residual itself, in its own support
+        margin = min(0.1, 0.25 * math.log(hi / lo))
+        ls = np.clip(half, np.log(lo * rms) + margin, np.log(hi * rms) - margin)
+        sig = (np.clip(half - math.log(2.0), np.log(1e-6 * rms) + 0.1, np.log(10.0 * rms) - 0.1)
+               if self.noise == "sampled" else np.empty(0))
         return np.concatenate([sig, ls])
 
     def _split(self, nuisance: np.ndarray | None, batch: int) -> tuple[np.ndarray, np.ndarray]:

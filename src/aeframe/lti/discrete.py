@@ -4,8 +4,9 @@ simulation and their exact output sensitivities (one idea: the exact sampled-dat
 Everything here is generic linear-systems numerics (numpy/scipy only, no aircraft knowledge) and
 is vectorized over a leading *batch* axis of parameter sets: ``A`` is ``(b, n, n)``, ``B``
 ``(b, n, m)``, ``C`` ``(b, p, n)``, ``D`` ``(b, p, m)``. No function loops in Python over the
-batch; the only Python loops are over the (few) Padé squarings of :func:`expm_batch` and over the
-``log2(N)`` levels of :func:`linear_recurrence`. The matrix exponential has two algorithms here:
+batch; the only Python loops are over the (few) squarings of the matrix exponentials (and the
+Taylor groups of :func:`expm_small`) and over the ``log2(N)`` levels of
+:func:`linear_recurrence`. The matrix exponential has two algorithms here:
 :func:`expm_batch` (Padé, any norm, the sampled systems of the estimators) and :func:`expm_small`
 (Taylor by Paterson-Stockmeyer, products only: a Kalman filter's few-state step, where a
 solve's overhead dominates).

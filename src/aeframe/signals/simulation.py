@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import warnings
 from collections.abc import Mapping, Sequence
 
 import numpy as np
@@ -15,6 +16,13 @@ from .inputs import _check_dt
 def _zoh(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
     """:func:`aeframe.lti.discrete.zoh` with the simulator's check of ``dt``."""
     return zoh(A, B, _check_dt(dt))
+
+
+def zoh_discretize(A: np.ndarray, B: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """Deprecated alias of :func:`aeframe.lti.discrete.zoh` (removed in 0.3)."""
+    warnings.warn("aeframe.signals.zoh_discretize is deprecated: use aeframe.lti.discrete.zoh "
+                  "(removed in 0.3)", DeprecationWarning, stacklevel=2)
+    return _zoh(A, B, dt)
 
 
 def van_loan(A: np.ndarray, G: np.ndarray, intensity: np.ndarray | float, dt: float
@@ -403,6 +411,7 @@ def sensor_noise(y: np.ndarray, rng: np.random.Generator, names: Sequence[str],
 
 __all__ = [
     "van_loan",
+    "zoh_discretize",
     "simulate",
     "simulate_delayed",
     "delayed_hold_terms",

@@ -175,16 +175,21 @@ def load_data(path: str | Path, source: str | None = None, *, aircraft: Any = No
         if win is not None:
             raise InputError("a time window applies to recordings, not to frequency responses",
                              field="window", fix="drop --window")
+        if trim_zero:
+            raise InputError("trim_zero applies to recordings, not to frequency responses",
+                             field="trim_zero", fix="drop --trim-zero")
         data = get_datasource("frequency-file", path=path).load()
     else:
         data = get_datasource("flight-file", path=path, channels=channels, aircraft=aircraft,
                               start=None if win is None else win[0],
                               stop=None if win is None else win[1], trim=trim,
-                              trim_duration=trim_duration, trim_zero=list(trim_zero)).load()
+                              trim_duration=trim_duration, trim_zero=trim_zero).load()
     spec: dict[str, Any] = {"source": source, **file_provenance(path)}
     if source == "flight-file":
         spec.update({"channels": _channel_table(channels), "window": win, "trim": trim,
-                     "trim_duration": trim_duration, "trim_zero": list(trim_zero),
+                     "trim_duration": trim_duration,
+                     "trim_zero": list(data.metadata.get("trim_zero", [])),
+                     "trim_kept": dict(data.metadata.get("trim_kept", {})),
                      "n_samples": int(data.n_samples),
                      "sample_rate": float(1.0 / data.dt), "t_start": float(data.t[0]),
                      "t_end": float(data.t[-1]),
@@ -395,9 +400,12 @@ def _units(check: RecordCheck | FrequencyCheck) -> list[str]:
 
 def _data_line(spec: Mapping[str, Any]) -> str:
     if spec["source"] == "flight-file":
+        kept = spec.get("trim_kept") or {}
+        keep = ("; trim of " + ", ".join(f"{k} kept (window mean {v:.3g})" for k, v in kept.items())
+                if kept else "")
         return (f"data: {spec['name']} (flight-file, sha256 {spec['sha256'][:12]}...), "
                 f"{spec['n_samples']} samples at {spec['sample_rate']:g} Hz, "
-                f"t = {spec['t_start']:g}..{spec['t_end']:g} s")
+                f"t = {spec['t_start']:g}..{spec['t_end']:g} s{keep}")
     return (f"data: {spec['name']} (frequency-file, sha256 {spec['sha256'][:12]}...), "
             f"{spec['n_freq']} frequencies {spec['omega_min']:g}..{spec['omega_max']:g} rad/s")
 
@@ -584,10 +592,22 @@ def validate_file(result_path: str | Path, data_path: str | Path, *, channels: A
         channels = fit["data"].get("channels")
     trim = s.get("trim", "initial") if source == "flight-file" else None
     trim_duration = s.get("trim_duration") or 1.0
-    trim_zero = s.get("trim_zero", []) if source == "flight-file" else []
-    data, spec = load_data(data_path, source, aircraft=mdl.aircraft if hasattr(mdl, "aircraft")
-                           else None, channels=channels, window=window, trim=trim,
-                           trim_duration=trim_duration, trim_zero=trim_zero)
+    trim_zero = (s.get("trim_zero") or []) if source == "flight-file" else []
+    try:
+        data, spec = load_data(data_path, source,
+                               aircraft=mdl.aircraft if hasattr(mdl, "aircraft") else None,
+                               channels=channels, window=window, trim=trim,
+                               trim_duration=trim_duration, trim_zero=trim_zero)
+    except DataError as exc:
+        if exc.field != "trim_zero":
+            raise
+        # the record's own fix (a trim_zero argument) is not the user's to give here
+        what = str(exc).partition(" Fix: ")[0]
+        raise DataError(f"the fit kept the trim of {trim_zero} (settings.trim_zero of "
+                        f"{result_path}), which this record cannot: {what}",
+                        source=str(data_path), field="settings.trim_zero",
+                        fix="validate on a record with those channels (map them with "
+                            "--channels), or refit without --trim-zero") from None
     check = _check(mdl, data, None)
     notes = check_notes(check)
     same = (spec["sha256"] == fit["data"].get("sha256")
