@@ -321,7 +321,9 @@ def test_turbulence_monte_carlo_nees_with_estimated_process_noise():
     """16 seeded records with Dryden turbulence (sigma 0.5 m/s, L 300 m) as unmodelled process
     noise: the white-noise filter's parameter NEES averages hundreds of times its chi-square band
     and every run is flagged; with the process noise estimated the NEES averaged over the runs
-    lies inside the band of the mean of 16 chi2(6)."""
+    lies inside the band of the mean of 16 chi2(6). The equation-error warning (a sensor noise
+    estimated below PINNED_FRACTION of its start) does not fire on these honest records (it does
+    on the HFB-320 record, test_kalman_flight): measured 0 of 16."""
     from aeframe_plugins.kalman import chi2_mean_band
     from conftest import TINY_SPEC, aircraft_toml
 
@@ -341,6 +343,8 @@ def test_turbulence_monte_carlo_nees_with_estimated_process_noise():
             nees[key].append(float(e @ np.linalg.solve(r.covariance, e)))
             if key == "white":
                 flagged += any("above its 95 % chi-square band" in w for w in r.warnings)
+            else:
+                assert not any("equation-error regime" in w for w in r.warnings), seed
     lo, hi = chi2_mean_band(runs, truth.size)
     assert np.mean(nees["white"]) > 100 * hi
     assert flagged == runs
