@@ -16,6 +16,7 @@ import numpy as np
 
 from ..core.errors import ParameterError
 from ..core.model import Model
+from ..core.names import name_list
 from ..core.parameters import RIGID_DERIVATIVES, Parameter, ParameterSet
 from ..core.priors import Prior
 from ..lti.statespace import StateSpace
@@ -65,19 +66,8 @@ def _option(given: Any, defaults: Mapping[str, Any], key: str, default: Any) -> 
 
 
 def _names(spec: Any, option: str) -> list[str]:
-    """A list of state/input/output names (``measured_inputs``, ``biases``, ``delays``) from a
-    name or an iterable of names (a named error otherwise)."""
-    if isinstance(spec, str):
-        spec = [spec]
-    try:
-        out = list(spec)
-    except TypeError:
-        raise ParameterError(f"{option} must be a list of names, got {spec!r}", field=option,
-                             fix=f'e.g. {option}=["V", "theta"]') from None
-    if not all(isinstance(x, str) for x in out):
-        raise ParameterError(f"{option} must be a list of names, got {spec!r}", field=option,
-                             fix=f'e.g. {option}=["V", "theta"]')
-    return out
+    """A list of state/input/output names (``measured_inputs``, ``biases``, ``delays``)."""
+    return name_list(spec, option, f'e.g. {option}=["V", "theta"]', error=ParameterError)
 
 
 class ModalModel(Model):
@@ -384,15 +374,8 @@ class ModalModel(Model):
 
 def _parameter_names(v: Any, field: str) -> list[str]:
     """A parameter-name list from a name or an iterable of names (a named error otherwise)."""
-    items = [v] if isinstance(v, str) else v
-    try:
-        items = list(items)
-    except TypeError:
-        items = None
-    if items is None or not all(isinstance(n, str) for n in items):
-        raise ParameterError(f"{field} must be a parameter name or a list of names, got {v!r}",
-                             field=field, fix=f"e.g. {field}=['Cz_alpha', 'Cm_q']")
-    return items
+    return name_list(v, field, f"e.g. {field}=['Cz_alpha', 'Cm_q']",
+                     what="a parameter name or a list of names", error=ParameterError)
 
 
 def _bound_pair(name: str, b: Any) -> tuple[float, float]:

@@ -11,6 +11,7 @@ import numpy as np
 
 from . import extensions
 from .errors import DataError, InputError
+from .names import name_list
 
 
 def values_by_name(spec: Any, names: Sequence[str], default: float | Sequence[float] | np.ndarray,
@@ -264,22 +265,6 @@ def _is_rate(name: str) -> bool:
     return name in ("q", "q_dot") or name.startswith("q@")
 
 
-def _trim_zero_names(zero: Any) -> list[str]:
-    """``trim_zero`` as a list of names (one name may be given as a string)."""
-    if zero is None:
-        return []
-    if isinstance(zero, str):
-        return [zero]
-    try:
-        names = list(zero)
-    except TypeError:
-        names = None
-    if names is None or not all(isinstance(z, str) for z in names):
-        raise InputError(f"trim_zero must be a list of channel names, got {zero!r}",
-                         field="trim_zero", fix="e.g. trim_zero=['q', 'q_dot']")
-    return names
-
-
 def check_channels_used(output_names: Sequence[str], model_outputs: Sequence[str],
                         model_inputs: Sequence[str], source: str, fix: str) -> None:
     """Refuse a record with an output channel that is neither a model output nor read for one
@@ -416,7 +401,8 @@ class TimeSeriesData:
         else:
             raise DataError(f"unknown trim method {method!r}", source=src, field="trim",
                             fix="use 'initial', 'mean' or None")
-        zero = _trim_zero_names(zero)
+        zero = [] if zero is None else name_list(zero, "trim_zero", "e.g. trim_zero=['q', 'q_dot']",
+                                                 what="a list of channel names")
         unknown = [z for z in zero if z not in self.input_names and z not in self.output_names]
         if unknown:
             raise DataError(f"trim_zero names channel(s) {unknown} the record does not have "
