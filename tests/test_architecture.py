@@ -148,13 +148,11 @@ PLUGINS = SRC.parents[1] / "plugins" / "aeframe_plugins"
 MAX_FUNCTION_LINES = 150
 MAX_PLUGIN_MODULE_LINES = 400
 
-#: functions over MAX_FUNCTION_LINES today, with their length as a ceiling (they may shrink, not
-#: grow) -- to be emptied by issue 19's refactor
-FUNCTION_ALLOW: dict[str, int] = {
-    "src/aeframe/aero/equations.py::assemble_structure": 207,
-}
-#: plugin modules over MAX_PLUGIN_MODULE_LINES today (ceilings) -- to be emptied by issue 19's
-#: refactor
+#: functions over MAX_FUNCTION_LINES, with their length as a ceiling (they may shrink, not
+#: grow); emptied by issue 19's refactor (assemble_structure was split into its dynamics,
+#: outputs and measured-variable parts) -- keep it empty
+FUNCTION_ALLOW: dict[str, int] = {}
+#: plugin modules over MAX_PLUGIN_MODULE_LINES (ceilings); emptied by issue 19 -- keep it empty
 MODULE_ALLOW: dict[str, int] = {}
 #: (importing plugin, imported plugin or private aeframe name) today -- to be emptied by issue
 #: 19's refactor
