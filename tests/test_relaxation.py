@@ -207,3 +207,41 @@ def test_table1_montecarlo_marks_the_biased_pairs(tmp_path):
             assert 0.75 < ratio < 1.25, (key, ratio)
         else:
             assert 0.75 < ratio < 1.5, (key, ratio)
+
+
+def test_shift_sd_on_records_from_trim_is_the_replicates_spread():
+    """A time record that starts at trim and does not end there (C2's default design, 20 s at
+    50 Hz, simulated by scipy's zoh with the input changing halfway between samples, not by
+    aeframe): fd-mle estimates the record's transient term, so must the linearization of the
+    shift. 30 replicates of rigid vs full: the shifts' spread over the replicates is their
+    reported sigma_shift within 0.7-1.45 on every derivative (it was 0.17-0.30 with the leakage
+    left in the weights), and the marks are the biased pairs: Cm_alpha and Cm_delta (the
+    rigid model's Eq. (4) equivalents, 14 % and 7 % off) are marked in every replicate, a
+    derivative whose rigid 90 % interval covers the truth in >= 85 % of them in <= 10 %."""
+    from aeframe.studies import design
+    from test_fd_transient import NOISE, scipy_zoh_mid_record
+    exp = design.Experiment("c2", duration=20, sample_rate=50)
+    u = np.atleast_2d(exp.input_samples().T).T
+    full, rigid = aeframe.get_model("full", "c2"), aeframe.get_model("rigid", "c2")
+    truth = {n: full.parameters[n].value for n in SIX}
+    shift, sd, moved, covered = [], [], [], []
+    for s in range(30):
+        data, _ = scipy_zoh_mid_record(full, u, exp.dt, NOISE, seed=500 + s)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            rep = per_derivative_adequacy(rigid, data)
+        p = rep["parameters"]
+        shift.append([p[n]["shift"] for n in SIX])
+        sd.append([p[n]["sigma_shift"] for n in SIX])
+        moved.append([n in rep["moved"] for n in SIX])
+        covered.append([abs(p[n]["simple"] - truth[n]) <= 1.6449 * p[n]["sigma_simple"]
+                        for n in SIX])
+    ratio = np.std(shift, axis=0, ddof=1) / np.mean(sd, axis=0)
+    assert np.all((ratio > 0.7) & (ratio < 1.45)), dict(zip(SIX, ratio.round(3), strict=True))
+    moved_frac = np.mean(moved, axis=0)
+    cover = np.mean(covered, axis=0)
+    for i, n in enumerate(SIX):
+        if n in ("Cm_alpha", "Cm_delta"):
+            assert moved_frac[i] == 1.0 and cover[i] < 0.5, (n, moved_frac[i], cover[i])
+        if cover[i] >= 0.85:
+            assert moved_frac[i] <= 0.10, (n, moved_frac[i], cover[i])

@@ -152,10 +152,14 @@ def richer_model(model: Model, step: str = "full") -> tuple[Model, str] | None:
     return rich, label
 
 
-def _linear_map(model: Model, data: Any, theta: np.ndarray, noise: str, floor: float
-                ) -> tuple[np.ndarray, FrequencyProblem]:
-    """``G = W S F^{-1}`` of a fit at its estimate (``delta theta = Re G^H n``) and its problem."""
-    problem = FrequencyProblem(model, data, noise, floor)
+def _linear_map(model: Model, data: Any, theta: np.ndarray, noise: str, floor: float,
+                transient: str) -> tuple[np.ndarray, FrequencyProblem]:
+    """``G = W S F^{-1}`` of a fit at its estimate (``delta theta = Re G^H n``) and its problem.
+    ``transient`` is the fit's: with the record's transient term estimated the sensitivities
+    are the projected ones and the weights those of the fit's residuals net of the transient
+    (without it, on a record that does not end at trim, the leakage inflates the noise and
+    sigma_shift 3-6x: measured on C2 OMS records from trim)."""
+    problem = FrequencyProblem(model, data, noise, floor, transient=transient)
     pt = problem.start(theta)            # weights from the residuals at the estimate: the
     W = problem.W                        # converged relaxation's
     F = np.real(np.einsum("fyuk,fyul->kl", np.conj(W[..., None] * pt.dH), pt.dH))
@@ -244,7 +248,7 @@ def per_derivative_adequacy(model: Model, data: Any, *, richer: Model | None = N
         fdata = as_frequency_data(data, m, opts.get("outputs"))
         view, _ = frequency_view(m, fdata)
         G, prob = _linear_map(view, fdata, fit.theta, fit.info.get("noise_mode", "estimate"),
-                              float(opts.get("floor", 1e-12)))
+                              float(opts.get("floor", 1e-12)), str(opts.get("transient", "auto")))
         keep = [list(view.free_names).index(n) for n in names]
         maps.append(G[..., keep])
         problems.append(prob)
