@@ -22,7 +22,6 @@ from aeframe.estimation.frequency import (  # noqa: F401  (as_frequency_data: th
 from aeframe.estimation.optimizer import LMSettings, levenberg_marquardt
 from aeframe.estimation.results import (
     frequency_covariance,
-    identifiability_notes,
     parameter_notes,
     point_result,
 )
@@ -186,13 +185,10 @@ class FrequencyDomainMLE(Estimator):
         # Cramér-Rao bound from the Fisher information at the estimate
         # unidentifiable parameters: std inf, the others' bounds those of the fit without them
         fisher = problem.fisher(pt)
-        ident = ident_.analyse(fisher, names, lo, hi)
+        ident, crb, weak = ident_.information_bound(fisher, names, lo, hi)
         ok = ident.identifiable
-        crb = ident_.information_covariance(fisher, ident)
+        notes += weak
         if names:
-            notes += identifiability_notes(fisher[np.ix_(ok, ok)],
-                                           [n for n, o in zip(names, ok, strict=True) if o],
-                                           False)
             notes += parameter_notes(crb, names, theta, lo, hi, self.correlation_limit)
         cov, cov_mode = crb, self._covariance_mode(data)
         cov_info: dict[str, Any] = {"covariance_mode": cov_mode}

@@ -35,7 +35,6 @@ from aeframe.estimation.frequency import FrequencyProblem, as_frequency_data, fr
 from aeframe.estimation.optimizer import LMSettings, levenberg_marquardt
 from aeframe.estimation.results import (
     frequency_covariance,
-    identifiability_notes,
     parameter_notes,
     point_result,
 )
@@ -243,9 +242,9 @@ class FrequencyResponseError(Estimator):
         # the information of the weighted fit; with coherence weights the sandwich with the
         # reported variances V: (S^H W S)^-1 S^H W V W S (S^H W S)^-1
         fisher = problem.fisher(pt)
-        ident = ident_.analyse(fisher, names, lo, hi)
-        ok = ident.identifiable
-        cov = crb = ident_.information_covariance(fisher, ident)
+        ident, crb, weak = ident_.information_bound(fisher, names, lo, hi)
+        ok, cov = ident.identifiable, crb
+        notes += weak
         kind, info = "crb", cast(dict[str, Any], {})
         if names and self.weighting == "coherence":
             meat = problem.fisher(pt, problem.W**2 * problem.point_variance())
@@ -255,9 +254,6 @@ class FrequencyResponseError(Estimator):
             W0 = np.where(problem.W > 0, 1.0 / problem.point_variance(), 0.0)
             crb = ident_.information_covariance(problem.fisher(pt, W0), ident)
         if names:
-            notes += identifiability_notes(fisher[np.ix_(ok, ok)],
-                                           [n for n, o in zip(names, ok, strict=True) if o],
-                                           False)
             notes += parameter_notes(cov, names, theta, lo, hi, self.correlation_limit)
         if names and self.covariance == "sandwich":
             robust_cov, mode_used, info = frequency_covariance(

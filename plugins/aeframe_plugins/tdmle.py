@@ -275,13 +275,12 @@ class TimeDomainMLE(Estimator):
         k = problem.k
         M, Gs = problem.information(run.point)
         every = problem.names + problem.nuisance_names()
-        ident = ident_.analyse(M, every, problem.lower, problem.upper)
+        ident, _, weak = ident_.information_bound(M, every, problem.lower, problem.upper,
+                                                  nuisance=True)
         ok = ident.identifiable
         # unidentifiable parameters held fixed for the others' bounds (std inf for them)
         Minv = invert_information(M)[0] if ident.all else ident_.restricted_inverse(M, ok)
-        notes += identifiability_notes(M[np.ix_(ok, ok)],
-                                       [n for n, o in zip(every, ok, strict=True) if o], False,
-                                       nuisance=True)
+        notes += weak
         notes += ident_.nuisance_notes(ident, k, every)
         resid = problem.residuals(run.point)
         at_floor = bool(np.all(problem.R <= problem.r_floor * (1 + 1e-9)))

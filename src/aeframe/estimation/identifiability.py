@@ -56,8 +56,8 @@ import numpy as np
 from ..core.errors import EstimationWarning
 
 __all__ = ["NULL_TOL", "RANGE_FACTOR", "Identifiability", "analyse", "at_bounds", "finish",
-           "identifiability_checks", "information_covariance", "nuisance_notes",
-           "restricted_inverse", "with_unidentified"]
+           "identifiability_checks", "information_bound", "information_covariance",
+           "nuisance_notes", "restricted_inverse", "with_unidentified"]
 
 #: relative eigenvalue of the scaled information below which a direction is a null direction
 NULL_TOL = 1e-10
@@ -252,6 +252,28 @@ def information_covariance(M: np.ndarray, ident: Identifiability) -> np.ndarray:
     if ident.all:
         return invert_information(M)[0]
     return with_unidentified(restricted_inverse(M, ident.identifiable), ident)
+
+
+def information_bound(M: np.ndarray, names: Sequence[str], lower: np.ndarray | None = None,
+                      upper: np.ndarray | None = None, *, nuisance: bool = False
+                      ) -> tuple[Identifiability, np.ndarray, list[str]]:
+    """Every point estimator's step after its fit: :func:`analyse` the information ``M`` of
+    ``names``, its white bound (:func:`information_covariance`) and the notes on the weakly
+    determined combinations of the identifiable parameters
+    (:func:`~aeframe.estimation.results.identifiability_notes`; ``nuisance``: ``names`` include
+    initial states and biases).
+
+    Returns
+    -------
+    (Identifiability, covariance, notes)
+    """
+    from .results import identifiability_notes
+    ident = analyse(M, names, lower, upper)
+    ok = ident.identifiable
+    notes = identifiability_notes(M[np.ix_(ok, ok)], [n for n, o in zip(names, ok, strict=True)
+                                                      if o], False, nuisance=nuisance) \
+        if len(names) else []
+    return ident, information_covariance(M, ident), notes
 
 
 def finish(result: Any, ident: Identifiability, at_bound: np.ndarray,
