@@ -510,3 +510,37 @@ def test_criterion_reports_each_effector():
     eq = aeframe.equivalent_derivatives("flexwing")
     i = res.own_index
     assert res.eq4["Cz_wf_out"][i] == pytest.approx(eq["Cz_wf_out"], rel=1e-12)
+
+
+def test_aeframe_validate_several_inputs_writes_the_mimo_bode(tmp_path, capsys):
+    """Fit one record of the three effectors, validate on another (a different seed): the
+    validation reproduces the noise level (fit % ~98 on every channel: 2 % noise of each
+    channel's RMS), writes the MIMO Bode of the new record beside its time plots, and the
+    tables keep their columns for the long sensor names."""
+    from aeframe.cli import main
+    fit_dir, val_dir = tmp_path / "a", tmp_path / "b"
+    fit_dir.mkdir()
+    val_dir.mkdir()
+    rec_a, map_a = _write_record(fit_dir, external_record(seed=11))
+    rec_b, map_b = _write_record(val_dir, external_record(seed=12))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        assert main(["fit", str(rec_a), "--aircraft", "flexwing", "--channels", str(map_a),
+                     "--model", "full", "--estimator", "td-mle", "--out",
+                     str(tmp_path / "fit")]) == 0
+        capsys.readouterr()
+        assert main(["validate", str(tmp_path / "fit" / "result.json"), str(rec_b),
+                     "--channels", str(map_b), "--out", str(tmp_path / "val")]) == 0
+    out = capsys.readouterr().out
+    assert (tmp_path / "val" / "bode_mimo.png").is_file()
+    rows = {}
+    lines = out.splitlines()
+    head = next(i for i, ln in enumerate(lines) if ln.startswith("channel"))
+    col = lines[head].index("fit %")
+    for ln in lines[head + 2:]:
+        if not ln.strip():
+            break
+        rows[ln.split()[0]] = float(ln[col - 4:col + 6])     # fit % read at its column
+    assert sorted(rows) == sorted(["alpha", "q", "a_z", "a_z@tip_fwd", "a_z@tip_aft"])
+    for n, fit_pct in rows.items():
+        assert 97.5 < fit_pct < 98.5, (n, fit_pct)

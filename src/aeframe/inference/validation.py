@@ -428,11 +428,15 @@ def metrics_table(metrics: dict[str, dict[str, float]], units: Sequence[str] | N
     """Plain-text table of :func:`fit_metrics` output, one row per channel."""
     names = list(metrics)
     units = list(units) if units is not None else ["" for _ in names]
-    head = f"{'channel':<10} {'unit':<7} {'RMS residual':>13} {'fit %':>8} {'Theil U':>8}"
+    # columns as wide as the longest name (sensor channels: 'a_z@tip_fwd')
+    wn = max([10, *(len(n) for n in names)])
+    wu = max([7, *(len(u) for u in units)])
+    head = f"{'channel':<{wn}} {'unit':<{wu}} {'RMS residual':>13} {'fit %':>8} {'Theil U':>8}"
     lines = [title, head, "-" * len(head)]
     for n, u in zip(names, units, strict=True):
         m = metrics[n]
-        lines.append(f"{n:<10} {u:<7} {m['rms']:13.4g} {m['fit_percent']:8.2f} {m['theil']:8.4f}")
+        lines.append(f"{n:<{wn}} {u:<{wu}} {m['rms']:13.4g} {m['fit_percent']:8.2f} "
+                     f"{m['theil']:8.4f}")
     return "\n".join(lines)
 
 

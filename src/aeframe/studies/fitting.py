@@ -328,7 +328,7 @@ FIT_FILES = ("result.json", "summary.txt", "result.nc", "time_fit.png", "residua
              "bode_fit.png", "bode_mimo.png")
 #: every file :func:`write_validation` may write
 VALIDATION_FILES = ("validation.json", "validation.txt", "time_fit.png", "residuals.png",
-                    "bode_fit.png")
+                    "bode_fit.png", "bode_mimo.png")
 
 
 def _remove_stale(out: Path, names: Sequence[str]) -> None:
@@ -595,8 +595,9 @@ def validation_report(outcome: ValidationOutcome) -> str:
     shared = [n for n in outcome.check.metrics if n in fm]
     if shared:
         lines += ["", "fit % on the fitted record vs this one"]
+        wn = max(len(n) for n in shared)
         for n in shared:
-            lines.append(f"  {n:<8} {number(fm[n]['fit_percent']):8.2f} -> "
+            lines.append(f"  {n:<{wn}} {number(fm[n]['fit_percent']):8.2f} -> "
                          f"{outcome.check.metrics[n]['fit_percent']:8.2f}")
     if rec["warnings"]:
         lines += ["", *[f"warning: {w}" for w in rec["warnings"]]]
@@ -613,6 +614,8 @@ def write_validation(outcome: ValidationOutcome, out: str | Path, *, plots: bool
     paths = [atomic_write_json(out / "validation.json", outcome.record),
              atomic_write_text(out / "validation.txt", validation_report(outcome) + "\n")]
     if plots:
-        paths += _plots(outcome.check, None, out,
-                        f"validation: {outcome.record['data']['name']}")
+        label = f"validation: {outcome.record['data']['name']}"
+        paths += _plots(outcome.check, None, out, label)
+        # several control effectors: the new record's MIMO responses against the fitted model
+        paths += write_mimo_bode(outcome.model, outcome.data, out, label)
     return paths
