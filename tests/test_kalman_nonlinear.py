@@ -255,7 +255,12 @@ def test_hfb320_filters_agree_with_td_mle(estimator, hfb320_td_mle):
     as the CLI fits it (x0 the first sample, no biases, R relaxed; its default colour-corrected
     bounds) and the filter in the same set-up -- its sensor noise td-mle's relaxed R, its
     initial state the first sample, held (no process noise: the same output-error model) --
-    agree within 2 combined standard errors on all 11 coefficients."""
+    agree within 2 combined standard errors on all 11 coefficients. Refined to the optimum of
+    its own innovations (no process noise, the initial state held: the output-error criterion)
+    and with the coloured bound on those innovations, the filter reproduces td-mle, an
+    independent implementation (simulation + Levenberg-Marquardt), to 0.01 combined std with
+    the same std (measured: <= 0.0044 std, std ratio 1.00); its own (white) covariance is
+    0.15-0.27 of that."""
     td = hfb320_td_mle
     sig = dict(zip(td.info["output_names"], np.sqrt(td.info["noise_variance"]).tolist(),
                    strict=True))
@@ -268,5 +273,48 @@ def test_hfb320_filters_agree_with_td_mle(estimator, hfb320_td_mle):
     e_f, s_f = np.array([res.estimates[n] for n in names]), np.array([res.std[n] for n in names])
     e_t, s_t = np.array([td.estimates[n] for n in names]), np.array([td.std[n] for n in names])
     miss = np.abs(e_f - e_t) / np.hypot(s_f, s_t)
-    assert miss.max() < 2.0, dict(zip(names, miss.round(2), strict=True))
+    assert miss.max() < 0.01, dict(zip(names, miss.round(4), strict=True))
+    assert res.covariance_kind == "coloured"
+    np.testing.assert_allclose(s_f, s_t, rtol=0.02)
+    own = np.array([res.std_crb[n] for n in names]) / s_t
+    assert np.all(own < 0.35), own
     assert out.check.output_names and min(m["fit_percent"] for m in out.check.metrics.values()) > 50
+
+
+def _coloured_record(model, seed, rho=0.9, n=400):
+    """The _record manoeuvre with AR(1) sensor noise (correlation rho per sample): what a
+    filter's white bound does not describe."""
+    t = DT * np.arange(n)
+    u = (np.where((t % 4) < 2, 1.0, -1.0) * (1 + 0.5 * np.sin(0.7 * t)))[:, None]
+    y = NonlinearSimulator(model, u, DT, hold="zoh").simulate(TRUTH, np.array([0.2]))
+    w = np.random.default_rng(seed).standard_normal(y.shape)
+    e = np.empty_like(w)
+    e[0] = w[0]
+    for i in range(1, n):
+        e[i] = rho * e[i - 1] + np.sqrt(1 - rho**2) * w[i]
+    return aeframe.TimeSeriesData(t, u, y + NOISE * e, ["delta"], ["x", "x2"], noise_std=NOISE,
+                                  metadata={"source": "test record", "input_hold": "zoh"})
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("estimator", ["ekf", "ukf"])
+def test_coloured_bound_of_a_nonlinear_filter_covers(estimator):
+    """30 records with AR(1) noise (rho 0.9) on the nonlinear _Decay model: the coloured bound
+    on the fixed-parameter filter's innovations covers the truth in >= 80 % per parameter
+    (measured 0.87-0.97) with scatter / reported std 0.75-1.4 (1.07-1.27), where the filter's
+    own covariance is 3.4-3.8x too small (coverage 30-40 %)."""
+    m = _Decay()
+    est, sd, own = [], [], []
+    for s in range(30):
+        r = _fit(estimator, m, _coloured_record(m, 100 + s), covariance="coloured",
+                 measurement_noise={"x": NOISE[0], "x2": NOISE[1]})
+        assert r.covariance_kind == "coloured"
+        est.append(_vec(r))
+        sd.append(_vec(r, "std"))
+        own.append(_vec(r, "std_crb"))
+    E, S, O = np.array(est), np.array(sd), np.array(own)
+    scatter = E.std(axis=0, ddof=1)
+    cover = np.mean(np.abs(E - TRUTH) <= 1.96 * S, axis=0)
+    assert np.all(cover >= 0.8), cover
+    assert np.all((scatter / S.mean(0) > 0.75) & (scatter / S.mean(0) < 1.4)), scatter / S.mean(0)
+    assert np.all(scatter / O.mean(0) > 2.0), scatter / O.mean(0)

@@ -18,7 +18,8 @@ import numpy as np
 from ..core.data import TimeSeriesData
 from ..core.errors import ModelError
 from . import identifiability as ident_
-from .augmented import AugmentedModel, AugmentedSystem
+from .augmented import AugmentedSystem
+from .augmented_nonlinear import NonlinearAugmentedModel
 from .results import invert_information, std_of, time_covariances
 from .statistics import innovation_statistics, scaled_solve, symmetric
 
@@ -366,7 +367,7 @@ def run_ukf(sys: AugmentedSystem, z0: np.ndarray, P0: np.ndarray, Q: np.ndarray,
     return run.finish(t)
 
 
-def innovation_sensitivities(sys: AugmentedModel, theta: np.ndarray, step: np.ndarray,
+def innovation_sensitivities(sys: AugmentedSystem, theta: np.ndarray, step: np.ndarray,
                              z0: np.ndarray, P0: np.ndarray, Q: np.ndarray, R: np.ndarray,
                              data: TimeSeriesData, n_samples: int | None = None
                              ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -401,6 +402,9 @@ def innovation_sensitivities(sys: AugmentedModel, theta: np.ndarray, step: np.nd
         ``(N, n_y)`` innovations and ``(N, n_y, n_y)`` covariances at ``theta``, and
         ``(N, n_y, k)`` sensitivities.
     """
+    if isinstance(sys, NonlinearAugmentedModel):
+        return _nonlinear_innovation_sensitivities(sys, theta, step, z0, P0, Q, R, data,
+                                                   n_samples)
     ns, k, ny = sys.ns, sys.k, sys.ny
     sel = np.r_[np.arange(ns), np.arange(ns + k, sys.L)]
     m = sel.size
@@ -446,6 +450,63 @@ def innovation_sensitivities(sys: AugmentedModel, theta: np.ndarray, step: np.nd
             x[:, :ns] = np.einsum("bij,bj->bi", Phi, x[:, :ns]) + Gu[n]
             P[:, :ns, :] = Phi @ P[:, :ns, :]
             P[:, :, :ns] = P[:, :, :ns] @ np.swapaxes(Phi, 1, 2)
+            P = P + Qm
+    psi = np.moveaxis((innov[1:k + 1] - innov[k + 1:]) / (2.0 * step[:, None, None]), 0, -1)
+    return innov[0], S_all, psi
+
+
+def _nonlinear_innovation_sensitivities(sys: NonlinearAugmentedModel, theta: np.ndarray,
+                                        step: np.ndarray, z0: np.ndarray, P0: np.ndarray,
+                                        Q: np.ndarray, R: np.ndarray, data: TimeSeriesData,
+                                        n_samples: int | None
+                                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`innovation_sensitivities` of a nonlinear model: with the parameters held the
+    filter is the extended Kalman filter of the model states and biases (the model's RK4 step
+    and its exact step Jacobian, the model's ``h`` and its Jacobian), all ``2k + 1`` parameter
+    sets in one batched pass. Smooth in ``theta`` (the linearization points move smoothly with
+    it), so the central differences are as good as the linear filter's. For the ``ukf`` this is
+    the extended filter's prediction-error criterion, not the unscented one's (the two agree to
+    the second order terms the sigma points add)."""
+    ns, k, ny = sys.ns, sys.k, sys.ny
+    sel = np.r_[np.arange(ns), np.arange(ns + k, sys.L)]
+    nb = sel.size - ns
+    TH = theta + np.concatenate((np.zeros((1, k)), np.diag(step), -np.diag(step)))
+    nB = TH.shape[0]
+    p = sys.values(TH)
+    y, u = data.outputs[:n_samples], data.inputs[:n_samples]
+    N = y.shape[0]
+    x = np.repeat(z0[sel][None], nB, axis=0)
+    P = np.repeat(P0[np.ix_(sel, sel)][None], nB, axis=0)
+    Qm = Q[np.ix_(sel, sel)]
+    innov = np.empty((nB, N, ny))
+    S_all = np.empty((N, ny, ny))
+    oi = sys.out_idx
+    for n in range(N):
+        X = np.ascontiguousarray(x[:, :ns])
+        uu = np.broadcast_to(u[n], (nB, u.shape[1]))
+        t = sys._time(n)
+        yp = sys.model.evaluate("h", X, uu, p, t)[:, oi]
+        Hx = sys.model.jacobian("h", X, uu, p, t)[0][:, oi]      # (B, ny, ns)
+        HP = Hx @ P[:, :ns, :]                                   # (B, ny, m)
+        if nb:
+            yp = yp + x[:, ns:]
+            HP = HP + P[:, ns:, :]
+        S = HP[:, :, :ns] @ np.swapaxes(Hx, 1, 2) + R
+        if nb:
+            S = S + HP[:, :, ns:]
+        S = symmetric(S)
+        e = y[n] - yp
+        innov[:, n] = e
+        S_all[n] = S[0]
+        Kt = np.linalg.solve(S, HP)                              # K^T, (B, ny, m)
+        x = x + np.einsum("bji,bj->bi", Kt, e)
+        P = symmetric(P - np.swapaxes(HP, 1, 2) @ Kt)
+        if n < N - 1:
+            xn, Fx, _ = sys.sim.step(np.ascontiguousarray(x[:, :ns]), p, n, jacobian=True)
+            assert Fx is not None
+            x[:, :ns] = xn
+            P[:, :ns, :] = Fx @ P[:, :ns, :]
+            P[:, :, :ns] = P[:, :, :ns] @ np.swapaxes(Fx, 1, 2)
             P = P + Qm
     psi = np.moveaxis((innov[1:k + 1] - innov[k + 1:]) / (2.0 * step[:, None, None]), 0, -1)
     return innov[0], S_all, psi
@@ -572,13 +633,6 @@ def parameter_covariances(sys: AugmentedSystem, run: FilterPass, data: TimeSerie
     z0, P0, Q, R = setup
     info: dict[str, Any] = {"theta_filter": theta.copy()}
     out: dict[str, Any] = {}
-    if not isinstance(sys, AugmentedModel):
-        # the sensitivity pass is the linear filter at fixed parameters (step matrices); a
-        # nonlinear model's is not built yet: say so rather than report a bound as honest
-        notes.append(f"{kind} parameter covariance not available for a nonlinear model's filter; "
-                     "the filter's own (white) covariance is reported, typically 0.2-0.4x the "
-                     "scatter on recorded data -- use td-mle's coloured bounds")
-        return "filter", theta, covs, {}, None
     for it in range(refine + 1):
         nu, S, psi = innovation_sensitivities(sys, theta, h, z0, P0, Q, R, data, n)
         if not out:             # the honest std at the filter's estimate scales every step
