@@ -17,7 +17,7 @@ import scipy.linalg
 
 import aeframe
 from aeframe.estimation.augmented import AugmentedModel
-from aeframe.estimation.filters import innovation_sensitivities
+from aeframe.estimation.filter_bounds import innovation_sensitivities
 from aeframe.inference.covariance import fitted_autocovariance_bias
 from conftest import FLIGHT, TINY_SPEC, aircraft_toml, load_example
 

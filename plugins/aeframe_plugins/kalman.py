@@ -4,7 +4,7 @@ The wiring of public parts of :mod:`aeframe.estimation`: the augmented model and
 distribution (``augmented``), one filter pass through filterpy's public interface and the
 innovation sensitivities (``filters``), the smoother (``smoother``), chi-square/NIS/NEES
 (``statistics``), the noise settings and their estimation (``noise``) and the coloured-residual
-covariance of the estimate (:func:`aeframe.estimation.filters.innovation_covariances`). Both
+covariance of the estimate (:func:`aeframe.estimation.filter_bounds.innovation_covariances`). Both
 filters share everything but the filter pass. **Model adequacy** of every result: innovation
 whiteness per output and the mean NIS in its chi-square 95 % band
 (:func:`aeframe.inference.diagnostics.adequacy`; a failure is a ``"model adequacy: "`` warning).
@@ -34,7 +34,8 @@ from aeframe.estimation.augmented import (  # noqa: F401  (as_time_data: the plu
     augmented_system,
     initial_distribution,
 )
-from aeframe.estimation.filters import FilterPass, parameter_covariances, run_ekf, run_ukf
+from aeframe.estimation.filter_bounds import parameter_covariances
+from aeframe.estimation.filters import FilterPass, run_ekf, run_ukf
 from aeframe.estimation.noise import (  # noqa: F401  (difference_noise_std: the plugin's name)
     NOISE_METHODS,
     difference_noise_std,
@@ -132,7 +133,7 @@ class _AugmentedKalman(Estimator):
     covariance
         The reported covariance (``std``): ``"coloured"`` (Morelli-Klein on the innovations of
         the filter with the parameters held at the estimate and their parameter sensitivities,
-        :func:`aeframe.estimation.filters.innovation_covariances`: honest when the innovations
+        :func:`aeframe.estimation.filter_bounds.innovation_covariances`: honest when the innovations
         are correlated or larger than predicted, turbulence or model error), ``"sandwich"``
         (Newey-West), ``"filter"`` (the filter's own final covariance: a white bound) or
         ``"auto"`` (default, as td-mle): ``"coloured"`` unless the record is a simulation with
@@ -142,7 +143,7 @@ class _AugmentedKalman(Estimator):
         With a coloured or sandwich covariance: up to this many Gauss-Newton steps (default 3;
         0: none) from the filter's final estimate to the optimum of its own innovations'
         prediction-error criterion, the estimate that covariance describes
-        (:func:`aeframe.estimation.filters.parameter_covariances`; the filter's own estimate
+        (:func:`aeframe.estimation.filter_bounds.parameter_covariances`; the filter's own estimate
         is ``info["theta_filter"]``, the histories are the filter's).
     adequacy
         Run the model-adequacy checks on the result (default): innovation whiteness per output

@@ -17,6 +17,7 @@ import numpy as np
 from ..core.errors import ParameterError
 from ..core.model import Model
 from ..core.names import name_list
+from ..core.options import apply_parameter_options
 from ..core.parameters import Parameter, ParameterSet
 from ..core.priors import Prior
 from ..lti.statespace import StateSpace
@@ -175,47 +176,8 @@ class ModalModel(Model):
                                        _option(delays, defaults, "delays", None))
         self.parameters.set_free(self.aircraft.rigid_derivative_names(), True)
         self.parameters.set_free(self._default_free_extra, True)
-        free = None if free is None else _parameter_names(free, "free")
-        fixed = None if fixed is None else _parameter_names(fixed, "fixed")
-        if free is not None and fixed is not None and set(free) & set(fixed):
-            raise ParameterError(f"{sorted(set(free) & set(fixed))} listed both as free and as "
-                                 "fixed", field="fixed", fix="name each parameter in one list")
-        if free is not None:
-            self.parameters.set_free(self.parameters.names, False)
-            self.parameters.set_free(free, True)
-        if fixed is not None:
-            self.parameters.set_free(fixed, False)
-            if not self.parameters.free_names:
-                raise ParameterError(f"fixed = {fixed} leaves no parameter to estimate",
-                                     field="fixed", fix="fix fewer parameters (or free= others)")
-        if bounds is not None and not isinstance(bounds, Mapping):
-            raise ParameterError(f"bounds must be a mapping name -> (lower, upper), got "
-                                 f"{type(bounds).__name__}", field="bounds",
-                                 fix="e.g. bounds={'Cz_alpha': (-10, 0)}")
-        for name, b in (bounds or {}).items():
-            lo, hi = _bound_pair(name, b)
-            p = self.parameters[name]
-            p.lower, p.upper = lo, hi
-        if values is not None and not isinstance(values, Mapping):
-            raise ParameterError(f"values must be a mapping name -> number, got {values!r}",
-                                 field="values", fix="e.g. values={'Cz_alpha': -3.0}")
-        if values:    # after the bounds: a start value may be given inside new, tighter bounds
-            self.parameters.set_values(dict(values))
-        for name in bounds or {}:
-            p = self.parameters[name]
-            if not p.lower <= p.value <= p.upper:
-                raise ParameterError(f"value {p.value} outside the new bounds [{p.lower}, {p.upper}]",
-                                     field=name, fix="widen the bounds or change the value")
-        if priors is not None and not isinstance(priors, Mapping):
-            raise ParameterError(f"priors must be a mapping name -> Prior, got "
-                                 f"{type(priors).__name__}", field="priors",
-                                 fix="e.g. priors={'Cz_alpha': aeframe.Normal(-2.9, 0.5)}")
-        for name, prior in (priors or {}).items():
-            if not isinstance(prior, Prior):
-                raise ParameterError(f"prior {prior!r} is not an aeframe Prior", field=f"priors.{name}",
-                                     fix="use aeframe.Normal/Uniform/LogNormal (in a study spec: "
-                                         "{kind = \"normal\", mean = .., std = ..})")
-            self.parameters[name].prior = prior
+        apply_parameter_options(self.parameters, free=free, fixed=fixed, values=values,
+                                bounds=bounds, priors=priors)
 
     # Which aircraft quantities a partition can see: dropped modes vanish entirely; residualized
     # modes lose their damping and every eta-dot coefficient that multiplies their own rate.
@@ -385,23 +347,3 @@ class ModalModel(Model):
                 f"{[i + 1 for i in self.residualized_modes]}, free={self.free_names})")
 
 
-def _parameter_names(v: Any, field: str) -> list[str]:
-    """A parameter-name list from a name or an iterable of names (a named error otherwise)."""
-    return name_list(v, field, f"e.g. {field}=['Cz_alpha', 'Cm_q']",
-                     what="a parameter name or a list of names", error=ParameterError)
-
-
-def _bound_pair(name: str, b: Any) -> tuple[float, float]:
-    """``(lower, upper)`` of a bounds entry: two numbers, lower < upper (NaN is not a bound)."""
-    fix = f"give two numbers lower < upper, e.g. bounds={{'{name}': (-10.0, 0.0)}}"
-    if isinstance(b, str | bytes) or not hasattr(b, "__len__") or len(b) != 2:
-        raise ParameterError(f"bounds must be (lower, upper), got {b!r}", field=f"bounds.{name}",
-                             fix=fix)
-    try:
-        lo, hi = (float(x) for x in b)
-    except (TypeError, ValueError):
-        raise ParameterError(f"bounds must be numbers, got {b!r}", field=f"bounds.{name}",
-                             fix=fix) from None
-    if math.isnan(lo) or math.isnan(hi) or not lo < hi:
-        raise ParameterError(f"bounds {b!r} are not lower < upper", field=f"bounds.{name}", fix=fix)
-    return lo, hi

@@ -28,9 +28,8 @@ import numpy as np
 
 from .data import TimeSeriesData
 from .errors import ModelError, ParameterError
-from .names import name_list
+from .options import apply_parameter_options
 from .parameters import ParameterSet
-from .priors import Prior
 
 #: complex-step size of the default Jacobians (exact to rounding for analytic f, h)
 _CS_STEP = 1e-30
@@ -154,54 +153,11 @@ class NonlinearModel(ABC):
                   priors: Mapping[str, Any] | None = None) -> NonlinearModel:
         """Apply the model options every model takes (as :class:`~aeframe.aero.modal.ModalModel`):
         ``free`` (only these estimated), ``fixed`` (held), ``bounds`` ``{name: (lo, hi)}``,
-        ``values`` (start values, after the bounds) and ``priors`` ``{name: Prior}``; named
-        errors for unknown names and bad forms. Returns ``self``."""
-        ps = self.parameters
-        fr = None if free is None else name_list(free, "free", "e.g. free=['CL_alpha', 'Cm_q']",
-                                                 what="a parameter name or a list of names",
-                                                 error=ParameterError)
-        fx = None if fixed is None else name_list(fixed, "fixed", "e.g. fixed=['CD_V']",
-                                                  what="a parameter name or a list of names",
-                                                  error=ParameterError)
-        if fr is not None and fx is not None and set(fr) & set(fx):
-            raise ParameterError(f"{sorted(set(fr) & set(fx))} listed both as free and as fixed",
-                                 field="fixed", fix="name each parameter in one list")
-        if fr is not None:
-            for n in fr:
-                ps[n]                       # unknown names: a named error before any change
-            ps.set_free(ps.names, False)
-            ps.set_free(fr, True)
-        if fx is not None:
-            ps.set_free(fx, False)
-            if not ps.free_names:
-                raise ParameterError(f"fixed = {fx} leaves no parameter to estimate",
-                                     field="fixed", fix="fix fewer parameters (or free= others)")
-        for what, arg in (("bounds", bounds), ("values", values), ("priors", priors)):
-            if arg is not None and not isinstance(arg, Mapping):
-                raise ParameterError(f"{what} must be a mapping name -> ..., got {arg!r}",
-                                     field=what, fix=f"e.g. {what}={{'Cm_q': ...}}")
-        for n, b in (bounds or {}).items():
-            fix_b = f"give two numbers lower < upper, e.g. bounds={{'{n}': (-10.0, 0.0)}}"
-            try:
-                lo, hi = (float(v) for v in b)
-            except (TypeError, ValueError):
-                raise ParameterError(f"bounds must be (lower, upper), got {b!r}",
-                                     field=f"bounds.{n}", fix=fix_b) from None
-            if not lo < hi:
-                raise ParameterError(f"bounds ({lo:g}, {hi:g}) are not lower < upper",
-                                     field=f"bounds.{n}", fix=fix_b)
-            p = ps[n]
-            p.lower, p.upper = lo, hi
-            if not values or n not in values:
-                p.value = min(max(p.value, lo), hi)
-        if values:
-            ps.set_values(dict(values))
-        for n, prior in (priors or {}).items():
-            if not isinstance(prior, Prior):       # as ModalModel: not silently sampled wrong
-                raise ParameterError(f"prior {prior!r} is not an aeframe Prior",
-                                     field=f"priors.{n}",
-                                     fix="e.g. priors={'Cm_q': aeframe.Normal(-30.0, 5.0)}")
-            ps[n].prior = prior
+        ``values`` (start values, after the bounds) and ``priors`` ``{name: Prior}``
+        (:func:`aeframe.core.options.apply_parameter_options`: named errors for unknown names,
+        bad forms, a start value outside its bounds). Returns ``self``."""
+        apply_parameter_options(self.parameters, free=free, fixed=fixed, values=values,
+                                bounds=bounds, priors=priors)
         return self
 
     def describe(self) -> str:

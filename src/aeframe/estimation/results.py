@@ -8,7 +8,7 @@ r"""Bounds, fit metrics and result assembly, once for every estimator.
 * :func:`frequency_covariance`: fd-mle's coloured (smoothed residual spectrum) and sandwich
   forms; :func:`time_covariances`: the time-domain white, Morelli-Klein coloured and Newey-West
   sandwich forms with the truncation lag of :func:`choose_lag` (the same forms for a Kalman
-  filter's estimate: :func:`aeframe.estimation.filters.innovation_covariances`);
+  filter's estimate: :func:`aeframe.estimation.filter_bounds.innovation_covariances`);
 * :func:`time_whiteness` (the residual whiteness check of a time-domain fit),
   :func:`time_fit_metrics` (RMS, fit %, Theil per output);
 * :func:`point_result`: an :class:`~aeframe.core.result.EstimationResult` with the model's names
