@@ -53,6 +53,8 @@ import numpy as np
 
 from aeframe.aero.aircraft import Aircraft, load_aircraft
 from aeframe.aero.equations import ModalSystem, modal_system
+from aeframe.aero.quasi_static import (mode_partition, quasi_static_deflection,
+                                       relevant_quantity, sensor_outputs, sensor_rows)
 from aeframe.core.errors import ParameterError
 from aeframe.core.nonlinear import NonlinearModel, ParameterBatch
 from aeframe.core.parameters import Parameter, ParameterSet
@@ -77,8 +79,14 @@ class NonlinearFlexible(NonlinearModel):
         Aircraft file with elastic modes (path, built-in name or
         :class:`~aeframe.aero.aircraft.Aircraft`); one without modes gives the rigid body alone.
     modes
-        1-based numbers of the modes kept with their dynamics (default: all); the others are
-        dropped, as the linear ``truncated`` model drops them.
+        1-based numbers of the modes kept with their dynamics (default: all not
+        ``residualized``); modes in neither list are dropped, as the linear ``truncated``
+        model drops them.
+    residualized
+        1-based numbers of quasi-static modes (Eq. 3, the linear ``residualized`` model's
+        option name): no states, their coordinates solved at every point from the rigid-body
+        state, the controls and the dynamic modes
+        (:func:`~aeframe.aero.quasi_static.quasi_static_deflection`).
     thrust
         ``"measured"`` (default: an input ``thrust``, N, from the channel map, as
         ``nonlinear-longitudinal``) or ``"constant"`` (the aircraft file's trim thrust, as the
@@ -91,7 +99,7 @@ class NonlinearFlexible(NonlinearModel):
     """
 
     def __init__(self, aircraft: Aircraft | str, *, modes: Iterable[int] | None = None,
-                 thrust: str = "measured", free: Any = None, fixed: Any = None,
+                 residualized: Iterable[int] | None = None, thrust: str = "measured", free: Any = None, fixed: Any = None,
                  values: Mapping[str, float] | None = None,
                  bounds: Mapping[str, Any] | None = None,
                  priors: Mapping[str, Any] | None = None) -> None:
@@ -102,9 +110,13 @@ class NonlinearFlexible(NonlinearModel):
                                      "aircraft file's trim thrust)")
         self.thrust = thrust
         self.controls = list(ac.control_names)
-        self.modes = _mode_list(modes, ac.n_modes)
+        self.modes, self.residualized = mode_partition(modes, residualized, ac.n_modes)
+        self._retained = sorted(self.modes + self.residualized)
+        # positions of the dynamic and the residualized modes among the retained ones
+        self._dyn = np.array([self._retained.index(k) for k in self.modes], dtype=int)
+        self._res = np.array([self._retained.index(k) for k in self.residualized], dtype=int)
         base = self._subset(modal_system(ac))
-        labels = base.mode_labels
+        labels = [base.mode_labels[i] for i in self._dyn]
         self.state_names = (["V", "alpha", "theta", "q"] + [f"eta_{k}" for k in labels]
                             + [f"etadot_{k}" for k in labels])
         self.state_units = ["m/s", "rad", "rad", "rad/s"] + ["1"] * len(labels) \
@@ -120,11 +132,10 @@ class NonlinearFlexible(NonlinearModel):
                                                          and n[3:] in self.controls),
                                     description=f"nonlinear-flexible {n}")
                           for n, v in start.items())
-        kept = {str(k + 1) for k in self.modes}
         rigid = set(ac.rigid_derivative_names())
         self._mode_names = []
         for n, (v, unit, desc) in ac.quantities().items():
-            if n in rigid or not {x for x in n.split("_") if x.isdigit()} <= kept:
+            if n in rigid or not relevant_quantity(n, self._retained, self.residualized):
                 continue
             lo, hi = ((0.1 * v, 10.0 * v) if n.startswith("omega_") and v > 0 else
                       (0.0, 1.0) if n.startswith("zeta_") else
@@ -134,10 +145,13 @@ class NonlinearFlexible(NonlinearModel):
         self.parameters = ps
         self.configure(free=free, fixed=fixed, values=values, bounds=bounds, priors=priors)
         accel = any(sn.kind == "accelerometer" for sn in ac.sensors)
+        # a residualized mode's row and stiffness reach h through its quasi-static coordinate
+        res = {str(k + 1) for k in self.residualized}
         self._h_parameters = [i for i, n in enumerate(ps.names) if accel or n not in self._mode_names
-                              or n.startswith(("Cz_eta", "Cm_eta"))]
+                              or n.startswith(("Cz_eta", "Cm_eta"))
+                              or n.startswith(("omega_", "M_", "Ceta_")) and n.split("_")[1] in res]
         # constants of f and h, computed once
-        self._n, self._nc = len(labels), len(self.controls)
+        self._n, self._nr, self._nc = len(labels), len(self._retained), len(self.controls)
         self._s_m = ac.wing_area / ac.mass
         self._sc_iy = ac.wing_area * ac.chord / ac.pitch_inertia
         self._lt_iy = ac.thrust_moment_arm / ac.pitch_inertia
@@ -146,8 +160,7 @@ class NonlinearFlexible(NonlinearModel):
         self._inv_m = 1.0 / ac.mass
         self._sigma, self._g, self._alpha0 = ac.thrust_incidence, ac.gravity, ac.angle_of_attack
         self._tau = base.tau
-        self._sensors = [(s.kind, s.x, np.asarray(s.phi, float)[self.modes],
-                          np.asarray(s.slope, float)[self.modes]) for s in ac.sensors]
+        self._sensors = sensor_rows(ac.sensors, self.modes, self.residualized)
         self._cache: OrderedDict[bytes, ModalSystem] = OrderedDict()
         self._last: tuple[Any, Any] | None = None
 
@@ -193,10 +206,12 @@ class NonlinearFlexible(NonlinearModel):
 
     def context(self) -> dict[str, Any]:
         return {"aircraft": self.aircraft.name, "modes": [k + 1 for k in self.modes],
-                "thrust": self.thrust}
+                "residualized": [k + 1 for k in self.residualized], "thrust": self.thrust}
 
     def _subset(self, sys: ModalSystem) -> ModalSystem:
-        return sys if self.modes == list(range(sys.n_modes)) else sys.subset(self.modes)
+        # the retained (dynamic and residualized) modes' system
+        r = self._retained
+        return sys if r == list(range(sys.n_modes)) else sys.subset(r)
 
     # -- the linear models' coefficient matrix, for a batch of parameter sets ----------------------
     def _assemble(self, values: Mapping[str, Any]) -> ModalSystem:
@@ -235,15 +250,35 @@ class NonlinearFlexible(NonlinearModel):
                 self._cache.popitem(last=False)
         return sys
 
-    def _elastic(self, p: ParameterBatch, el: np.ndarray, v: np.ndarray):
+    def _elastic(self, p: ParameterBatch, el: np.ndarray, v: np.ndarray, s: np.ndarray):
         """Rigid-body coupling (``z`` and ``m`` rows on the elastic columns, ``(B, 2)``), the
-        generalized forces ``(B, n)`` and ``omega, zeta, k_eta`` of every row."""
+        dynamic modes' generalized forces ``(B, n)``, their ``omega, zeta, k_eta`` of every
+        row, and the residualized modes' coordinates ``(B, r)`` (``None`` without any); ``el``
+        and ``v`` hold zeros at the residualized modes, ``s`` is qbar / qbar_0."""
         sys, inv = self._system(p)
         G, e = sys.gamma, 2 + self._nc
         if inv is None:
-            return el @ G[:2, e:].T, v @ G[2:].T, sys.omega, sys.zeta, sys.k_eta
+            coupling, gen = el @ G[:2, e:].T, v @ G[2:].T
+        else:
+            coupling, gen = self._grouped(G, inv, v)
+        w, z, k = (a if inv is None else a[inv] for a in (sys.omega, sys.zeta, sys.k_eta))
+        if not self._res.size:
+            return coupling, gen, w, z, k, None
+        r, d = self._res, self._dyn
+        col = G[..., :, e + r]                       # every row's coefficient of eta_R
+        K, grr = sys.stiffness[..., r], G[..., 2 + r[:, None], e + r]
+        if inv is not None:
+            col, K, grr = col[inv], K[inv], grr[inv]
+        eta_r = quasi_static_deflection(K, grr, gen[:, r], s)
+        extra = eta_r @ col.T if inv is None else np.einsum("bkr,br->bk", col, eta_r)
+        return (coupling + extra[:, :2], gen[:, d] + extra[:, 2 + d], w[..., d], z[..., d],
+                k[..., d], eta_r)
+
+    def _grouped(self, G: np.ndarray, inv: np.ndarray, v: np.ndarray):
+        """Coupling and generalized forces of rows with distinct systems ``G[inv]``."""
+        e = 2 + self._nc
         dtype = np.result_type(G, v)
-        ng = self._n
+        ng = self._nr
         order = np.argsort(inv, kind="stable")
         edges = np.searchsorted(inv[order], np.arange(G.shape[0] + 1))
         vs = v[order]
@@ -254,12 +289,12 @@ class NonlinearFlexible(NonlinearModel):
             both[a:b, 2:] = vs[a:b] @ G[g, 2:].T
         out = np.empty_like(both)
         out[order] = both
-        coupling, gen = out[:, :2], out[:, 2:]
-        return coupling, gen, sys.omega[inv], sys.zeta[inv], sys.k_eta[inv]
+        return out[:, :2], out[:, 2:]
 
     # -- the equations ----------------------------------------------------------------------------
     def _terms(self, x: np.ndarray, u: np.ndarray, p: ParameterBatch):
-        """Dynamic pressure, C_D, C_L, C_m, the thrust and the modes' accelerations."""
+        """Dynamic pressure, C_D, C_L, C_m, the thrust, the dynamic modes' accelerations and
+        the residualized modes' coordinates (``None`` without any)."""
         n, nc = self._n, self._nc
         V, alpha, q = x[:, 0], x[:, 1], x[:, 3]
         eta, etad = x[:, 4:4 + n], x[:, 4 + n:]
@@ -274,21 +309,27 @@ class NonlinearFlexible(NonlinearModel):
             cl = cl + p[f"CL_{c}"] * d[:, j]
             cm = cm + p[f"Cm_{c}"] * d[:, j]
         qbar = self._half_rho * V * V
-        if not n:
-            return qbar, cd, cl, cm, F, etad
+        if not self._nr:
+            return qbar, cd, cl, cm, F, etad, None
+        if self._res.size:      # the retained modes' columns, zero at the residualized ones
+            eta_all = np.zeros((x.shape[0], self._nr), dtype=x.dtype)
+            etad_all = np.zeros_like(eta_all)
+            eta_all[:, self._dyn], etad_all[:, self._dyn] = eta, etad
+        else:
+            eta_all, etad_all = eta, etad
         # v of the linear models: [alpha - alpha0, q_hat, controls, eta, etadot_hat]
-        el = np.concatenate([eta, etad * self._tau], axis=1)
+        el = np.concatenate([eta_all, etad_all * self._tau], axis=1)
         v = np.concatenate([(alpha - self._alpha0)[:, None], qh[:, None], d, el], axis=1)
-        coupling, gen, w, z, k_eta = self._elastic(p, el, v)
+        s = vh * vh         # qbar / qbar_0: the generalized forces scale with the dynamic pressure
+        coupling, gen, w, z, k_eta, eta_r = self._elastic(p, el, v, s)
         cl = cl - coupling[:, 0]
         cm = cm + coupling[:, 1]
-        s = vh * vh         # qbar / qbar_0: the generalized forces scale with the dynamic pressure
         eta_dd = -w * w * eta - 2.0 * z * w * etad + k_eta * s[:, None] * gen
-        return qbar, cd, cl, cm, F, eta_dd
+        return qbar, cd, cl, cm, F, eta_dd, eta_r
 
     def f(self, x: np.ndarray, u: np.ndarray, p: ParameterBatch, t: Any) -> np.ndarray:
         V, alpha, theta, q = x[:, 0], x[:, 1], x[:, 2], x[:, 3]
-        qbar, cd, cl, cm, F, eta_dd = self._terms(x, u, p)
+        qbar, cd, cl, cm, F, eta_dd, _ = self._terms(x, u, p)
         qs_m, f_m, g = qbar * self._s_m, F * self._inv_m, self._g
         a_t, a_th = alpha + self._sigma, alpha - theta
         rigid = np.array([-qs_m * cd + f_m * np.cos(a_t) + g * np.sin(a_th),
@@ -300,21 +341,15 @@ class NonlinearFlexible(NonlinearModel):
     def h(self, x: np.ndarray, u: np.ndarray, p: ParameterBatch, t: Any) -> np.ndarray:
         n = self._n
         V, alpha, theta, q = x[:, 0], x[:, 1], x[:, 2], x[:, 3]
-        qbar, cd, cl, cm, F, eta_dd = self._terms(x, u, p)
+        qbar, cd, cl, cm, F, eta_dd, eta_r = self._terms(x, u, p)
         qs_mg, f_mg = qbar * self._s_m / self._g, F * self._inv_m / self._g
         sa, ca = np.sin(alpha), np.cos(alpha)
         q_dot = qbar * self._sc_iy * cm + self._lt_iy * F
         a_z = -qs_mg * (cl * ca + cd * sa) - f_mg * math.sin(self._sigma)
         out = [V, alpha, theta, q, q_dot,
                qs_mg * (cl * sa - cd * ca) + f_mg * math.cos(self._sigma), a_z]
-        eta, etad = x[:, 4:4 + n], x[:, 4 + n:]
-        for kind, xs, phi, slope in self._sensors:
-            if kind == "accelerometer":
-                out.append(a_z - xs * q_dot / self._g + eta_dd @ phi / self._g)
-            elif kind == "vane":
-                out.append(alpha - xs * q / V - eta @ slope + (etad @ phi) / V)
-            else:
-                out.append(q - etad @ slope)
+        out += sensor_outputs(self._sensors, alpha, q, V, a_z, q_dot, x[:, 4:4 + n], x[:, 4 + n:],
+                              eta_dd, self._g, eta_r)
         return np.array(out).T
 
     def jacobian(self, which: str, x: np.ndarray, u: np.ndarray, p: ParameterBatch,
@@ -357,18 +392,3 @@ class NonlinearFlexible(NonlinearModel):
         out /= 1e-30
         return out[:, :, :nx], out[:, :, nx:]
 
-
-def _mode_list(spec: Iterable[int] | None, n: int) -> list[int]:
-    """0-based mode indices from 1-based numbers (default all), named errors otherwise."""
-    if spec is None:
-        return list(range(n))
-    items = [spec] if isinstance(spec, int | str) else list(spec)
-    out: list[int] = []
-    for k in items:
-        if isinstance(k, bool) or not isinstance(k, int | np.integer) or not 1 <= k <= n:
-            raise ParameterError(f"mode {k!r} is not one of the aircraft's modes 1..{n}",
-                                 field="modes", fix=f"give 1-based mode numbers between 1 and {n}")
-        if k - 1 in out:
-            raise ParameterError(f"mode {k} listed twice", field="modes", fix="list each mode once")
-        out.append(int(k) - 1)
-    return sorted(out)
