@@ -18,6 +18,7 @@ import pytest
 
 import aeframe
 from aeframe.aero.aircraft import Sensor, load_aircraft
+from aeframe.aero.modal import ModalModel
 from aeframe.core.errors import EstimationWarning
 from aeframe.core.registry import REGISTRY
 from aeframe.signals.nonlinear import NonlinearSimulator
@@ -253,9 +254,9 @@ def _record(m, truth, seed, eps=0.04, duration=15.0):
         "initial_state": x0.tolist()}), sigma
 
 
-def _fit(ac, data, start):
-    m = aeframe.get_model("nonlinear-flexible", ac, thrust="constant", free=FIT_FREE,
-                          values=dict(zip(FIT_FREE, start, strict=True)))
+def _fit(ac, data, start, free=FIT_FREE, **options):
+    m = aeframe.get_model("nonlinear-flexible", ac, thrust="constant", free=free,
+                          values=dict(zip(free, start, strict=True)), **options)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", EstimationWarning)
         return aeframe.get_estimator("td-mle", estimate_bias=False, covariance="white"
@@ -301,3 +302,131 @@ def test_coverage_on_large_amplitude_flexible_records():
     text = dict(zip(FIT_FREE, hits.tolist(), strict=True))
     assert 88 <= hits.min() and hits.max() <= 99, text
     assert 0.93 <= hits.sum() / hits.size / 100 <= 0.97, text
+
+
+# -- residualized (quasi-static) modes ---------------------------------------------------------
+#: elastic quantities exercising every term of the quasi-static solve: the residualized modes'
+#: coupling among themselves and with a dynamic mode's coordinate and rate, a dynamic mode's
+#: row on a residualized coordinate
+RESID_VALUES = {"Ceta_3_eta_4": 0.6, "Ceta_4_eta_3": -0.4, "Ceta_3_eta_3": 0.3,
+                "Ceta_4_eta_1": 0.2, "Ceta_3_etadot_1": -0.15, "Ceta_1_eta_3": 0.25,
+                "Cz_eta_4": -1.2, "omega_4": 19.0, "M_3": 3.0e4, "Ceta_4_q": 4.0}
+
+
+@pytest.mark.parametrize("case", ["c2-34", "c2-34-values", "c2-1-34", "c2-all", "c2-23-1",
+                                  "flexwing-2", "flexwing-all"])
+def test_linearization_about_trim_is_the_linear_residualized_model(case):
+    """With ``residualized=`` A, B, C, D at the trim equal the linear residualized model's
+    (``rigid_body="longitudinal"``, the same modes dynamic, residualized and dropped) to
+    rounding: the linear model folds the modes into its coefficient matrix once (Eq. 4,
+    itself tested against python-control's modred matchdc), the nonlinear one solves Eq. (3)
+    at every point."""
+    name, spec = case.split("-", 1)
+    ac = load_aircraft("flexwing") if name == "flexwing" else _aircraft()
+    values = RESID_VALUES if spec.endswith("values") else {}
+    dyn, res = {"34": (None, [3, 4]), "34-values": (None, [3, 4]), "1-34": ([1], [3, 4]),
+                "all": ([], list(range(1, ac.n_modes + 1))), "23-1": ([2, 3], [1]),
+                "2": (None, [2])}[spec]
+    nl = aeframe.get_model("nonlinear-flexible", ac, modes=dyn, residualized=res,
+                           thrust="constant", values=values)
+    dynamic = [k + 1 for k in nl.modes]
+    if dyn is None or len(dynamic) + len(res) == ac.n_modes:    # the registered linear model
+        lin = aeframe.get_model("residualized", ac, keep=dynamic, rigid_body="longitudinal",
+                                values=values)
+    else:                                                   # some modes dropped too
+        lin = ModalModel(ac, dynamic=dynamic, residualized=res, rigid_body="longitudinal",
+                         values=values)
+    assert nl.state_names[4:] == [f"eta_{k}" for k in dynamic] + [f"etadot_{k}" for k in dynamic]
+    for got, want in zip(_linearize(nl), _linear_in_nonlinear_order(lin, nl), strict=True):
+        _close(got, want)
+
+
+def test_quasi_static_modes_are_the_full_models_equilibrium_away_from_trim():
+    """At states far from the trim (10 % off the speed, so qbar/qbar_0 != 1; large angle of
+    attack and rates; deflected dynamic modes) the residualized variant's f and h equal the
+    full model's at the residualized modes' static equilibrium: their eta found here by
+    scipy's root finder on the full model's own eta-dd rows (eta-dot zero), where an
+    accelerometer's, a gyro's and a vane's quasi-static terms are what the full model's
+    sensors see."""
+    import scipy.optimize
+
+    ac = _aircraft()
+    full = aeframe.get_model("nonlinear-flexible", ac, thrust="constant", values=RESID_VALUES)
+    res = aeframe.get_model("nonlinear-flexible", ac, modes=[1], residualized=[3, 4],
+                            thrust="constant", values=RESID_VALUES)
+    drop = aeframe.get_model("nonlinear-flexible", ac, modes=[1, 3, 4], thrust="constant",
+                             values=RESID_VALUES)       # mode 2 dropped, as in ``res``
+    rng = np.random.default_rng(7)
+    for _ in range(4):
+        x = res.default_state() + np.array([0.1 * ac.airspeed, 0.08, 0.1, 0.3, 0.02, 0.5]) \
+            * rng.uniform(-1, 1, 6)
+        u = np.array([[0.05 * rng.uniform(-1, 1)]])
+
+        def state(eta34, x=x):          # drop's states: V alpha theta q eta1 eta3 eta4 + rates
+            return np.r_[x[:4], x[4], eta34, x[5], 0.0, 0.0]
+
+        def residual(eta34, u=u):
+            return drop.f(state(eta34)[None], u, drop.values(), 0.0)[0, 8:]
+        sol = scipy.optimize.root(residual, np.zeros(2), tol=1e-13)
+        # (eta-dd of a unit deflection is ~omega^2 ~ 400: the equilibrium to ~1e-15 in eta)
+        assert np.abs(residual(sol.x)).max() < 1e-12, residual(sol.x)
+        xs = state(sol.x)[None]
+        f_res = res.f(x[None], u, res.values(), 0.0)[0]
+        f_drop = drop.f(xs, u, drop.values(), 0.0)[0]
+        _close(f_res, f_drop[[0, 1, 2, 3, 4, 7]], rtol=1e-9)
+        _close(res.h(x[None], u, res.values(), 0.0), drop.h(xs, u, drop.values(), 0.0), rtol=1e-9)
+    assert full.state_names != res.state_names
+
+
+def test_residualized_names_errors_and_parameters():
+    """Option plumbing: the states of the dynamic modes only; a residualized mode's damping
+    and rate coefficients are no parameters (the linear model's partition rule), its
+    frequency, mass and coefficients are; named errors for a mode listed twice or out of
+    range."""
+    m = aeframe.get_model("nonlinear-flexible", "c2", residualized=[3, 4])
+    assert m.state_names == ["V", "alpha", "theta", "q", "eta_1", "eta_2", "etadot_1",
+                             "etadot_2"]
+    assert m.context()["residualized"] == [3, 4] and m.context()["modes"] == [1, 2]
+    names = set(m.parameters.names)
+    assert {"omega_3", "M_4", "Ceta_3_alpha", "Ceta_3_eta_4", "Cz_eta_4", "Ceta_3_etadot_1"} <= names
+    assert not {"zeta_3", "Cz_etadot_3", "Ceta_1_etadot_4", "Ceta_4_etadot_3"} & names
+    lin = aeframe.get_model("residualized", "c2", keep=[1, 2])
+    assert names - set(m.starting_values()) == set(lin.parameters.names) \
+        - set(load_aircraft("c2").rigid_derivative_names())
+    with pytest.raises(aeframe.ParameterError, match="both") as e:
+        aeframe.get_model("nonlinear-flexible", "c2", modes=[1, 3], residualized=[3, 4])
+    assert e.value.field == "residualized"
+    with pytest.raises(aeframe.ParameterError, match="1..4") as e:
+        aeframe.get_model("nonlinear-flexible", "c2", residualized=[5])
+    assert e.value.field == "residualized"
+    with pytest.raises(aeframe.ParameterError, match="twice"):
+        aeframe.get_model("nonlinear-flexible", "c2", residualized=[3, 3])
+
+
+@pytest.mark.parametrize("aircraft", ["c2", "flexwing"])
+def test_residualized_variant_passes_the_conformance_suite(aircraft):
+    """With the residualized modes' quantities free: a batch of distinct parameter sets equals
+    each set alone, the model's complex-step ``jacobian`` equals central differences (h's
+    derivatives with respect to a residualized mode's quantities included), simulation."""
+    free = ["Cm_alpha", "CL_alpha", "omega_2", "M_2", "Ceta_2_alpha", "Cz_eta_2", "omega_1"]
+    if aircraft == "c2":
+        free += ["Ceta_2_eta_3", "Ceta_3_q"]
+    m = aeframe.get_model("nonlinear-flexible", aircraft, modes=[1],
+                          residualized=[2, 3] if aircraft == "c2" else [2], free=free)
+    check_model(m)
+
+
+def test_td_mle_fits_the_residualized_variant():
+    """td-mle on a large-amplitude record simulated by the residualized variant itself (modes
+    1, 2 dynamic, 3, 4 quasi-static): the truth within 3 standard errors from 10 % off."""
+    ac = _aircraft()
+    m = aeframe.get_model("nonlinear-flexible", ac, thrust="constant", free=FIT_FREE,
+                          residualized=[3, 4])
+    truth = m.theta0.copy()
+    data, sigma = _record(m, truth, seed=2)
+    start = truth * (1 + 0.1 * np.random.default_rng(2).uniform(-1, 1, truth.size))
+    res = _fit(ac, data, start, residualized=[3, 4])
+    assert res.converged
+    z = np.array([(res.estimates[n] - t) / res.std[n] for n, t in zip(FIT_FREE, truth, strict=True)])
+    assert np.abs(z).max() < 3.0, dict(zip(FIT_FREE, z.round(2), strict=True))
+    assert np.allclose(np.sqrt(res.info["noise_variance"]), sigma, rtol=0.1)

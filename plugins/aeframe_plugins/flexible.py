@@ -35,8 +35,15 @@ the dynamic pressure. Outputs: those of ``nonlinear-longitudinal`` and one per s
 aircraft file (accelerometer :math:`a_z - x\dot q/g + \phi\ddot\eta/g`, vane
 :math:`\alpha - xq/V - \phi'\eta + \phi\dot\eta/V`, gyro :math:`q - \phi'\dot\eta`).
 
+Quasi-static modes (``residualized=``): no states; :math:`\eta_R` solves Eq. (3) at every
+point, :math:`(K_R - s\Gamma_{R,\eta_R})\eta_R = s\Gamma_{R,\bar R}v` with
+:math:`s = \bar q/\bar q_0` (:mod:`aeframe.aero.quasi_static`), and enters the rigid body,
+the dynamic modes and the vanes (slope only; accelerometers and gyros see no quasi-static
+rate or acceleration).
+
 Linearized about the trim it is the linear ``full`` model with ``rigid_body="longitudinal"``
-(tested to rounding): the starting values map the file's derivatives exactly,
+(``truncated`` with ``modes=``, ``residualized`` with ``residualized=``; tested to rounding):
+the starting values map the file's derivatives exactly,
 ``CL_alpha = -Cz_alpha - C_D,trim``, ``CD_alpha = C_L,trim - Cx_alpha``, ``CL_x = -Cz_x``,
 ``CD_x = -Cx_x``, ``Cm_x = Cm_x``; ``CL0, CD0, Cm0`` balance the steady flight.
 """
@@ -53,8 +60,9 @@ import numpy as np
 
 from aeframe.aero.aircraft import Aircraft, load_aircraft
 from aeframe.aero.equations import ModalSystem, modal_system
-from aeframe.aero.quasi_static import (mode_partition, quasi_static_deflection,
-                                       relevant_quantity, sensor_outputs, sensor_rows)
+from aeframe.aero.quasi_static import (generalized_forces, mode_partition,
+                                       quasi_static_deflection, relevant_quantity, sensor_outputs,
+                                       sensor_rows)
 from aeframe.core.errors import ParameterError
 from aeframe.core.nonlinear import NonlinearModel, ParameterBatch
 from aeframe.core.parameters import Parameter, ParameterSet
@@ -250,17 +258,14 @@ class NonlinearFlexible(NonlinearModel):
                 self._cache.popitem(last=False)
         return sys
 
-    def _elastic(self, p: ParameterBatch, el: np.ndarray, v: np.ndarray, s: np.ndarray):
+    def _elastic(self, p: ParameterBatch, v: np.ndarray, s: np.ndarray):
         """Rigid-body coupling (``z`` and ``m`` rows on the elastic columns, ``(B, 2)``), the
         dynamic modes' generalized forces ``(B, n)``, their ``omega, zeta, k_eta`` of every
-        row, and the residualized modes' coordinates ``(B, r)`` (``None`` without any); ``el``
-        and ``v`` hold zeros at the residualized modes, ``s`` is qbar / qbar_0."""
+        row, and the residualized modes' coordinates ``(B, r)`` (``None`` without any); ``v``
+        holds zeros at the residualized modes, ``s`` is qbar / qbar_0."""
         sys, inv = self._system(p)
         G, e = sys.gamma, 2 + self._nc
-        if inv is None:
-            coupling, gen = el @ G[:2, e:].T, v @ G[2:].T
-        else:
-            coupling, gen = self._grouped(G, inv, v)
+        coupling, gen = generalized_forces(G, v, self._nc, inv)
         w, z, k = (a if inv is None else a[inv] for a in (sys.omega, sys.zeta, sys.k_eta))
         if not self._res.size:
             return coupling, gen, w, z, k, None
@@ -273,23 +278,6 @@ class NonlinearFlexible(NonlinearModel):
         extra = eta_r @ col.T if inv is None else np.einsum("bkr,br->bk", col, eta_r)
         return (coupling + extra[:, :2], gen[:, d] + extra[:, 2 + d], w[..., d], z[..., d],
                 k[..., d], eta_r)
-
-    def _grouped(self, G: np.ndarray, inv: np.ndarray, v: np.ndarray):
-        """Coupling and generalized forces of rows with distinct systems ``G[inv]``."""
-        e = 2 + self._nc
-        dtype = np.result_type(G, v)
-        ng = self._nr
-        order = np.argsort(inv, kind="stable")
-        edges = np.searchsorted(inv[order], np.arange(G.shape[0] + 1))
-        vs = v[order]
-        both = np.empty((v.shape[0], 2 + ng), dtype=dtype)
-        for g in range(G.shape[0]):         # one small product per distinct set (sorted rows)
-            a, b = edges[g], edges[g + 1]
-            both[a:b, :2] = vs[a:b, e:] @ G[g, :2, e:].T
-            both[a:b, 2:] = vs[a:b] @ G[g, 2:].T
-        out = np.empty_like(both)
-        out[order] = both
-        return out[:, :2], out[:, 2:]
 
     # -- the equations ----------------------------------------------------------------------------
     def _terms(self, x: np.ndarray, u: np.ndarray, p: ParameterBatch):
@@ -321,7 +309,7 @@ class NonlinearFlexible(NonlinearModel):
         el = np.concatenate([eta_all, etad_all * self._tau], axis=1)
         v = np.concatenate([(alpha - self._alpha0)[:, None], qh[:, None], d, el], axis=1)
         s = vh * vh         # qbar / qbar_0: the generalized forces scale with the dynamic pressure
-        coupling, gen, w, z, k_eta, eta_r = self._elastic(p, el, v, s)
+        coupling, gen, w, z, k_eta, eta_r = self._elastic(p, v, s)
         cl = cl - coupling[:, 0]
         cm = cm + coupling[:, 1]
         eta_dd = -w * w * eta - 2.0 * z * w * etad + k_eta * s[:, None] * gen

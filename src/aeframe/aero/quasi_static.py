@@ -171,3 +171,44 @@ def sensor_outputs(rows: Sequence[SensorRow], alpha: Any, q: Any, V: Any, a_z: A
         else:
             out.append(q - etadot @ s.slope)
     return out
+
+
+def generalized_forces(gamma: np.ndarray, v: np.ndarray, n_controls: int,
+                       groups: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    r"""The coefficient matrix's rows applied to a batch of points.
+
+    Parameters
+    ----------
+    gamma
+        :class:`~aeframe.aero.equations.ModalSystem` coefficient matrix, rows
+        ``[z, m, eta_1..eta_n]``: one ``(2 + n, ncol)`` system for every row of ``v``, or a
+        stack ``(G, 2 + n, ncol)`` of distinct systems with ``groups``.
+    v
+        ``(B, ncol)`` points :math:`v = [\alpha - \alpha_0, \hat q, \delta, \eta,
+        \dot\eta\bar c/2V_0]`.
+    n_controls
+        Number of control columns (the elastic columns start at ``2 + n_controls``).
+    groups
+        ``(B,)`` index of each row's system in ``gamma`` (``None``: one system).
+
+    Returns
+    -------
+    tuple
+        The rigid-body coupling (``z`` and ``m`` rows on the elastic columns only), ``(B, 2)``,
+        and the generalized forces (the elastic rows on every column), ``(B, n)``.
+    """
+    e = 2 + n_controls
+    if groups is None:
+        return v[:, e:] @ gamma[:2, e:].T, v @ gamma[2:].T
+    # one small product per distinct system, on the rows sorted by system (a batch holds few)
+    order = np.argsort(groups, kind="stable")
+    edges = np.searchsorted(groups[order], np.arange(gamma.shape[0] + 1))
+    vs = v[order]
+    both = np.empty((v.shape[0], gamma.shape[-2]), dtype=np.result_type(gamma, v))
+    for g in range(gamma.shape[0]):
+        a, b = edges[g], edges[g + 1]
+        both[a:b, :2] = vs[a:b, e:] @ gamma[g, :2, e:].T
+        both[a:b, 2:] = vs[a:b] @ gamma[g, 2:].T
+    out = np.empty_like(both)
+    out[order] = both
+    return out[:, :2], out[:, 2:]

@@ -19,7 +19,7 @@ from typing import Any, cast
 
 import numpy as np
 
-from ..core.errors import DivergenceError, ParameterError
+from ..core.errors import DataError, DivergenceError, ParameterError
 from ..core.nonlinear import NonlinearModel, absolute_record
 from ..signals.nonlinear import NonlinearSimulator
 from .time_domain import DELAY_PREFIX, TimePoint, TimeProblem, TimeRecord, time_records
@@ -39,6 +39,15 @@ def nonlinear_records(model: NonlinearModel, data: Any, *, hold: str = "auto",
                         estimate_bias=estimate_bias, prefix=prefix)
     for r in recs:
         declared = r.data.metadata.get("initial_state")
+        if declared is not None and not isinstance(declared, str) \
+                and np.size(declared) != len(model.state_names):
+            # (a record of another model, e.g. the full one's for a residualized variant: its
+            # x0 would otherwise be ignored silently and the simulation start at zero)
+            raise DataError(f"the record declares an initial state of {np.size(declared)} "
+                            f"values; the model has {len(model.state_names)} states "
+                            f"{list(model.state_names)}", field="metadata.initial_state",
+                            fix="declare the model's own initial state (or none: the record's "
+                                "first samples and the model's default_state())")
         if declared is None or isinstance(declared, str):
             # "trim" (a linear model's zero perturbation) is the record's first sample here
             r.x0_value = model.initial_state(r.data)
