@@ -18,6 +18,7 @@ import pytest
 
 import aeframe
 from aeframe.aero.aircraft import Sensor, load_aircraft
+from aeframe.aero.equations import equivalent_derivatives
 from aeframe.aero.modal import ModalModel
 from aeframe.core.errors import EstimationWarning
 from aeframe.core.registry import REGISTRY
@@ -430,3 +431,53 @@ def test_td_mle_fits_the_residualized_variant():
     z = np.array([(res.estimates[n] - t) / res.std[n] for n, t in zip(FIT_FREE, truth, strict=True)])
     assert np.abs(z).max() < 3.0, dict(zip(FIT_FREE, z.round(2), strict=True))
     assert np.allclose(np.sqrt(res.info["noise_variance"]), sigma, rtol=0.1)
+
+
+RIGID_FREE = [n for n in FIT_FREE if not n.startswith(("omega_", "zeta_"))]
+
+
+def _eq4(ac, est=None):
+    """Eq. (4)'s equivalent derivatives (every mode residualized; the linear models' function,
+    tested against python-control's modred) of the aircraft, its rigid derivatives replaced by
+    the nonlinear estimates ``est`` (the starting values' map inverted: Cz_alpha = -CL_alpha -
+    C_D,trim, Cz_delta = -CL_delta), in the nonlinear model's names."""
+    nl = aeframe.get_model("nonlinear-flexible", ac, thrust="constant")
+    start = nl.starting_values()
+    cd_trim = -start["CL_alpha"] - ac.derivatives["Cz_alpha"]
+    if est is not None:
+        d = dict(ac.derivatives, Cz_alpha=-est["CL_alpha"] - cd_trim, Cz_delta=-est["CL_delta"],
+                 **{k: est[k] for k in ("Cm_alpha", "Cm_q", "Cm_delta")})
+        ac = dataclasses.replace(ac, derivatives=d)
+    eq = equivalent_derivatives(ac)
+    return {"CL_alpha": -eq["Cz_alpha"] - cd_trim, "CL_delta": -eq["Cz_delta"],
+            "Cm_alpha": eq["Cm_alpha"], "Cm_q": eq["Cm_q"], "Cm_delta": eq["Cm_delta"]}
+
+
+def test_quasi_static_fit_of_a_full_flexible_record_gives_the_equivalent_derivatives():
+    """A record of the FULL model (C2, four dynamic modes, ±5 deg) fitted by the variant with
+    every mode quasi-static (its elastic data known) and by the rigid variant (modes dropped):
+    the quasi-static fit's equivalent derivatives (Eq. 4 at its estimates) and the rigid fit's
+    estimates both lie near the Eq. (4) equivalent derivatives of the truth, within 2.5 % on
+    CL_alpha, Cm_alpha, Cm_q, Cm_delta; the rigid fit is far from the true rigid derivatives
+    (Cm_alpha 14 %), the quasi-static fit near them (0.2 %). CL_delta is the exception, as in
+    the note (Eq. 4 predicts every rigid estimate but Cz_delta): 20 % and 45 % off."""
+    ac = _aircraft()
+    full = aeframe.get_model("nonlinear-flexible", ac, thrust="constant", free=RIGID_FREE)
+    truth = dict(zip(RIGID_FREE, full.theta0, strict=True))
+    data, _ = _record(full, full.theta0.copy(), seed=1)
+    rigid_x0 = full.default_state()[:4].tolist()      # the reduced variants' own x0 (trim)
+    data.metadata["initial_state"] = rigid_x0
+    eq_true = _eq4(ac)
+    res = _fit(ac, data, full.theta0, RIGID_FREE, modes=[], residualized=[1, 2, 3, 4])
+    rig = _fit(ac, data, full.theta0, RIGID_FREE, modes=[])
+    assert res.converged and rig.converged
+    eq_res = _eq4(ac, res.estimates)
+    for k, v in eq_true.items():
+        rel_res = abs(eq_res[k] / v - 1)
+        rel_rig = abs(rig.estimates[k] / v - 1)
+        if k == "CL_delta":
+            assert 0.2 < rel_res < 0.5 and 0.3 < rel_rig < 0.6, (rel_res, rel_rig)
+        else:
+            assert rel_res < 0.025 and rel_rig < 0.025, (k, rel_res, rel_rig)
+    assert abs(res.estimates["Cm_alpha"] / truth["Cm_alpha"] - 1) < 0.005
+    assert abs(rig.estimates["Cm_alpha"] / truth["Cm_alpha"] - 1) > 0.1

@@ -58,11 +58,9 @@ from typing import Any
 
 import numpy as np
 
+from aeframe.aero import quasi_static as quasi
 from aeframe.aero.aircraft import Aircraft, load_aircraft
 from aeframe.aero.equations import ModalSystem, modal_system
-from aeframe.aero.quasi_static import (generalized_forces, mode_partition,
-                                       quasi_static_deflection, relevant_quantity, sensor_outputs,
-                                       sensor_rows)
 from aeframe.core.errors import ParameterError
 from aeframe.core.nonlinear import NonlinearModel, ParameterBatch
 from aeframe.core.parameters import Parameter, ParameterSet
@@ -107,7 +105,8 @@ class NonlinearFlexible(NonlinearModel):
     """
 
     def __init__(self, aircraft: Aircraft | str, *, modes: Iterable[int] | None = None,
-                 residualized: Iterable[int] | None = None, thrust: str = "measured", free: Any = None, fixed: Any = None,
+                 residualized: Iterable[int] | None = None, thrust: str = "measured",
+                 free: Any = None, fixed: Any = None,
                  values: Mapping[str, float] | None = None,
                  bounds: Mapping[str, Any] | None = None,
                  priors: Mapping[str, Any] | None = None) -> None:
@@ -118,7 +117,7 @@ class NonlinearFlexible(NonlinearModel):
                                      "aircraft file's trim thrust)")
         self.thrust = thrust
         self.controls = list(ac.control_names)
-        self.modes, self.residualized = mode_partition(modes, residualized, ac.n_modes)
+        self.modes, self.residualized = quasi.mode_partition(modes, residualized, ac.n_modes)
         self._retained = sorted(self.modes + self.residualized)
         # positions of the dynamic and the residualized modes among the retained ones
         self._dyn = np.array([self._retained.index(k) for k in self.modes], dtype=int)
@@ -143,7 +142,7 @@ class NonlinearFlexible(NonlinearModel):
         rigid = set(ac.rigid_derivative_names())
         self._mode_names = []
         for n, (v, unit, desc) in ac.quantities().items():
-            if n in rigid or not relevant_quantity(n, self._retained, self.residualized):
+            if n in rigid or not quasi.relevant_quantity(n, self._retained, self.residualized):
                 continue
             lo, hi = ((0.1 * v, 10.0 * v) if n.startswith("omega_") and v > 0 else
                       (0.0, 1.0) if n.startswith("zeta_") else
@@ -168,7 +167,7 @@ class NonlinearFlexible(NonlinearModel):
         self._inv_m = 1.0 / ac.mass
         self._sigma, self._g, self._alpha0 = ac.thrust_incidence, ac.gravity, ac.angle_of_attack
         self._tau = base.tau
-        self._sensors = sensor_rows(ac.sensors, self.modes, self.residualized)
+        self._sensors = quasi.sensor_rows(ac.sensors, self.modes, self.residualized)
         self._cache: OrderedDict[bytes, ModalSystem] = OrderedDict()
         self._last: tuple[Any, Any] | None = None
 
@@ -265,7 +264,7 @@ class NonlinearFlexible(NonlinearModel):
         holds zeros at the residualized modes, ``s`` is qbar / qbar_0."""
         sys, inv = self._system(p)
         G, e = sys.gamma, 2 + self._nc
-        coupling, gen = generalized_forces(G, v, self._nc, inv)
+        coupling, gen = quasi.generalized_forces(G, v, self._nc, inv)
         w, z, k = (a if inv is None else a[inv] for a in (sys.omega, sys.zeta, sys.k_eta))
         if not self._res.size:
             return coupling, gen, w, z, k, None
@@ -274,7 +273,7 @@ class NonlinearFlexible(NonlinearModel):
         K, grr = sys.stiffness[..., r], G[..., 2 + r[:, None], e + r]
         if inv is not None:
             col, K, grr = col[inv], K[inv], grr[inv]
-        eta_r = quasi_static_deflection(K, grr, gen[:, r], s)
+        eta_r = quasi.quasi_static_deflection(K, grr, gen[:, r], s)
         extra = eta_r @ col.T if inv is None else np.einsum("bkr,br->bk", col, eta_r)
         return (coupling + extra[:, :2], gen[:, d] + extra[:, 2 + d], w[..., d], z[..., d],
                 k[..., d], eta_r)
@@ -336,8 +335,8 @@ class NonlinearFlexible(NonlinearModel):
         a_z = -qs_mg * (cl * ca + cd * sa) - f_mg * math.sin(self._sigma)
         out = [V, alpha, theta, q, q_dot,
                qs_mg * (cl * sa - cd * ca) + f_mg * math.cos(self._sigma), a_z]
-        out += sensor_outputs(self._sensors, alpha, q, V, a_z, q_dot, x[:, 4:4 + n], x[:, 4 + n:],
-                              eta_dd, self._g, eta_r)
+        out += quasi.sensor_outputs(self._sensors, alpha, q, V, a_z, q_dot, x[:, 4:4 + n],
+                                    x[:, 4 + n:], eta_dd, self._g, eta_r)
         return np.array(out).T
 
     def jacobian(self, which: str, x: np.ndarray, u: np.ndarray, p: ParameterBatch,
