@@ -374,8 +374,8 @@ def test_quasi_static_modes_are_the_full_models_equilibrium_away_from_trim():
         xs = state(sol.x)[None]
         f_res = res.f(x[None], u, res.values(), 0.0)[0]
         f_drop = drop.f(xs, u, drop.values(), 0.0)[0]
-        _close(f_res, f_drop[[0, 1, 2, 3, 4, 7]], rtol=1e-9)
-        _close(res.h(x[None], u, res.values(), 0.0), drop.h(xs, u, drop.values(), 0.0), rtol=1e-9)
+        _close(f_res, f_drop[[0, 1, 2, 3, 4, 7]], rtol=1e-12)
+        _close(res.h(x[None], u, res.values(), 0.0), drop.h(xs, u, drop.values(), 0.0), rtol=1e-12)
     assert full.state_names != res.state_names
 
 
@@ -481,3 +481,14 @@ def test_quasi_static_fit_of_a_full_flexible_record_gives_the_equivalent_derivat
             assert rel_res < 0.025 and rel_rig < 0.025, (k, rel_res, rel_rig)
     assert abs(res.estimates["Cm_alpha"] / truth["Cm_alpha"] - 1) < 0.005
     assert abs(rig.estimates["Cm_alpha"] / truth["Cm_alpha"] - 1) > 0.1
+
+
+def test_a_record_declaring_another_models_initial_state_is_a_named_error():
+    """The full model's record declares its 12-state x0: fitted by the quasi-static variant (4
+    states) td-mle says so instead of starting the simulation silently at zero."""
+    ac = _aircraft()
+    full = aeframe.get_model("nonlinear-flexible", ac, thrust="constant")
+    data, _ = _record(full, None, seed=1, duration=2.0)
+    with pytest.raises(aeframe.DataError, match="12 values") as e:
+        _fit(ac, data, np.zeros(0), [], modes=[], residualized=[1, 2, 3, 4])
+    assert e.value.field == "metadata.initial_state"
