@@ -164,13 +164,18 @@ def test_coherence_weighting_sandwich_is_at_least_the_ml_bound(design):
 
 def test_frequency_file_round_trip(design, tmp_path):
     """Responses written to a frequency file and read back fit like the MimoResponse itself (the
-    file holds the common grid: every point is fitted)."""
+    file holds the common grid: every point is fitted; it holds each point's std but not the
+    errors' covariance across outputs, so the file fits independent points and so must the
+    MimoResponse to compare)."""
     from aeframe_plugins.datasources import write_frequency_file
 
     m = mimo_response(_record(design, 102), "oms", n_noise=24)
     path = write_frequency_file(m.to_frequency_data(), tmp_path / "mimo.csv")
     back = aeframe.get_datasource("frequency-file", path=path).load()
-    a, b = _fit("fre", m, points="grid"), _fit("fre", back)
+    a, b = _fit("fre", m, points="grid", noise_correlation="none"), _fit("fre", back)
+    assert b.info["noise_correlation"] == "none"
+    with pytest.raises(InputError, match="noise_correlation='full'"):
+        _fit("fre", back, noise_correlation="full")
     for n in a.parameter_names:
         if np.isfinite(a.std[n]):
             assert abs(a.estimates[n] - b.estimates[n]) < 1e-6 * a.std[n], n

@@ -15,6 +15,14 @@ is minimized by the shared Levenberg-Marquardt optimizer on the model's exact se
 the point weights :math:`c`). With :math:`c = 1` and the reported :math:`\sigma` this is maximum
 likelihood for independent circular complex Gaussian errors of the response estimates, and the
 Cramér-Rao bound is :math:`(2\,\mathrm{Re}\sum S^H \Sigma^{-1} S)^{-1}`.
+
+Under turbulence the gust drives every output at once: the errors of the outputs at one
+frequency and input are correlated. When the responses carry their covariance across outputs
+(:attr:`aeframe.signals.mimo.MimoResponse.covariance`), ``noise_correlation="auto"`` fits by
+generalized least squares per (frequency, input) block, :math:`\sum e^H C_s^{-1} e` with the
+covariance shrunk toward its diagonal (:func:`aeframe.signals.mimo_noise.shrink_to_diagonal`:
+it is a sample covariance of ``dof`` noise vectors), through ``FrequencyProblem``'s
+``whitening``; the bound is then :math:`(2\,\mathrm{Re}\sum S^H C_s^{-1} S)^{-1}`.
 """
 
 from __future__ import annotations
@@ -41,6 +49,7 @@ from aeframe.estimation.results import (
 from aeframe.estimation.settings import output_selection
 from aeframe.inference.likelihood import complex_gaussian_loglik
 from aeframe.signals.mimo import MimoResponse, mimo_response
+from aeframe.signals.mimo_noise import shrink_to_diagonal
 
 
 def coherence_weight(coherence: np.ndarray) -> np.ndarray:
@@ -95,6 +104,13 @@ class FrequencyResponseError(Estimator):
     adequacy
         Run the residual-whiteness check across frequency (each input's points in turn) and
         warn when it fails.
+    noise_correlation
+        ``"auto"`` (default): the errors' covariance across outputs where the responses carry
+        it (a record or a :class:`MimoResponse`; with ``noise="known"`` and
+        ``weighting="uncertainty"``), generalized least squares per (frequency, input) block
+        (see the module); ``"full"``: the same, an error without it; ``"none"``: every point
+        independent (the weighting before; right for sensor noise, optimistic under
+        turbulence).
     """
 
     accepts = ("MimoResponse", "FrequencyResponseData with noise_std",
@@ -105,7 +121,7 @@ class FrequencyResponseError(Estimator):
                  nperseg: int | None = None, max_iter: int = 100, tol: float = 1e-10,
                  floor: float = 1e-12, correlation_limit: float = 0.98,
                  outputs: Sequence[str] | None = None, covariance: str = "white",
-                 adequacy: bool = True) -> None:
+                 adequacy: bool = True, noise_correlation: str = "auto") -> None:
         self.noise = noise
         self.points = points
         self.weighting = weighting
@@ -119,13 +135,15 @@ class FrequencyResponseError(Estimator):
         self.outputs = outputs
         self.covariance = covariance
         self.adequacy = adequacy
+        self.noise_correlation = noise_correlation
 
     def check_settings(self) -> None:
         for name, allowed in (("noise", ("auto", "known", "estimate")),
                               ("points", ("auto", "own", "grid")),
                               ("weighting", ("uncertainty", "coherence")),
                               ("method", ("auto", "oms", "spectral")),
-                              ("covariance", ("white", "sandwich"))):
+                              ("covariance", ("white", "sandwich")),
+                              ("noise_correlation", ("auto", "full", "none"))):
             v = getattr(self, name)
             if not isinstance(v, str) or v not in allowed:
                 raise InputError(f"unknown {name} {v!r}", field=f"fre.{name}",
@@ -148,9 +166,11 @@ class FrequencyResponseError(Estimator):
 
     # -- data -------------------------------------------------------------------------------
     def responses(self, data: Any, model: Model
-                  ) -> tuple[FrequencyResponseData, np.ndarray | None, list[str]]:
+                  ) -> tuple[FrequencyResponseData, np.ndarray | None, list[str],
+                             tuple[np.ndarray, float] | None]:
         """The frequency responses to fit (outputs and inputs in the model's order), the mask of
-        each input's own points (``None``: every point) and the separability notes."""
+        each input's own points (``None``: every point), the separability notes, and the
+        errors' covariance across outputs with its degrees of freedom (``None``: not given)."""
         notes: list[str] = []
         if not isinstance(data, MimoResponse | FrequencyResponseData):
             if not hasattr(data, "inputs") or not hasattr(data, "dt"):
@@ -163,8 +183,10 @@ class FrequencyResponseError(Estimator):
             if self.method != "oms" and self.nperseg is not None:
                 opts["nperseg"] = self.nperseg
             data = mimo_response(data, self.method, inputs=ins or None, **opts)
-        own = None
+        own, cov = None, None
         if isinstance(data, MimoResponse):
+            if data.covariance is not None:
+                cov = (data.covariance, float(data.dof), list(data.output_names))
             if data.own is not None:
                 own = np.stack([np.isclose(data.omega[:, None], o["omega"][None, :],
                                            rtol=1e-9, atol=0.0).any(axis=1)
@@ -199,6 +221,11 @@ class FrequencyResponseError(Estimator):
                 metadata=data.metadata)
             own = None if own is None else own[:, order]
         mask = None if own is None else np.broadcast_to(own[:, None, :], data.response.shape)
+        block = None
+        if cov is not None:      # the fitted outputs and inputs of each block, in their order
+            rows = [cov[2].index(o) for o in data.output_names]
+            cols = [full.input_names.index(u) for u in data.input_names]
+            block = (cov[0][:, cols][:, :, rows][:, :, :, rows], cov[1])
         if self.weighting == "coherence":
             coh = full.metadata.get("coherence")
             if coh is None or np.shape(coh) != full.response.shape:
@@ -210,14 +237,14 @@ class FrequencyResponseError(Estimator):
             cols = [full.input_names.index(u) for u in data.input_names]
             cw = coherence_weight(np.asarray(coh)[:, rows][:, :, cols])
             mask = cw if mask is None else mask * cw
-        return data, mask, notes
+        return data, mask, notes, block
 
     # -- the fit ----------------------------------------------------------------------------
     def fit(self, model: Model, data: Any) -> EstimationResult:
         """Estimate ``model``'s free parameters from frequency responses ``data``."""
         model = require_model(model, "fre")
         self.check_settings()
-        data, c, notes = self.responses(data, model)
+        data, c, notes, block = self.responses(data, model)
         relative = bool(data.metadata.get("noise_std_relative", False))
         mode = self.noise if self.noise != "auto" else ("estimate" if relative else "known")
         if mode == "known" and relative:
@@ -232,7 +259,9 @@ class FrequencyResponseError(Estimator):
                           stacklevel=2)
         names = model.free_names
         lo, hi = model.parameters.bounds
-        problem = FrequencyProblem(model, data, mode, self.floor, point_weights=c)
+        whitening, shrinkage = self._whitening(data, block, mode)
+        problem = FrequencyProblem(model, data, mode, self.floor, point_weights=c,
+                                   whitening=whitening)
         start = problem.start(np.clip(model.theta0, lo, hi))
         run = levenberg_marquardt(problem, np.clip(model.theta0, lo, hi), lo, hi,
                                   LMSettings(max_iter=self.max_iter, tol=self.tol), point=start)
@@ -257,16 +286,49 @@ class FrequencyResponseError(Estimator):
             notes += parameter_notes(cov, names, theta, lo, hi, self.correlation_limit)
         if names and self.covariance == "sandwich":
             robust_cov, mode_used, info = frequency_covariance(
-                "sandwich", fisher, problem.W, pt.dH, pt.e, problem.z, 1,
+                "sandwich", fisher, problem.W, problem.white(pt.dH), problem.white(pt.e),
+                problem.z, 1,
                 inverse=None if ident.all else ident_.restricted_inverse(fisher, ok))
             if robust_cov is not None:
                 cov, kind = ident_.with_unidentified(robust_cov, ident), mode_used
         for n in notes:
             warnings.warn(n, EstimationWarning, stacklevel=2)
+        info.update(noise_correlation="none" if whitening is None else "full",
+                    **({} if shrinkage is None else {"shrinkage": shrinkage}))
         result = self._result(model, data, problem, run, crb, cov, kind, mode, notes, c,
                               {"fisher": fisher.tolist(), **info})
         ident_.finish(result, ident, ident_.at_bounds(theta, lo, hi), names)
         return result
+
+    def _whitening(self, data: FrequencyResponseData, block: tuple[np.ndarray, float] | None,
+                   mode: str) -> tuple[np.ndarray | None, dict[str, float] | None]:
+        """Inverse Cholesky factors of each block's shrunk covariance (``None``: independent
+        points) and the shrinkage's summary."""
+        use = self.noise_correlation
+        if use == "auto":
+            use = "full" if (block is not None and mode == "known"
+                             and self.weighting == "uncertainty") else "none"
+        if use == "none":
+            return None, None
+        if block is None or mode != "known" or self.weighting != "uncertainty":
+            raise InputError("noise_correlation='full' needs responses that carry their "
+                             "covariance across outputs (a record or a MimoResponse), "
+                             "noise='known' and weighting='uncertainty'",
+                             field="fre.noise_correlation", fix="use 'auto' or 'none'")
+        assert data.noise_std is not None
+        C = np.array(block[0], dtype=complex)
+        p = C.shape[-1]
+        # the diagonal is the (floored) variance the points are fitted with
+        C[:, :, np.arange(p), np.arange(p)] = np.transpose(data.noise_std, (0, 2, 1)) ** 2
+        Cs, lam = shrink_to_diagonal(C, block[1])
+        Linv = np.linalg.inv(np.linalg.cholesky(Cs))
+        if block[1] < 3 * p:     # E[C^-1] of n samples in p dims is n/(n - p) Sigma^-1
+            warnings.warn(f"the errors' covariance across {p} outputs is estimated from "
+                          f"{block[1]:g} noise vectors per point: the bounds are optimistic "
+                          "(measured 1.8 x at 8 OMS noise bins for 5 outputs, 1.3 x with "
+                          "conditioned spectra of 11 averages)", EstimationWarning, stacklevel=3)
+        return Linv, {"mean": float(np.mean(lam)), "min": float(np.min(lam)),
+                      "dof": float(block[1])}
 
     def _result(self, model: Model, data: FrequencyResponseData, problem: FrequencyProblem,
                 run: Any, crb: np.ndarray, cov: np.ndarray, kind: str, mode: str,
@@ -274,6 +336,14 @@ class FrequencyResponseError(Estimator):
         pt = run.point
         used = np.ones(pt.e.shape, bool) if c is None else c > 0
         var = problem.point_variance()
+        ew = problem.white(pt.e)
+        if problem.whitening is None:
+            loglik = float(complex_gaussian_loglik(pt.e[used][:, None, None],
+                                                   var[used][:, None, None]))
+        else:       # log N(e; 0, C) per block = -|L^-1 e|^2 - p log(pi) + 2 sum log|diag L^-1|
+            ld = np.log(np.abs(np.diagonal(problem.whitening, axis1=2, axis2=3)))  # (f, u, y)
+            loglik = float(np.sum(np.where(used, -np.abs(ew) ** 2 - np.log(np.pi)
+                                           + 2 * np.transpose(ld, (0, 2, 1)), 0.0)))
         predicted = FrequencyResponseData(
             data.omega, pt.H, data.output_names, data.input_names, data.output_units,
             data.input_units, metadata={"source": f"{model.name or type(model).__name__} at "
@@ -282,8 +352,7 @@ class FrequencyResponseError(Estimator):
             model, self.name or "fre", run.x, cov,
             covariance_crb=None if kind == "crb" else crb, covariance_kind=kind,
             cost=problem.cost(pt),
-            log_likelihood=float(complex_gaussian_loglik(pt.e[used][:, None, None],
-                                                         var[used][:, None, None])),
+            log_likelihood=loglik,
             residuals=np.where(used, pt.e, 0.0), predicted=predicted, converged=run.converged,
             n_iterations=run.n_iterations, message=run.message, warnings=notes,
             info={"noise_mode": mode, "noise_variance": problem.variance().tolist(),
@@ -293,7 +362,7 @@ class FrequencyResponseError(Estimator):
                   "weighting": self.weighting, **info})
         if self.adequacy:
             from aeframe.inference.diagnostics import adequacy
-            adequacy(result, standardized=_standardized_own(pt.e, problem.W, used),
+            adequacy(result, standardized=_standardized_own(ew, problem.W, used),
                      stacklevel=4)
         return result
 

@@ -15,7 +15,13 @@ What ``fd-mle`` minimizes and ``mcmc`` samples in the frequency domain, once:
   points of positive weight. ``transient`` (``"auto"``, ``"estimate"``, ``"none"``, the
   default here) adds the record's transient term :math:`C(j\omega I-A)^{-1}\Delta x/U` as
   nuisance parameters (:mod:`aeframe.estimation.transient`): ``e = z - H - G\Delta x``, with
-  :math:`\Delta x` solved at every :math:`\theta` and projected out of ``dH``.
+  :math:`\Delta x` solved at every :math:`\theta` and projected out of ``dH``. ``whitening``
+  (``fre`` under turbulence: errors correlated across outputs) is generalized least squares per
+  (frequency, input) block: residuals and sensitivities of every block multiplied by the inverse
+  Cholesky factor :math:`L^{-1}` of its covariance :math:`C = LL^H` before they are squared,
+  :math:`J = \sum e^H C^{-1} e`, and the Fisher information :math:`2\,\mathrm{Re}\,
+  S^H C^{-1} S`; the weights ``W`` then act on the whitened residuals (ones, or the
+  ``point_weights``).
 """
 
 from __future__ import annotations
@@ -28,7 +34,7 @@ from typing import Any
 import numpy as np
 
 from ..core.data import FrequencyResponseData, check_channels_used
-from ..core.errors import DataError, EstimationWarning
+from ..core.errors import DataError, EstimationWarning, InputError
 from ..core.model import Model
 from ..core.sampling import sampled_response_options
 from .settings import output_selection
@@ -217,6 +223,11 @@ class FrequencyProblem:
         ``"none"`` (default), ``"estimate"`` or ``"auto"``: the record's transient term as
         nuisance parameters (:func:`aeframe.estimation.transient.transient_mode`: ``"auto"``
         estimates it for the Fourier transform of a record on its own bins).
+    whitening
+        ``(n_freq, n_in, n_out, n_out)`` inverse Cholesky factors of each (frequency, input)
+        block's error covariance across the data's outputs (generalized least squares; see the
+        module). Only with ``noise="known"`` and without the transient; ``point_weights`` must
+        be equal across the outputs of a block.
 
     Attributes
     ----------
@@ -228,8 +239,9 @@ class FrequencyProblem:
 
     def __init__(self, model: Model, data: FrequencyResponseData, noise: str = "estimate",
                  floor: float = 1e-12, point_weights: np.ndarray | None = None,
-                 transient: str = "none") -> None:
+                 transient: str = "none", whitening: np.ndarray | None = None) -> None:
         self.model, self.data, self.noise = model, data, noise
+        self.whitening = self._check_whitening(whitening, noise, transient, data.response.shape)
         self.out_idx = [model.output_names.index(n) for n in data.output_names]
         self.z, self.omega = data.response, data.omega
         self.c = (None if point_weights is None else
@@ -258,6 +270,26 @@ class FrequencyProblem:
                           "(~1e-4 s at 25 Hz, ~4e-5 s at 100 Hz; 2e-6 s with it estimated): fit "
                           "on the record's own Fourier bins (transient='auto'), or use td-mle",
                           EstimationWarning, stacklevel=4)
+
+    @staticmethod
+    def _check_whitening(L: np.ndarray | None, noise: str, transient: str,
+                         shape: tuple[int, ...]) -> np.ndarray | None:
+        if L is None:
+            return None
+        f, p, m = shape
+        if noise != "known" or transient != "none" or np.shape(L) != (f, m, p, p):
+            raise InputError(f"whitening needs noise='known', no transient and factors of shape "
+                             f"{(f, m, p, p)} (got noise={noise!r}, transient={transient!r}, "
+                             f"{np.shape(L)})", field="whitening",
+                             fix="one inverse Cholesky factor per (frequency, input) block")
+        return np.asarray(L)
+
+    def white(self, x: np.ndarray) -> np.ndarray:
+        """Residuals ``(f, y, u)`` or sensitivities ``(f, y, u, k)`` whitened block by block
+        (``x`` itself without ``whitening``)."""
+        if self.whitening is None:
+            return x
+        return np.einsum("fuyz,fzu...->fyu...", self.whitening, x)
 
     def _mean(self, x: np.ndarray, keepdims: bool = False) -> np.ndarray:
         """Per-output mean over frequencies and inputs (over the points of positive weight)."""
@@ -297,6 +329,8 @@ class FrequencyProblem:
         return (W, r) if self.c is None else (W * self.c, r)
 
     def _inverse_variance(self, e: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        if self.noise == "known" and self.whitening is not None:
+            return np.ones(self.z.shape), None          # the whitened residuals' variance
         if self.noise == "known":
             assert self.data.noise_std is not None     # checked by the estimator
             return 1.0 / self.data.noise_std**2, None
@@ -308,7 +342,8 @@ class FrequencyProblem:
 
     def point_variance(self) -> np.ndarray:
         """The variance :math:`E|e|^2` the problem assumes at every point (its current noise
-        level; without the ``point_weights``)."""
+        level; without the ``point_weights``; with ``whitening`` the raw residuals' diagonal).
+        """
         if self.noise == "known":
             assert self.data.noise_std is not None
             return np.asarray(self.data.noise_std) ** 2
@@ -323,13 +358,14 @@ class FrequencyProblem:
         return self._with_transient(pt)
 
     def cost(self, pt: FrequencyPoint) -> float:
-        return float(np.sum(self.W * np.abs(pt.e) ** 2))
+        return float(np.sum(self.W * np.abs(self.white(pt.e)) ** 2))
 
     def normal_equations(self, pt: FrequencyPoint) -> tuple[float, np.ndarray, np.ndarray]:
-        Wd = self.W[..., None] * pt.dH
-        info = np.real(np.einsum("fyuk,fyul->kl", np.conj(Wd), pt.dH))   # Re S^H W S
-        grad = np.real(np.einsum("fyuk,fyu->k", np.conj(Wd), pt.e))      # Re S^H W e
-        return self.cost(pt), grad, info
+        dH, e = self.white(pt.dH), self.white(pt.e)
+        Wd = self.W[..., None] * dH
+        info = np.real(np.einsum("fyuk,fyul->kl", np.conj(Wd), dH))      # Re S^H W S
+        grad = np.real(np.einsum("fyuk,fyu->k", np.conj(Wd), e))         # Re S^H W e
+        return float(np.sum(self.W * np.abs(e) ** 2)), grad, info
 
     def relax(self, pt: FrequencyPoint) -> float | None:
         if self.noise == "known":
@@ -345,12 +381,12 @@ class FrequencyProblem:
         r"""Fisher information :math:`2\,\mathrm{Re}\sum_k S_k^H W S_k` (complex residuals);
         with ``weights`` (the shape of ``W``) the same form in other weights (a sandwich's meat,
         another weighting's information)."""
-        Wd = (self.W if weights is None else weights)[..., None] * pt.dH
-        return 2.0 * np.real(np.einsum("fyuk,fyul->kl", np.conj(Wd), pt.dH))
+        dH = self.white(pt.dH)
+        Wd = (self.W if weights is None else weights)[..., None] * dH
+        return 2.0 * np.real(np.einsum("fyuk,fyul->kl", np.conj(Wd), dH))
 
     def variance(self) -> np.ndarray:
         """Per-output noise variance (the estimate, or the known one averaged over points)."""
         if self.R is not None:
             return self.R
-        return (np.mean(1.0 / self.W, axis=(0, 2)) if self.c is None
-                else self._mean(self.point_variance()))
+        return self._mean(self.point_variance())

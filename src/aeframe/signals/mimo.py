@@ -1,7 +1,9 @@
 r"""Frequency responses of several inputs at once, each point with its uncertainty.
 
 Two estimators, one result type (:class:`MimoResponse`: frequencies, ``H`` of shape
-``(n_freq, n_out, n_in)``, the standard deviation of every point, coherences).
+``(n_freq, n_out, n_in)``, the standard deviation of every point, coherences, and the complex
+covariance of the errors of all outputs at each frequency and input -- turbulence drives every
+output at once -- from the same noise bins or residual spectra: :mod:`.mimo_noise`).
 
 Orthogonal multisines (:func:`oms_response`)
 --------------------------------------------
@@ -93,6 +95,7 @@ import numpy as np
 
 from ..core.errors import DataError, EstimationWarning, InputError
 from .fourier import fourier_transform
+from .mimo_noise import _interp, equivalent_averages, shrink_to_diagonal
 
 HOLDS = ("none", "zoh", "zoh-mid")
 
@@ -128,8 +131,14 @@ class MimoResponse:
         ``(n_freq, n_out, n_in)`` pairwise coherence ignoring the other inputs (spectral; it is
         misleading for correlated inputs, kept for comparison).
     own
-        OMS: per input, ``{"omega", "response" (n_j, n_out), "std", "coherence"}`` at its own
-        harmonics (no interpolation).
+        OMS: per input, ``{"omega", "response" (n_j, n_out), "std", "coherence", "covariance"
+        (n_j, n_out, n_out)}`` at its own harmonics (no interpolation).
+    covariance
+        ``(n_freq, n_in, n_out, n_out)``: per frequency and input column the complex covariance
+        :math:`E[e e^H]` of the errors :math:`e = \\hat H_{\\cdot j} - H_{\\cdot j}` of all
+        outputs (from the same noise bins or residual spectra as ``std``; its diagonal is
+        ``std**2``). Sample covariances of ``dof`` vectors: see
+        :func:`aeframe.signals.mimo_noise.shrink_to_diagonal` before inverting them.
     metadata
         Provenance: method details, record length, dropped frequencies.
     """
@@ -146,6 +155,7 @@ class MimoResponse:
     ordinary_coherence: np.ndarray | None = None
     own: list[dict[str, np.ndarray]] | None = None
     metadata: dict[str, Any] = field(default_factory=dict)
+    covariance: np.ndarray | None = None
 
     def confidence_radius(self, level: float = 0.95) -> np.ndarray:
         r"""Radius of the ``level`` confidence disc around every point:
@@ -230,16 +240,6 @@ def _hold_factor(w: np.ndarray, dt: float, input_hold: str) -> np.ndarray:
 # ---------------------------------------------------------------------------------------------
 # (a) orthogonal multisines
 # ---------------------------------------------------------------------------------------------
-
-
-def _interp(w_src: np.ndarray, w_dst: np.ndarray, vals: np.ndarray, var: np.ndarray,
-            coh: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Linear interpolation along axis 0 of ``vals`` (complex) and ``coh``; variances combined
-    as of independent points."""
-    i = np.clip(np.searchsorted(w_src, w_dst, side="right") - 1, 0, w_src.size - 2)
-    a = ((w_dst - w_src[i]) / (w_src[i + 1] - w_src[i]))[:, None]
-    return ((1 - a) * vals[i] + a * vals[i + 1], (1 - a) ** 2 * var[i] + a**2 * var[i + 1],
-            (1 - a) * coh[i] + a * coh[i + 1])
 
 
 def oms_response(u: Any, y: Any, dt: float, frequencies: Any = None, *,
@@ -336,9 +336,14 @@ def oms_response(u: Any, y: Any, dt: float, frequencies: Any = None, *,
     dist = np.abs(noise[cand] - excited[:, None]) + 1e-3 * np.arange(2 * L)   # ties: stable
     dist = np.where(np.diff(cand, axis=1, prepend=-1) == 0, np.inf, dist)      # clipped repeats
     near = np.take_along_axis(cand, np.argsort(dist, axis=1)[:, :L], axis=1)
-    s2 = np.mean(np.abs(Y[noise[near]]) ** 2, axis=1)                           # (E, p)
+    Yn = Y[noise[near]]                                                           # (E, L, p)
+    s2 = np.mean(np.abs(Yn) ** 2, axis=1)                                       # (E, p)
     s2_of = np.zeros((nb, yy.shape[1]))
     s2_of[excited] = s2
+    c2_of = np.zeros((nb, yy.shape[1], yy.shape[1]), complex)    # cross-spectra E[N N^H]
+    c2 = np.einsum("elp,elq->epq", Yn, Yn.conj()) / L
+    c2[:, np.arange(s2.shape[1]), np.arange(s2.shape[1])] = s2                  # = s2 exactly
+    c2_of[excited] = c2
     w_bins = 2 * np.pi * np.arange(nb) / T
     own = []
     for j in range(m):
@@ -349,17 +354,22 @@ def oms_response(u: Any, y: Any, dt: float, frequencies: Any = None, *,
         with np.errstate(divide="ignore", invalid="ignore"):
             coh = np.clip(1 - s2_of[k] / np.abs(Y[k]) ** 2, 0.0, 1.0)
         coh = np.where(np.isfinite(coh), coh, 0.0)
-        own.append({"omega": w_bins[k], "response": Hj, "std": np.sqrt(var), "coherence": coh})
+        own.append({"omega": w_bins[k], "response": Hj, "std": np.sqrt(var), "coherence": coh,
+                    "covariance": c2_of[k] / np.abs(Uj)[:, None, None] ** 2})
     grid = _common_grid(omega, w_bins[excited], own)
     p = yy.shape[1]
     H = np.empty((grid.size, p, m), complex)
     var_g = np.empty((grid.size, p, m))
     coh_g = np.empty((grid.size, p, m))
+    cov_g = np.empty((grid.size, m, p, p), complex)
     for j, o in enumerate(own):
         H[:, :, j], var_g[:, :, j], coh_g[:, :, j] = _interp(o["omega"], grid, o["response"],
                                                              o["std"] ** 2, o["coherence"])
+        cov_g[:, j] = _interp(o["omega"], grid, o["response"], o["covariance"],
+                              o["coherence"])[1]
+    cov_g[:, :, np.arange(p), np.arange(p)] = np.transpose(var_g, (0, 2, 1))
     return MimoResponse(grid, H, np.sqrt(var_g), coh_g, outs, ins, "oms", float(L),
-                        own=own, metadata={"record_length": T, "n_samples": n,
+                        own=own, covariance=cov_g, metadata={"record_length": T, "n_samples": n,
                                            "sample_time": dt, "input_hold": input_hold,
                                            "n_noise_bins": int(noise.size),
                                            "interpolation": "linear in re/im between each "
@@ -425,19 +435,6 @@ def _common_grid(omega: Any, w_excited: np.ndarray, own: Sequence[Mapping[str, A
 # ---------------------------------------------------------------------------------------------
 # (b) conditioned spectra
 # ---------------------------------------------------------------------------------------------
-
-
-def equivalent_averages(window: np.ndarray, n_segments: int, step: int) -> float:
-    r"""Equivalent number of independent averages of ``n_segments`` windowed segments ``step``
-    samples apart (Welch 1967): :math:`n_d / [1 + 2\sum_{l \ge 1}(1 - l/n_d)\rho(l)]`,
-    :math:`\rho(l) = (\sum_t w_t w_{t+lS})^2/(\sum_t w_t^2)^2`."""
-    w = np.asarray(window, dtype=float)
-    L = w.size
-    lags = np.arange(1, n_segments)
-    lags = lags[lags * step < L]
-    rho = np.array([np.dot(w[: L - lg * step], w[lg * step:]) ** 2 for lg in lags]) / \
-        np.dot(w, w) ** 2 if lags.size else np.zeros(0)
-    return float(n_segments / (1 + 2 * np.sum((1 - lags / n_segments) * rho)))
 
 
 def spectral_response(u: Any, y: Any, dt: float, *, input_names: Sequence[str] | None = None,
@@ -518,7 +515,8 @@ def spectral_response(u: Any, y: Any, dt: float, *, input_names: Sequence[str] |
         Xh = X * _hold_factor(np.where(w > 0, w, 1.0), dt, input_hold)[None, :, None]
     Gxx = np.einsum("dfi,dfj->fij", Xh.conj(), Xh) / n_d * scale[:, None, None]
     Gxy = np.einsum("dfi,dfk->fik", Xh.conj(), Yf) / n_d * scale[:, None, None]
-    Gyy = np.einsum("dfk,dfk->fk", Yf.conj(), Yf).real / n_d * scale[:, None]
+    Gyy_full = np.einsum("dfk,dfl->fkl", Yf.conj(), Yf) / n_d * scale[:, None, None]
+    Gyy = np.real(np.diagonal(Gyy_full, axis1=1, axis2=2))
     with np.errstate(divide="ignore", invalid="ignore"):
         cond = np.linalg.cond(Gxx)
     singular = ~np.isfinite(cond) | (cond > max_condition)
@@ -541,7 +539,7 @@ def spectral_response(u: Any, y: Any, dt: float, *, input_names: Sequence[str] |
     if keep.sum() < 2:
         raise DataError("fewer than 2 usable frequencies", field="band",
                         fix="widen the band or lengthen the segments")
-    w, Gxx, Gxy, Gyy = w[keep], Gxx[keep], Gxy[keep], Gyy[keep]
+    w, Gxx, Gxy, Gyy, Gyy_full = w[keep], Gxx[keep], Gxy[keep], Gyy[keep], Gyy_full[keep]
     B = np.linalg.solve(Gxx, Gxy)                                                 # (nf, m, p)
     H = np.transpose(B, (0, 2, 1))
     coherent = np.einsum("fik,fik->fk", Gxy.conj(), B).real                      # Gyx Gxx^-1 Gxy
@@ -552,6 +550,10 @@ def spectral_response(u: Any, y: Any, dt: float, *, input_names: Sequence[str] |
     inv_diag = np.real(np.diagonal(np.linalg.inv(Gxx), axis1=1, axis2=2))        # (nf, m)
     dof = n_eff - m
     std = np.sqrt(np.maximum(Gnn[:, :, None] * inv_diag[:, None, :] / dof, 0.0))
+    # residual cross-spectra Gyy - Gyx Gxx^-1 Gxy; E[e e^H] is their conjugate (Gkl = E[Yk* Yl])
+    Gnn_full = Gyy_full - np.einsum("fik,fil->fkl", Gxy.conj(), B)
+    cov = np.conj(Gnn_full)[:, None] * inv_diag[:, :, None, None] / dof         # (nf, m, p, p)
+    cov[:, :, np.arange(p), np.arange(p)] = np.transpose(std, (0, 2, 1)) ** 2
     # partial coherence: the inverse of each (x_1..x_m, y_k) spectral matrix
     nf = w.size
     S = np.empty((nf, p, m + 1, m + 1), complex)
@@ -570,7 +572,7 @@ def spectral_response(u: Any, y: Any, dt: float, *, input_names: Sequence[str] |
                        0.0, 1.0)
     return MimoResponse(
         w, H, std, partial, outs, ins, "spectral", float(dof), multiple_coherence=multiple,
-        ordinary_coherence=ordinary,
+        ordinary_coherence=ordinary, covariance=cov,
         metadata={"n_segments": n_d, "equivalent_averages": n_eff, "nperseg": L,
                   "noverlap": ov, "window": window, "input_hold": input_hold,
                   "sample_time": dt, "n_dropped_singular": n_bad,
@@ -644,4 +646,5 @@ __all__ = [
     "spectral_response",
     "equivalent_averages",
     "mimo_response",
+    "shrink_to_diagonal",
 ]
