@@ -207,6 +207,11 @@ def test_settings_are_checked(design):
         _fit("fre", m, noise_correlation="diagonal")
     with pytest.raises(InputError, match="noise_correlation='full'"):
         _fit("fre", m, noise_correlation="full", weighting="coherence")
+    # White's sandwich of the whitened residuals: near the GLS bound on a well-modelled record
+    gls, sw = _fit("fre", m), _fit("fre", m, covariance="sandwich")
+    assert sw.covariance_kind == "sandwich" and sw.info["noise_correlation"] == "full"
+    ratio = np.array([sw.std[n] / gls.std[n] for n in gls.parameter_names])
+    assert np.all((ratio > 0.7) & (ratio < 1.4)), ratio  # measured 0.87-1.07
     # auto with coherence weights: independent points (the sandwich needs them)
     assert _fit("fre", m, weighting="coherence").info["noise_correlation"] == "none"
     with pytest.warns(aeframe.core.errors.EstimationWarning, match="optimistic"):
@@ -218,10 +223,10 @@ def test_settings_are_checked(design):
 @pytest.mark.parametrize("sigma", [0.3, 1.0])
 def test_fre_bounds_under_turbulence_match_the_monte_carlo_scatter(design, sigma):
     """20 records (seeds 100-119) per turbulence level. Measured (docs/multi_input.md Sec. 4):
-    fre's Monte-Carlo std / mean reported std per derivative 0.82-1.04 (RMS over the ten 0.99) at
+    fre's Monte-Carlo std / mean reported std per derivative 0.90-1.04 (RMS over the nine 0.99) at
     0.3 m/s and 0.61-1.14 (RMS 0.92) at 1 m/s; before (independent points) 0.67-2.16 and
     0.71-2.38, RMS 1.31 and 1.30. The std of a 20-sample std is 16 %: per derivative the band is
-    0.55-1.5 (3 sigma), the RMS over ten 0.75-1.33. fre's scatter is 2-18 % of fd-mle's, so
+    0.55-1.5 (3 sigma), the RMS over nine 0.75-1.33. fre's scatter is 2-18 % of fd-mle's, so
     fre - fd-mle is fd-mle's own error: within 1 fd-mle std as often as fd-mle is within 1 of
     the truth (55-60 %), asserted within 0.15 of it."""
     truth = aeframe.load_aircraft("flexwing").derivatives

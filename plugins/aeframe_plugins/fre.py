@@ -287,7 +287,7 @@ class FrequencyResponseError(Estimator):
         if names and self.covariance == "sandwich":
             robust_cov, mode_used, info = frequency_covariance(
                 "sandwich", fisher, problem.W, problem.white(pt.dH), problem.white(pt.e),
-                problem.z, 1,
+                problem.white(problem.z), 1,
                 inverse=None if ident.all else ident_.restricted_inverse(fisher, ok))
             if robust_cov is not None:
                 cov, kind = ident_.with_unidentified(robust_cov, ident), mode_used
