@@ -48,6 +48,7 @@ PROPAGATIONS = ("expm", "rk4")
 #: the first-order expansion of the exact discretization at its anchor
 #: (:meth:`AugmentedModel.step_map`; remainder about the movement squared: 5e-13)
 DISCRETIZATION_TOL = 1e-4
+_ONE = np.ones(1)
 
 
 def as_time_data(data: Any, model: Model | NonlinearModel) -> tuple[TimeSeriesData, list[int]]:
@@ -176,19 +177,15 @@ class AugmentedModel:
                                          self.jac[3].reshape(k_, ny * nu_)], axis=1)
         self._dCD2 = np.concatenate([self.jac[2].reshape(k_ * ny, ns_),
                                      self.jac[3].reshape(k_ * ny, nu_)], axis=1)
-        # [C D] row by row (ny, ns + nu), flattened, and its parameter derivatives
-        self._CD_shape = (ny, ns_ + nu_)
-        self._flat_CD0 = np.concatenate((self.base[2], self.base[3]), axis=1).ravel()
-        self._flat_dCD = np.concatenate((self.jac[2], self.jac[3]), axis=2).reshape(
-            k_, ny * (ns_ + nu_))
-        # the same derivatives with rows (output, parameter): H's parameter block is one
-        # contiguous product
-        self._dCD2_rows = np.ascontiguousarray(
-            self._dCD2.reshape(k_, ny, ns_ + nu_).transpose(1, 0, 2)).reshape(ny * k_, ns_ + nu_)
         self._H0 = np.zeros((ny, self.L))
         if self.nb:
             self._H0[:, self.L - self.nb:] = np.eye(self.nb)
         self._IL = np.eye(self.L)
+        # the filter's measurement Jacobian and [C D] as one product (_measurement_product)
+        self._Tm: np.ndarray | None = None
+        if self.affine and k_:
+            self._Tm = self._measurement_product()
+        self._Tm_split = ny * self.L
         # discretization: M = h [[A, B], [0, 0]], exp(M) = [[Phi_h, Gamma_h], [0, I]], computed as
         # D exp(D^-1 M D) D^-1 with D the power-of-two balancing of M at theta_0 (an exact
         # similarity for every theta): the modal rows' large entries no longer set the norm, so
@@ -221,6 +218,27 @@ class AugmentedModel:
         self._map_anchor: np.ndarray | None = None
         self._map0 = self._mapW = self._mapWk = np.zeros((0, 0))
         self._map_tol = min(self.jacobian_tol, DISCRETIZATION_TOL)
+
+    def _measurement_product(self) -> np.ndarray:
+        """``T`` with ``[x; u; theta; b; 1] @ T = [H.ravel(), [C D].ravel()]``: the measurement
+        Jacobian ``H = [C | h_theta | I]`` and ``[C D]`` (``C, D`` affine in theta, theta_0 folded
+        into the constant row; ``h_theta = sum_k (dC_k x + dD_k u) e_k^T`` linear in [x; u])."""
+        ns, k, nu, ny, L = self.ns, self.k, self.nu, self.ny, self.L
+        _, _, C0, D0 = self.base
+        _, _, dC, dD = self.jac
+        xu, th = slice(0, ns + nu), slice(ns + nu, ns + nu + k)
+        CD0 = np.concatenate((C0, D0), axis=1) - np.tensordot(
+            self.theta0, np.concatenate((dC, dD), axis=2), 1)
+        H = np.zeros((ns + nu + k + self.nb + 1, ny, L))
+        H[-1, :, :ns] = CD0[:, :ns]
+        if self.nb:
+            H[-1, :, ns + k:] = np.eye(self.nb)
+        H[th, :, :ns] = dC                                       # theta_k rows: C's slopes
+        H[xu, :, ns:ns + k] = np.concatenate((dC, dD), axis=2).transpose(2, 1, 0)
+        CD = np.zeros((H.shape[0], ny, ns + nu))
+        CD[-1] = CD0
+        CD[th] = np.concatenate((dC, dD), axis=2)
+        return np.concatenate((H.reshape(H.shape[0], -1), CD.reshape(H.shape[0], -1)), axis=1)
 
     # -- pieces of z -----------------------------------------------------------------------------
     def split(self, z: np.ndarray):
@@ -299,23 +317,25 @@ class AugmentedModel:
         pieces): ``(H, y)``, ``y`` as a column ``(n_y, 1)``."""
         z = z.reshape(-1)
         ns, k = self.ns, self.k
+        if self._Tm is not None:
+            # the filter's hot path: H (contiguous, as filterpy's products want it) and [C D] in
+            # one product, the prediction [C D] [x; u] + b in another
+            w = np.concatenate((z[:ns], u, z[ns:], _ONE))
+            out = w.dot(self._Tm)
+            nh = self._Tm_split
+            xu = w[:ns + self.nu]
+            y = out[nh:].reshape(self.ny, xu.size).dot(xu)
+            if self.nb:
+                y = y + z[ns + k:]
+            return out[:nh].reshape(self.ny, self.L), y[:, None]
         x, th = z[:ns], z[ns:ns + k]
-        xu = np.concatenate((x, u))
         out = self._H0.copy()
-        if self.affine and k:
-            # [C D] at theta in one product, the prediction [C D] [x; u] in another (the
-            # filter's hot path: ndarray.dot, fewer calls than C x + D u)
-            CD = (self._flat_CD0 + (th - self.theta0).dot(self._flat_dCD)).reshape(self._CD_shape)
-            out[:, :ns] = CD[:, :ns]
-            out[:, ns:ns + k] = self._dCD2_rows.dot(xu).reshape(self.ny, k)
-            y = CD.dot(xu)
-        else:
-            C, D = self._CD(th)
-            out[:, :ns] = C
-            if k:
-                _, _, dC, dD = self.derivatives(th)
-                out[:, ns:ns + k] = (dC @ x + dD @ u).T
-            y = out[:, :ns] @ x + D @ u
+        C, D = self._CD(th)
+        out[:, :ns] = C
+        if k:
+            _, _, dC, dD = self.derivatives(th)
+            out[:, ns:ns + k] = (dC @ x + dD @ u).T
+        y = C @ x + D @ u
         if self.nb:
             y = y + z[ns + k:]
         return out, y[:, None]
@@ -464,8 +484,23 @@ class AugmentedModel:
         # rows (state, parameter): the transition's parameter block as one contiguous product
         self._mapW_rows = np.ascontiguousarray(
             self._mapW.reshape(k, ns, E.shape[1]).transpose(1, 0, 2)).reshape(ns * k, E.shape[1])
+        self._map_T = self._transition_product(E, dEm)
         self._map_anchor = np.array(theta, dtype=float)
         return self._map0, self._mapW
+
+    def _transition_product(self, E: np.ndarray, dE: np.ndarray) -> np.ndarray:
+        """``T`` with ``[x; d; u; 1] @ T`` the flattened ``[Phi | G | Gamma]`` ``(n_s, n_s + k +
+        n_a)`` of the step map ``E = [Phi | Gamma]`` expanded at ``d = theta - theta*`` (``E*``,
+        ``dE`` ``(k, n_s, n_s + n_a)``): ``E(theta) = E* + sum_k d_k dE_k`` and the parameter block
+        ``G = [dE_k [x; u]]_k``."""
+        ns, k = self.ns, self.k
+        na = E.shape[1] - ns
+        T = np.zeros((ns + k + na + 1, ns, ns + k + na))
+        T[-1, :, :ns], T[-1, :, ns + k:] = E[:, :ns], E[:, ns:]
+        T[ns:ns + k, :, :ns], T[ns:ns + k, :, ns + k:] = dE[:, :, :ns], dE[:, :, ns:]
+        T[:ns, :, ns:ns + k] = dE[:, :, :ns].transpose(2, 1, 0)
+        T[ns + k:ns + k + na, :, ns:ns + k] = dE[:, :, ns:].transpose(2, 1, 0)
+        return T.reshape(T.shape[0], -1)
 
     def propagate(self, z: np.ndarray, u0: np.ndarray, u1: np.ndarray,
                   F_out: np.ndarray | None = None, n: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -493,12 +528,24 @@ class AugmentedModel:
         x, th = z[:ns], z[ns:ns + k]
         if self.propagation == "expm":
             F = self._IL.copy() if F_out is None else F_out
-            E, _ = self.step_map(th)        # (W by rows: _mapW_rows)
-            a = np.concatenate((x, u0) if self.hold == "zoh" else (x, u0, u1))
-            xn = E.dot(a)
-            F[:ns, :ns] = E[:, :ns]
             if k:
-                F[:ns, ns:ns + k] = self._mapW_rows.dot(a).reshape(ns, k)
+                # step_map's expansion at d = theta - theta* and the transition's parameter block
+                # as one product: [Phi | G | Gamma] = [x; d; u; 1] @ _map_T; then x_next =
+                # [Phi | G | Gamma] [x; 0; u] (the filter's hot path: no per-block products)
+                anchor = self._map_anchor
+                d = th - anchor if anchor is not None else th
+                if anchor is None or not np.abs(d).dot(self._dnorm) <= self._map_tol:
+                    self.step_map(th)                    # re-anchored at th
+                    d = th - self._map_anchor
+                v = np.concatenate((x, d, u0, _ONE) if self.hold == "zoh" else (x, d, u0, u1, _ONE))
+                E = v.dot(self._map_T).reshape(ns, v.size - 1)
+                F[:ns, :ns + k] = E[:, :ns + k]
+                v[ns:ns + k] = 0.0
+                xn = E.dot(v[:-1])
+            else:
+                E, _ = self.step_map(th)
+                xn = E.dot(np.concatenate((x, u0) if self.hold == "zoh" else (x, u0, u1)))
+                F[:ns, :ns] = E[:, :ns]
         else:
             F = self._IL.copy()
             A, B, _, _ = self.matrices(th)

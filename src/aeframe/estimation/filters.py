@@ -160,7 +160,6 @@ def run_ekf(sys: AugmentedSystem, z0: np.ndarray, P0: np.ndarray, Q: np.ndarray,
         return sys.h(x, uu, i)[:, None]
 
     thk = slice(ns, ns + k)
-    zs, Pdiag, Pth, innov, S = run.zs, run.Pdiag, run.Pth, run.innov, run.S
     F_buf = np.eye(L)                # F reused from step to step when no smoother keeps it
     # the bounds as columns of the whole state (the model states and biases unbounded): one
     # clipping of the contiguous state instead of a strided view of it
@@ -168,6 +167,12 @@ def run_ekf(sys: AugmentedSystem, z0: np.ndarray, P0: np.ndarray, Q: np.ndarray,
     HI = np.full((L, 1), np.inf)
     LO[thk, 0], HI[thk, 0] = lo, hi
     urows = list(u)                  # the input rows as views, made once
+    # filterpy's update() binds new arrays to x, P, y and S (and nothing writes into them after
+    # the clipping below): the histories keep references, stacked once after the loop
+    xs: list[np.ndarray] = []
+    Ps: list[np.ndarray] = []
+    ys: list[np.ndarray] = []
+    Ss: list[np.ndarray] = []
     n = 0
     for n in range(N):
         un = urows[n]
@@ -178,16 +183,13 @@ def run_ekf(sys: AugmentedSystem, z0: np.ndarray, P0: np.ndarray, Q: np.ndarray,
         except (np.linalg.LinAlgError, ValueError) as exc:
             run.diverged = f"filter failed at t = {t[n]:g} s ({exc})"
             break
-        x, P = f.x, f.P
+        x = f.x
         if k:
             _clip_theta(x, LO, HI)
-        zs[n] = x[:, 0]
-        Pdiag[n] = P.diagonal()
-        Pth[n] = P[thk, thk]
-        innov[n] = f.y[:, 0]
-        S[n] = f.S
-        if keep:
-            run.Pf[n] = P
+        xs.append(x)
+        Ps.append(f.P)
+        ys.append(f.y)
+        Ss.append(f.S)
         if n < N - 1:
             try:
                 zn, F = sys.propagate(x[:, 0], un, urows[n + 1], F_out=None if keep else F_buf,
@@ -205,6 +207,16 @@ def run_ekf(sys: AugmentedSystem, z0: np.ndarray, P0: np.ndarray, Q: np.ndarray,
             f.x[:ns, 0] = zn[:ns]                 # the exact mean (see above)
             f.x_prior[:ns, 0] = zn[:ns]
     run.n_done = n + 1 if not run.diverged else n
+    m = len(xs)
+    if m:
+        run.zs[:m] = np.array(xs)[:, :, 0]
+        Pst = np.array(Ps)
+        run.Pdiag[:m] = Pst.diagonal(axis1=1, axis2=2)
+        run.Pth[:m] = Pst[:, thk, thk]
+        run.innov[:m] = np.array(ys)[:, :, 0]
+        run.S[:m] = np.array(Ss)
+        if keep:
+            run.Pf[:m] = Pst
     if keep:
         run.Qs = Q
     return run.finish(t)
