@@ -36,7 +36,7 @@ from ..core.data import TimeSeriesData, check_channels_used, check_excited, valu
 from ..core.errors import DataError, InputError
 from ..core.model import Model
 from ..core.nonlinear import NonlinearModel, absolute_record
-from ..lti.discrete import expm_small
+from ..lti.discrete import expm_frechet_rank1, expm_small
 from .augmented_nonlinear import NonlinearAugmentedModel
 from .noise import prior_variance
 
@@ -209,36 +209,42 @@ class AugmentedModel:
         # an affine model's derivative directions are constant: the Van Loan blocks' direction
         # part, their scaling and the movement norms are set once, not at every re-anchoring
         self._vl: tuple | None = None
+        self._rank1: tuple | None = None
         if self.affine and self.k:
             self._vl = self._van_loan_parts(self._dMb.reshape(self.k, m, m))
+            self._rank1 = self._row_pieces(self._dMb.reshape(self.k, m, m))
         self._anchor: np.ndarray | None = None
         self._dE: tuple[np.ndarray, np.ndarray] = (np.zeros((0, ns, ns)), np.zeros((0, ns, nu)))
         self._dnorm = np.zeros(self.k)
         self.n_jacobian_updates = 0
         self._map_anchor: np.ndarray | None = None
-        self._map0 = self._mapW = self._mapWk = np.zeros((0, 0))
+        self._map0 = self._mapW = self._mapWk = self._map_T = np.zeros((0, 0))
+        self._T_index: tuple | None = None
         self._map_tol = min(self.jacobian_tol, DISCRETIZATION_TOL)
 
     def _measurement_product(self) -> np.ndarray:
-        """``T`` with ``[x; u; theta; b; 1] @ T = [H.ravel(), [C D].ravel()]``: the measurement
-        Jacobian ``H = [C | h_theta | I]`` and ``[C D]`` (``C, D`` affine in theta, theta_0 folded
-        into the constant row; ``h_theta = sum_k (dC_k x + dD_k u) e_k^T`` linear in [x; u])."""
-        ns, k, nu, ny, L = self.ns, self.k, self.nu, self.ny, self.L
+        """``T`` with ``w @ T = [H.ravel(), Y.ravel()]`` for ``w = [z; u; 1]``: the measurement
+        Jacobian ``H = [C | h_theta | I]`` and ``Y = [C | 0 | I | D | 0]`` (``Y w = C x + b + D
+        u``), ``C, D`` affine in theta (theta_0 folded into the constant row) and
+        ``h_theta = sum_k (dC_k x + dD_k u) e_k^T`` linear in ``[x; u]``."""
+        ns, k, nu, ny, L, nb = self.ns, self.k, self.nu, self.ny, self.L, self.nb
         _, _, C0, D0 = self.base
         _, _, dC, dD = self.jac
-        xu, th = slice(0, ns + nu), slice(ns + nu, ns + nu + k)
-        CD0 = np.concatenate((C0, D0), axis=1) - np.tensordot(
-            self.theta0, np.concatenate((dC, dD), axis=2), 1)
-        H = np.zeros((ns + nu + k + self.nb + 1, ny, L))
-        H[-1, :, :ns] = CD0[:, :ns]
-        if self.nb:
-            H[-1, :, ns + k:] = np.eye(self.nb)
-        H[th, :, :ns] = dC                                       # theta_k rows: C's slopes
-        H[xu, :, ns:ns + k] = np.concatenate((dC, dD), axis=2).transpose(2, 1, 0)
-        CD = np.zeros((H.shape[0], ny, ns + nu))
-        CD[-1] = CD0
-        CD[th] = np.concatenate((dC, dD), axis=2)
-        return np.concatenate((H.reshape(H.shape[0], -1), CD.reshape(H.shape[0], -1)), axis=1)
+        th, u = slice(ns, ns + k), slice(L, L + nu)
+        C1 = C0 - np.tensordot(self.theta0, dC, 1)
+        D1 = D0 - np.tensordot(self.theta0, dD, 1)
+        H = np.zeros((L + nu + 1, ny, L))
+        Y = np.zeros((L + nu + 1, ny, L + nu + 1))
+        for M in (H, Y):
+            M[-1, :, :ns] = C1
+            M[th, :, :ns] = dC                                   # theta_k rows: C's slopes
+            if nb:
+                M[-1, :, ns + k:L] = np.eye(nb)
+        Y[-1, :, u] = D1
+        Y[th, :, u] = dD
+        H[:ns, :, th] = dC.transpose(2, 1, 0)                   # x_j rows: h_theta's
+        H[u, :, th] = dD.transpose(2, 1, 0)                     # u_j rows
+        return np.concatenate((H.reshape(L + nu + 1, -1), Y.reshape(L + nu + 1, -1)), axis=1)
 
     # -- pieces of z -----------------------------------------------------------------------------
     def split(self, z: np.ndarray):
@@ -318,16 +324,13 @@ class AugmentedModel:
         z = z.reshape(-1)
         ns, k = self.ns, self.k
         if self._Tm is not None:
-            # the filter's hot path: H (contiguous, as filterpy's products want it) and [C D] in
-            # one product, the prediction [C D] [x; u] + b in another
-            w = np.concatenate((z[:ns], u, z[ns:], _ONE))
+            # the filter's hot path: H (contiguous, as filterpy's products want it) and
+            # [C 0 I D 0] in one product, the prediction C x + b + D u in another
+            w = np.concatenate((z, u, _ONE))
             out = w.dot(self._Tm)
             nh = self._Tm_split
-            xu = w[:ns + self.nu]
-            y = out[nh:].reshape(self.ny, xu.size).dot(xu)
-            if self.nb:
-                y = y + z[ns + k:]
-            return out[:nh].reshape(self.ny, self.L), y[:, None]
+            return (out[:nh].reshape(self.ny, self.L),
+                    out[nh:].reshape(self.ny, w.size).dot(w)[:, None])
         x, th = z[:ns], z[ns:ns + k]
         out = self._H0.copy()
         C, D = self._CD(th)
@@ -409,6 +412,23 @@ class AugmentedModel:
         dnorm = np.max(np.sum(np.abs(dM[:, :ns]), axis=1), axis=1)
         return blk, self._ratio[:ns] * c[:, None, None], dnorm
 
+    @staticmethod
+    def _row_pieces(dirs: np.ndarray) -> tuple | None:
+        """The directions ``(k, m, m)`` as sums of their nonzero rows, ``e_r v^T`` (exact): ``(U,
+        V, S)`` for :func:`~aeframe.lti.discrete.expm_frechet_rank1` and the sum of pieces per
+        direction (``None``: one piece each, in order); ``None`` when they are dense (more than
+        four rows each on average: the Van Loan exponential is as cheap)."""
+        k = dirs.shape[0]
+        kk, rr = np.nonzero(np.abs(dirs).sum(axis=2))
+        p = kk.size
+        if p > 4 * k:
+            return None
+        U = np.zeros((dirs.shape[1], p))
+        U[rr, np.arange(p)] = 1.0
+        S = np.zeros((k, p))
+        S[kk, np.arange(p)] = 1.0
+        return U, dirs[kk, rr, :], None if p == k and np.array_equal(kk, np.arange(k)) else S
+
     def _derivatives_at(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`step_derivatives` evaluated at ``theta`` (the new anchor)."""
         return self._anchor_at(theta)[1]
@@ -420,6 +440,18 @@ class AugmentedModel:
         ns, nu, k, h = self.ns, self.nu, self.k, self.h_step
         m = ns + nu
         Mb = self._balanced(theta)
+        if self._rank1 is not None and self._vl is not None:
+            # the same Taylor polynomial's derivatives from the powers of Mb (the parameters
+            # enter single rows: rank-one directions), no Van Loan blocks
+            U, V, S = self._rank1
+            self._dnorm = self._vl[2]
+            nrm = float(np.abs(Mb).sum(axis=0).max()) * (1 + 1e-3)   # the Van Loan block's
+            Ex, Lp = expm_frechet_rank1(Mb, U, V, norm=nrm)
+            if S is not None:
+                Lp = (S @ Lp.reshape(Lp.shape[0], -1)).reshape(k, m, m)
+            Eh = Ex[:ns] / self._ratio[:ns]
+            dE = Lp[:, :ns] / self._ratio[:ns]
+            return self._set_anchor(theta, Eh, dE)
         if self._vl is not None:
             tpl, unscale, self._dnorm = self._vl
         else:
@@ -432,10 +464,14 @@ class AugmentedModel:
         blk[:, m:, m:] = Mb
         nrm = float(np.abs(Mb).sum(axis=0).max()) * (1 + 1e-3)   # (methods: no wrapper cost)
         Ev = expm_small(blk, norm=nrm)
-        Eh = Ev[0, :ns, :m] / self._ratio[:ns]
-        dE = Ev[:, :ns, m:] / unscale
-        self._dE = (dE[:, :, :ns], dE[:, :, ns:])       # views of the (new, contiguous) dE
-        self._W = dE.reshape(k * ns, m)
+        return self._set_anchor(theta, Ev[0, :ns, :m] / self._ratio[:ns], Ev[:, :ns, m:] / unscale)
+
+    def _set_anchor(self, theta: np.ndarray, Eh: np.ndarray, dE: np.ndarray
+                    ) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray]]:
+        """Store the anchor's ``[Phi_h, Gamma_h]`` derivatives ``dE`` (new, contiguous)."""
+        ns = self.ns
+        self._dE = (dE[:, :, :ns], dE[:, :, ns:])       # views of dE
+        self._W = dE.reshape(-1, dE.shape[2])
         self._anchor = np.array(theta, dtype=float)
         self.n_jacobian_updates += 1
         return Eh, self._dE
@@ -481,9 +517,6 @@ class AugmentedModel:
         self._map0 = np.ascontiguousarray(E)
         self._mapW = np.ascontiguousarray(dEm).reshape(k * ns, E.shape[1])   # (new: no copies)
         self._mapWk = self._mapW.reshape(k, E.size)
-        # rows (state, parameter): the transition's parameter block as one contiguous product
-        self._mapW_rows = np.ascontiguousarray(
-            self._mapW.reshape(k, ns, E.shape[1]).transpose(1, 0, 2)).reshape(ns * k, E.shape[1])
         self._map_T = self._transition_product(E, dEm)
         self._map_anchor = np.array(theta, dtype=float)
         return self._map0, self._mapW
@@ -492,15 +525,26 @@ class AugmentedModel:
         """``T`` with ``[x; d; u; 1] @ T`` the flattened ``[Phi | G | Gamma]`` ``(n_s, n_s + k +
         n_a)`` of the step map ``E = [Phi | Gamma]`` expanded at ``d = theta - theta*`` (``E*``,
         ``dE`` ``(k, n_s, n_s + n_a)``): ``E(theta) = E* + sum_k d_k dE_k`` and the parameter block
-        ``G = [dE_k [x; u]]_k``."""
+        ``G = [dE_k [x; u]]_k``. One scatter of ``E*``, ``dE`` and ``dE`` (``_transition_index``)."""
+        if self._T_index is None or self._T_index[0] != E.shape:
+            self._T_index = (E.shape,) + self._transition_index(E.shape[1] - self.ns)
+        _, idx, shape = self._T_index
+        T = np.zeros(shape)
+        T.reshape(-1)[idx] = np.concatenate((E.reshape(-1), dE.reshape(-1), dE.reshape(-1)))
+        return T
+
+    def _transition_index(self, na: int) -> tuple[np.ndarray, tuple[int, int]]:
+        """Where ``E*``, ``dE`` (rows ``d_k``: ``E(theta)``'s slopes) and ``dE`` again (rows ``x_j``,
+        ``u_j``: the parameter block ``G``) go in the flattened ``_transition_product``."""
         ns, k = self.ns, self.k
-        na = E.shape[1] - ns
-        T = np.zeros((ns + k + na + 1, ns, ns + k + na))
-        T[-1, :, :ns], T[-1, :, ns + k:] = E[:, :ns], E[:, ns:]
-        T[ns:ns + k, :, :ns], T[ns:ns + k, :, ns + k:] = dE[:, :, :ns], dE[:, :, ns:]
-        T[:ns, :, ns:ns + k] = dE[:, :, :ns].transpose(2, 1, 0)
-        T[ns + k:ns + k + na, :, ns:ns + k] = dE[:, :, ns:].transpose(2, 1, 0)
-        return T.reshape(T.shape[0], -1)
+        R, C = ns + k + na + 1, ns + k + na
+        col = np.where(np.arange(ns + na) < ns, np.arange(ns + na), np.arange(ns + na) + k)
+        i = np.arange(ns)[:, None]
+        flat_e = (R - 1) * ns * C + i * C + col[None, :]                      # (ns, ns + na)
+        kk = np.arange(k)[:, None, None]
+        flat_d = (ns + kk) * ns * C + i[None] * C + col[None, None, :]       # (k, ns, ns + na)
+        flat_g = col[None, None, :] * ns * C + i[None] * C + ns + kk          # row x_j / u_j
+        return np.concatenate((flat_e.ravel(), flat_d.ravel(), flat_g.ravel())), (R, ns * C)
 
     def propagate(self, z: np.ndarray, u0: np.ndarray, u1: np.ndarray,
                   F_out: np.ndarray | None = None, n: int = 0) -> tuple[np.ndarray, np.ndarray]:

@@ -103,7 +103,7 @@ from ..core.errors import InputError
 from .modal import ModalForm, modal_form, modal_response
 
 __all__ = [
-    "expm_batch", "expm_small", "zoh", "zoh_sensitivities", "split_delay", "shift_inputs",
+    "expm_batch", "expm_small", "expm_frechet_rank1", "zoh", "zoh_sensitivities", "split_delay", "shift_inputs",
     "linear_recurrence", "SampledSystem", "Simulation", "HeldInputs", "held_inputs", "sample", "simulate",
     "simulate_sensitivities", "METHODS", "MODAL_MIN_STATES",
 ]
@@ -267,6 +267,73 @@ def expm_small(M: np.ndarray, degree: int | None = None, norm: float | None = No
     for _ in range(s):
         E = E @ E
     return E
+
+
+def expm_frechet_rank1(M: np.ndarray, U: np.ndarray, V: np.ndarray, norm: float | None = None
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    r""":math:`e^{M}` of one small matrix and its Fréchet derivatives in rank-one directions
+    :math:`u_p v_p^T`, :math:`L_p = \tfrac{d}{d\epsilon} e^{M + \epsilon u_p v_p^T}`.
+
+    The Taylor polynomial of :func:`expm_small` (the same scaling :math:`X = M/2^s` and degree
+    :math:`d` for the norm bound ``norm``), differentiated term by term:
+    :math:`L(X, uv^T) = \sum_{i+l<d} X^i u\, v^T X^l / (i+l+1)!` is :math:`P H Q` with the
+    Krylov columns :math:`P = [X^i u]`, rows :math:`Q = [v^T X^l]` and the Hankel matrix
+    :math:`H_{il} = 1/(i+l+1)!`; then the squarings, :math:`L \leftarrow L e + e L`. That is
+    the upper-right block of :func:`expm_small` of the Van Loan matrix
+    :math:`[[M, uv^T], [0, M]]` (the same polynomial) from the powers of ``M`` alone: a handful
+    of small products for any number of directions (a parameter that enters one row of a
+    state matrix is such a direction; any matrix is a sum of its rows).
+
+    Parameters
+    ----------
+    M
+        ``(n, n)``.
+    U, V
+        ``(n, p)`` and ``(p, n)``: the directions' columns :math:`u_p` and rows :math:`v_p`.
+    norm
+        As :func:`expm_small`.
+
+    Returns
+    -------
+    (expM, L)
+        ``(n, n)`` and ``(p, n, n)``.
+    """
+    M = np.asarray(M, dtype=float)
+    n = M.shape[0]
+    nrm = float(np.max(np.sum(np.abs(M), axis=-2))) if norm is None else float(norm)
+    s = max(0, int(np.ceil(np.log2(nrm / 0.5)))) if nrm > 0.5 else 0
+    X = M / 2.0**s if s else M
+    xn = nrm / 2.0**s
+    d = 6 if xn < _DEGREE_6 else 9 if xn < _DEGREE_9 else 12
+    c, H = _taylor_hankel(d)
+    Xp = np.empty((d + 1, n, n))            # X^0 .. X^d, by doubling: X^(m+j) = X^m X^j
+    Xp[0], Xp[1] = _eye(n), X
+    m = 1
+    while m < d:
+        cnt = min(m, d - m)
+        np.matmul(Xp[m], Xp[1:1 + cnt], out=Xp[m + 1:m + 1 + cnt])
+        m += cnt
+    E = (c @ Xp.reshape(d + 1, -1)).reshape(n, n)
+    P = np.matmul(Xp[:d], U)                 # (d, n, p): X^i u_p
+    Q = np.matmul(V, Xp[:d])                 # (d, p, n): v_p^T X^l
+    L = (P.transpose(2, 1, 0) @ H) @ Q.transpose(1, 0, 2)
+    if s:
+        L /= 2.0**s                          # the direction of X = M / 2^s
+        for _ in range(s):
+            L = L @ E + E @ L
+            E = E @ E
+    return E, L
+
+
+@functools.lru_cache(maxsize=8)
+def _taylor_hankel(degree: int) -> tuple[np.ndarray, np.ndarray]:
+    """``1/j!`` (``j = 0..degree``) and the Hankel ``H_il = 1/(i+l+1)!`` (zero past the degree)."""
+    c = np.array([1.0 / math.factorial(j) for j in range(degree + 1)])
+    i = np.add.outer(np.arange(degree), np.arange(degree)) + 1
+    H = np.where(i <= degree, c[np.minimum(i, degree)], 0.0)
+    c.flags.writeable = False
+    H.flags.writeable = False
+    return c, H
 
 
 #: largest norms for which degrees 6 and 9 truncate below 1e-16: x^(d+1)/(d+1)! < 1e-16
