@@ -567,6 +567,14 @@ class AugmentedModel:
         (z_next, F)
             The propagated mean and ``d z_next / d z`` (``(L, L)``).
         """
+        xn, F = self.propagate_states(z, u0, u1, F_out, n)
+        return np.concatenate((xn, z.reshape(-1)[self.ns:])), F
+
+    def propagate_states(self, z: np.ndarray, u0: np.ndarray, u1: np.ndarray,
+                         F_out: np.ndarray | None = None, n: int = 0
+                         ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`propagate` with the model states of ``z_next`` only (``(n_s,)``; the
+        parameters and biases are constant): the filter's step."""
         z = z.reshape(-1)
         ns, k = self.ns, self.k
         x, th = z[:ns], z[ns:ns + k]
@@ -597,7 +605,7 @@ class AugmentedModel:
             for h, uu in self._intervals(u0, u1):
                 xn, Fs = self._rk4(xn, uu, th, A, B, h)
                 F = Fs @ F
-        return np.concatenate((xn, z[ns:])), F
+        return xn, F
 
     def _intervals(self, u0: np.ndarray, u1: np.ndarray) -> list[tuple[float, np.ndarray]]:
         if self.hold == "zoh":

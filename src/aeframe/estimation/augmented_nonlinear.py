@@ -164,6 +164,13 @@ class NonlinearAugmentedModel:
         zn[:ns] = xn[0]
         return zn, F
 
+    def propagate_states(self, z: np.ndarray, u0: np.ndarray, u1: np.ndarray,
+                         F_out: np.ndarray | None = None, n: int = 0
+                         ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`propagate` with the model states of ``z_next`` only (``(n_s,)``)."""
+        zn, F = self.propagate(z, u0, u1, F_out, n)
+        return zn[:self.ns], F
+
     def propagate_batch(self, Z: np.ndarray, u0: np.ndarray, u1: np.ndarray,
                         n: int = 0) -> np.ndarray:
         """Every row of ``Z`` (sigma points) one RK4 step on from sample ``n``, each with its

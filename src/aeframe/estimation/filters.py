@@ -142,7 +142,7 @@ def run_ekf(sys: AugmentedSystem, z0: np.ndarray, P0: np.ndarray, Q: np.ndarray,
     f.P = P0.copy()
     f.Q = Q
     f.R = R
-    Y = y[:, :, None]
+    Y = list(y[:, :, None])           # the measurement columns as views, made once
     # filterpy's update() asks for the Jacobian, then the prediction, at the same prior (its
     # `self.x`, the same array object, not modified in between): one evaluation serves both,
     # keyed on that object and the sample (whose input is u[i]); held, so its id is not reused;
@@ -192,8 +192,8 @@ def run_ekf(sys: AugmentedSystem, z0: np.ndarray, P0: np.ndarray, Q: np.ndarray,
         Ss.append(f.S)
         if n < N - 1:
             try:
-                zn, F = sys.propagate(x[:, 0], un, urows[n + 1], F_out=None if keep else F_buf,
-                                      n=n)
+                xn, F = sys.propagate_states(x[:, 0], un, urows[n + 1],
+                                             F_out=None if keep else F_buf, n=n)
             except ModelError:
                 raise   # a nonlinear model's f/h: the simulator's named error
             except (np.linalg.LinAlgError, ValueError) as exc:
@@ -203,9 +203,9 @@ def run_ekf(sys: AugmentedSystem, z0: np.ndarray, P0: np.ndarray, Q: np.ndarray,
             f.predict()
             if keep:
                 run.F[n] = F
-                run.d[n, :ns] = zn[:ns] - f.x[:ns, 0]
-            f.x[:ns, 0] = zn[:ns]                 # the exact mean (see above)
-            f.x_prior[:ns, 0] = zn[:ns]
+                run.d[n, :ns] = xn - f.x[:ns, 0]
+            f.x[:ns, 0] = xn                      # the exact mean (see above)
+            f.x_prior[:ns, 0] = xn
     run.n_done = n + 1 if not run.diverged else n
     m = len(xs)
     if m:
