@@ -1,7 +1,7 @@
 """Kalman-filter and Fourier-transform speed.
 
     .venv/bin/python benchmarks/bench_filters.py [--quick] [--repeat N] [--out bench.json]
-                                                 [--only filters|fourier]
+                                                 [--only filters|fourier] [--timer wall|cpu]
 
 * ``filters``: time per step over 20 s at 100 Hz (2000 steps) of C2 with the full model (10
   states) augmented by the six rigid derivatives (16 augmented states, 3 outputs). aeframe's
@@ -35,7 +35,9 @@
   the naive one-matrix evaluation (the n_freq x N exponential matrix built at once) as a baseline.
 * ``machine``: versions, CPU count, ``OPENBLAS_NUM_THREADS``, load average before and after.
 
-Timings are wall-clock on a possibly shared 2-core machine: compare the ratios.
+Timings are wall-clock on a possibly shared 2-core machine (``--timer cpu``: CPU time of the
+measuring thread, ``time.thread_time``, for a machine whose cores are oversubscribed, where wall
+time mostly measures the scheduler): compare the ratios. ``timer`` in the JSON says which.
 """
 
 from __future__ import annotations
@@ -63,10 +65,15 @@ RECORD = {"aircraft": "c2", "model": "full", "sample_rate": 100.0, "duration": 2
           "noise_snr": 20.0, "seed": 3}
 
 
+#: the clock of every measurement: ``time.perf_counter`` (wall) or, with ``--timer cpu``,
+#: ``time.thread_time``
+TIMER = time.perf_counter
+
+
 def _timed(fn) -> tuple[float, object]:
-    t0 = time.perf_counter()
+    t0 = TIMER()
     out = fn()
-    return time.perf_counter() - t0, out
+    return TIMER() - t0, out
 
 
 def filterpy_floor(z: np.ndarray, L: int) -> None:
@@ -287,9 +294,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=None, help="write the JSON here too")
     p.add_argument("--only", choices=("filters", "fourier"), default=None,
                    help="run one section only")
+    p.add_argument("--timer", choices=("wall", "cpu"), default="wall",
+                   help="wall clock (default) or CPU time of this thread (an oversubscribed machine)")
     args = p.parse_args(argv)
+    global TIMER
+    TIMER = time.thread_time if args.timer == "cpu" else time.perf_counter
     repeat = args.repeat or (1 if args.quick else 5)
-    result: dict = {"machine": machine()}
+    result: dict = {"machine": machine(), "timer": args.timer}
     if args.only in (None, "filters"):
         result["filters"] = bench_filters(repeat)
     if args.only in (None, "fourier"):

@@ -292,3 +292,20 @@ def test_bad_inputs_are_named_errors():
         dsc.simulate_sensitivities(s, np.zeros((10, 1)))
     with pytest.raises(InputError, match="sample interval"):
         dsc.zoh(a, b, -1.0)
+
+
+def test_expm_frechet_rank1_matches_scipy():
+    """exp(M) and its Fréchet derivatives in rank-one directions u v^T against scipy's
+    expm / expm_frechet, across the norms that select each Taylor degree and the squarings."""
+    rng = np.random.default_rng(7)
+    n, p = 9, 5
+    for scale in (1e-3, 0.05, 0.3, 0.49, 4.0, 40.0):
+        M = rng.standard_normal((n, n))
+        M *= scale / np.max(np.sum(np.abs(M), axis=0))
+        U, V = rng.standard_normal((n, p)), rng.standard_normal((p, n))
+        E, L = dsc.expm_frechet_rank1(M, U, V)
+        ref = scipy.linalg.expm(M)
+        assert np.max(np.abs(E - ref)) < 1e-13 * np.max(np.abs(ref))
+        for j in range(p):
+            Lref = scipy.linalg.expm_frechet(M, np.outer(U[:, j], V[j]), compute_expm=False)
+            assert np.max(np.abs(L[j] - Lref)) < 1e-12 * np.max(np.abs(Lref))

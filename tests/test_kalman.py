@@ -496,3 +496,30 @@ def test_too_much_given_process_noise_is_an_adequacy_flag():
     (off,) = _tiny_fits("ekf", "rigid", [1000], 25.0, state_noise={"alpha": 1e-3, "q": 1e-2},
                         adequacy=False)
     assert not off.adequacy and any(w.startswith("mean NIS") for w in off.warnings)
+
+
+def test_step_derivatives_match_scipy_frechet(record):
+    """The re-anchored discretization's parameter derivatives (the Taylor polynomial
+    differentiated in the parameters' row directions) against scipy's expm_frechet of
+    h [[A, B], [0, 0]] in the directions h [[dA_k, dB_k], [0, 0]]."""
+    import scipy.linalg
+
+    from aeframe.estimation.augmented import AugmentedModel
+
+    ac, data = record
+    model = _start(ac)[0]
+    sys = AugmentedModel(model, [0, 1], "zoh-mid", data.dt, 0, "expm", 1e-3)
+    assert sys._rank1 is not None                  # the rigid derivatives enter single rows
+    th = sys.theta0 * 1.02
+    dPhi, dGam = sys.step_derivatives(th)
+    A, B, _, _ = sys.matrices(th)
+    dA, dB, _, _ = sys.derivatives(th)
+    ns, nu, h = sys.ns, sys.nu, 0.5 * data.dt
+    M = np.zeros((ns + nu, ns + nu))
+    M[:ns, :ns], M[:ns, ns:] = A * h, B * h
+    for kk in range(sys.k):
+        Ek = np.zeros_like(M)
+        Ek[:ns, :ns], Ek[:ns, ns:] = dA[kk] * h, dB[kk] * h
+        ref = scipy.linalg.expm_frechet(M, Ek, compute_expm=False)[:ns]
+        got = np.concatenate((dPhi[kk], dGam[kk]), axis=1)
+        assert np.max(np.abs(got - ref)) < 1e-11 * np.max(np.abs(ref))
