@@ -103,9 +103,9 @@ from ..core.errors import InputError
 from .modal import ModalForm, modal_form, modal_response
 
 __all__ = [
-    "expm_batch", "expm_small", "expm_frechet_rank1", "zoh", "zoh_sensitivities", "split_delay", "shift_inputs",
-    "linear_recurrence", "SampledSystem", "Simulation", "HeldInputs", "held_inputs", "sample", "simulate",
-    "simulate_sensitivities", "METHODS", "MODAL_MIN_STATES",
+    "expm_batch", "expm_small", "expm_frechet_rank1", "zoh", "zoh_sensitivities", "split_delay",
+    "shift_inputs", "linear_recurrence", "SampledSystem", "Simulation", "HeldInputs", "held_inputs",
+    "sample", "simulate", "simulate_sensitivities", "METHODS", "MODAL_MIN_STATES",
 ]
 
 #: how :func:`sample` represents a system: ``"dense"`` (matrix exponentials, recursive doubling
