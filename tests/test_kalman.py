@@ -523,3 +523,18 @@ def test_step_derivatives_match_scipy_frechet(record):
         ref = scipy.linalg.expm_frechet(M, Ek, compute_expm=False)[:ns]
         got = np.concatenate((dPhi[kk], dGam[kk]), axis=1)
         assert np.max(np.abs(got - ref)) < 1e-11 * np.max(np.abs(ref))
+
+
+def test_smoother_without_process_noise_says_why_it_gives_no_histories(record):
+    """No process noise on any augmented state (the default): the RTS recursion would run the
+    dynamics backward (gain F^-1) and return round-off (1e24 states, or a singular predicted
+    covariance from filterpy's inv): a named warning, no smoothed histories, the estimates those
+    of the filter without the smoother."""
+    ac, data = record
+    model = _start(ac)[0]
+    with pytest.warns(aeframe.EstimationWarning, match="no smoothed histories.*process noise"):
+        r = aeframe.get_estimator("ekf", smoother=True).fit(model, data)
+    assert "smoothed_state_history" not in r.info
+    assert r.info["smoother"].startswith("not computed")
+    plain = _fit("ekf", _start(ac)[0], data)
+    np.testing.assert_allclose(r.theta, plain.theta, rtol=1e-12)

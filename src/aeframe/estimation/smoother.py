@@ -4,10 +4,12 @@ statistical linearization alike)."""
 
 from __future__ import annotations
 
+import warnings
 from typing import Any
 
 import numpy as np
 
+from ..core.errors import EstimationWarning
 from .statistics import symmetric
 
 __all__ = ["rts_smooth", "smoothed_histories"]
@@ -61,15 +63,45 @@ def rts_smooth(zf: np.ndarray, Pf: np.ndarray, F: np.ndarray, d: np.ndarray, Q: 
     return x * D + s, symmetric(P * DD)
 
 
-def smoothed_histories(run: Any, ns: int, k: int) -> dict[str, np.ndarray]:
+#: how far (times the filtered states' largest magnitude) a smoothed history may stray before
+#: it is declared the recursion's round-off growth rather than an estimate
+BLOW_UP = 1e3
+
+
+def smoothed_histories(run: Any, ns: int, k: int) -> dict[str, Any]:
     """The smoothed state and parameter histories (and std) of a kept filter pass
-    (:class:`aeframe.estimation.filters.FilterPass` with ``keep``), for the result's ``info``."""
+    (:class:`aeframe.estimation.filters.FilterPass` with ``keep``), for the result's ``info``.
+
+    Without process noise on any augmented state the states are deterministic given the start,
+    and the RTS recursion runs the dynamics backward (its gain is :math:`F^{-1}`): round-off
+    grows with the inverse of the damping over the record (measured: smoothed states 1e24 where
+    the filtered ones are 2.6) or the predicted covariance is singular. Then, and whenever a
+    smoothed history is non-finite or strays :data:`BLOW_UP` times past the filtered one, no
+    history is returned: ``{"smoother": reason}`` and an
+    :class:`~aeframe.core.errors.EstimationWarning` saying what to give instead."""
     n, L = run.n_done, run.zs.shape[1]
     if run.Qs is None:
         Qs = np.zeros((L, L))
     else:
         Qs = run.Qs if run.Qs.ndim == 2 else run.Qs[:n - 1]
-    zsm, Psm = rts_smooth(run.zs[:n], run.Pf[:n], run.F[:n - 1], run.d[:n - 1], Qs)
+    fix = ("give process noise (process_noise=..., or parameter_noise=... for the parameters' "
+           "histories), or take the states of td-mle's simulation at the estimate")
+    reason = None
+    if not np.any(Qs):
+        reason = ("the smoother needs process noise: with none the RTS recursion runs the "
+                  "dynamics backward and amplifies round-off")
+    else:
+        try:
+            zsm, Psm = rts_smooth(run.zs[:n], run.Pf[:n], run.F[:n - 1], run.d[:n - 1], Qs)
+        except np.linalg.LinAlgError:
+            reason = "the smoother's predicted covariance is singular"
+        else:
+            scale = np.max(np.abs(run.zs[:n]), axis=0) + 1e-12
+            if not np.all(np.isfinite(zsm)) or np.any(np.abs(zsm) > BLOW_UP * scale):
+                reason = "the smoothed histories diverged (round-off growth of the RTS recursion)"
+    if reason is not None:
+        warnings.warn(f"no smoothed histories: {reason}; {fix}", EstimationWarning, stacklevel=3)
+        return {"smoother": f"not computed: {reason}"}
     sd = np.sqrt(np.clip(np.diagonal(Psm, axis1=1, axis2=2), 0, None))
     return {"smoothed_state_history": zsm[:, :ns], "smoothed_theta_history": zsm[:, ns:ns + k],
             "smoothed_theta_std_history": sd[:, ns:ns + k],
