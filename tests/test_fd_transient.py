@@ -11,6 +11,7 @@ import warnings
 
 import numpy as np
 import pytest
+import scipy.linalg
 import scipy.signal
 
 import aeframe
@@ -24,7 +25,9 @@ NOISE = {"alpha": 1e-3, "q": 1e-3, "a_z": 5e-3}
 def scipy_zoh_mid_record(model, u, dt, noise=None, seed=0):
     """The model's record from rest by scipy's zoh at dt/2: the input held from halfway before a
     sample to halfway after it, outputs at the samples (states not back at trim at the end).
-    Also returns x(T - dt/2), the end of the window the samples' rectangle sums stand for."""
+    Also returns the held record's transient vector x_0 - x_N + Gamma_h (u_N - u_0) (x_N the
+    state one step after the last sample, u_N = u_{N-1} held on, Gamma_h the half step's input
+    matrix): the exact recursion's on-bin leakage is dt C (zI - Phi)^{-1} z times it."""
     ss = model.statespace()
     A, B, C, D = (np.real(np.asarray(m)) for m in (ss.A, ss.B, ss.C, ss.D))
     Ad, Bd, _, _, _ = scipy.signal.cont2discrete((A, B, C, D), dt / 2, method="zoh")
@@ -35,9 +38,8 @@ def scipy_zoh_mid_record(model, u, dt, noise=None, seed=0):
     for m in range(2 * n):
         if m % 2 == 0:
             y[m // 2] = C @ x + D @ uf[m]
-        else:
-            x_end = x.copy()                   # x(T - dt/2) at the last odd step
         x = Ad @ x + Bd @ uf[m]
+    dx = -x + Bd @ (u[-1] - u[0])
     std = None
     if noise is not None:
         std = np.array([noise[o] for o in ss.output_names])
@@ -45,7 +47,7 @@ def scipy_zoh_mid_record(model, u, dt, noise=None, seed=0):
     data = aeframe.TimeSeriesData(np.arange(n) * dt, u, y, list(ss.input_names),
                                   list(ss.output_names), noise_std=std,
                                   metadata={"input_hold": "zoh-mid", "source": "scipy record"})
-    return data, x_end
+    return data, dx
 
 
 def fit(data, model, **settings):
@@ -71,8 +73,10 @@ def test_basis_is_c_resolvent_over_the_input_transform(c2_record):
     G, _, _ = prob.transient.basis(model.theta0)
     ss = model.statespace()
     U = fd.metadata["input_transform"]
-    ref = np.array([ss.C @ np.linalg.inv(1j * w * np.eye(ss.A.shape[0]) - ss.A)
-                    * np.exp(0.5j * w * dt) / Uk for w, Uk in zip(fd.omega, U, strict=True)])
+    # the held record's exact recursion: the discrete transient dt C (zI - e^{A dt})^{-1} z / U
+    Phi = scipy.linalg.expm(ss.A * dt)
+    ref = np.array([dt * ss.C @ np.linalg.inv(np.exp(1j * w * dt) * np.eye(ss.A.shape[0]) - Phi)
+                    * np.exp(1j * w * dt) / Uk for w, Uk in zip(fd.omega, U, strict=True)])
     np.testing.assert_allclose(G, ref, rtol=1e-10, atol=1e-14 * np.abs(ref).max())
 
 
@@ -98,8 +102,9 @@ def test_projected_information_is_the_joint_problems_schur_complement(c2_record)
                                                                 strict=True)))
         ss = m.statespace()
         H = m.frequency_response(fd.omega, sample_time=dt)[:, :, 0]
-        G = np.array([ss.C @ np.linalg.solve(1j * w * np.eye(n) - ss.A, p[k:])
-                      * np.exp(0.5j * w * dt) / Uk
+        Phi = scipy.linalg.expm(ss.A * dt)
+        G = np.array([dt * ss.C @ np.linalg.solve(np.exp(1j * w * dt) * np.eye(n) - Phi, p[k:])
+                      * np.exp(1j * w * dt) / Uk
                       for w, Uk in zip(fd.omega, fd.metadata["input_transform"], strict=True)])
         return fd.response[:, :, 0] - H - G
 
@@ -127,8 +132,8 @@ def test_noise_free_record_not_ending_at_trim_is_recovered(c2_record, name):
     to 24 % (Cz_q), 7-100 CRB std at C2's sensor noise."""
     u, dt = c2_record
     model = aeframe.get_model(name, "c2")
-    data, xT = scipy_zoh_mid_record(model, u, dt)
-    assert np.linalg.norm(xT) > 1e-2            # the record does not end at trim
+    data, dx = scipy_zoh_mid_record(model, u, dt)
+    assert np.linalg.norm(dx) > 1e-2            # the record does not end at trim
     truth = model.theta0
     est = fit(data, model, transient="estimate")
     none = fit(data, model, transient="none")
@@ -140,14 +145,11 @@ def test_noise_free_record_not_ending_at_trim_is_recovered(c2_record, name):
     std = np.array([fit(noisy, model, noise="known").std[p] for p in model.free_names])
     off = np.abs(np.array([none.estimates[p] for p in model.free_names]) - truth) / std
     assert off.max() > 20, off
-    # dx is reported: x(start) - x(end) of the window [-dt/2, T - dt/2] the rectangle sums stand
-    # for; at rest at t = 0 under u_0 means x(-dt/2) = -(dt/2) B u_0 to first order (the elastic
-    # modes' states, at higher frequency, to 1 % of the largest)
-    tol = 1e-3 if name == "rigid" else 1e-2
-    assert len(est.info["transient_dx"]) == len(est.info["transient_dx_std"]) == xT.size
-    B = np.real(np.asarray(model.statespace().B))
-    np.testing.assert_allclose(est.info["transient_dx"], -0.5 * dt * B @ u[0] - xT, rtol=tol,
-                               atol=tol * np.abs(xT).max())
+    # dx is reported: the exact recursion's transient vector (scipy_zoh_mid_record), to the
+    # fit's convergence
+    assert len(est.info["transient_dx"]) == len(est.info["transient_dx_std"]) == dx.size
+    np.testing.assert_allclose(est.info["transient_dx"], dx, rtol=1e-5,
+                               atol=1e-5 * np.abs(dx).max())
 
 
 def test_auto_estimates_for_records_only_and_bad_modes_are_named(c2_record):

@@ -21,6 +21,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from ..lti.engine import SchurFrequencyResponse
+from ..lti.held import held_response
 from ..lti.statespace import StateSpace, _check_omega
 from .arguments import omega_values, theta_values
 from .errors import ParameterError
@@ -173,65 +174,44 @@ class Model(ABC):
                     dH[..., j, k] = dH[..., j, k] + wj * H[..., j]
         return H, dH
 
-    def _sampled_feedthrough(self, w, theta, H, dH=None, sample_time: float | None = None,
-                             D=None, dD=None):
-        r"""The response as the Fourier transform of a record sampled every ``sample_time``
-        with mid-interval held inputs sees it (``H`` and ``dH`` batched, delays applied).
-
-        The state part of a delayed held input's response is smooth and its samples transform
-        as :math:`C(j\omega - A)^{-1}B e^{-j\omega\tau}`; the feed-through :math:`D u(t-\tau)`
-        is itself a held signal, whose samples are the input shifted by the whole number of
-        samples nearest to :math:`\tau`: its transform carries
-        :math:`e^{-j\omega\tau_s}`, :math:`\tau_s = \Delta t\,\mathrm{round}(\tau/\Delta t)`.
-        (Without this, a feed-through output such as ``a_z`` has a timing error of
-        :math:`\tau - \tau_s`, up to half a sample, which biases the fit.)
-
-        The held input's transform is :math:`\Delta t\,\mathrm{sinc}(\omega\Delta t/2)\,S_u`
-        (:math:`S_u` the plain sum of its samples), while the feed-through's samples
-        :math:`D u_n` transform by the rectangle rule as :math:`\Delta t\,D S_u`: relative to
-        the input, the feed-through is :math:`D e^{-j\omega\tau_s}/\mathrm{sinc}(\omega\Delta t/2)`
-        exactly (its alias series sums to that). Without the factor an accelerometer's response
-        is off by :math:`(\omega\Delta t)^2/24` (0.4 % at 30 rad/s and 100 Hz, 6 % at 60 rad/s
-        and 50 Hz), which a fit weighted by measured noise turns into a bias of several std.
-        ``D`` (batched) and its derivatives ``dD`` (``(k, ...)`` or batched ``(b, k, ...)``)
-        when the caller has them."""
-        if sample_time is None:
-            return H, dH
+    def _sampled_response(self, w, theta, sample_time: float, input_hold: str,
+                          jacobian: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        r"""The response as the rectangle-rule transform of a record sampled every
+        ``sample_time`` s, divided by its held input's exact transform, sees it: exactly
+        :math:`H_d(e^{j\omega\Delta t})/\eta(\omega)`, the sampled-data transfer function of
+        the held, delayed inputs over the hold's factor (:mod:`aeframe.lti.held`; the
+        continuous response is its limit for :math:`\omega\Delta t \to 0`). ``H`` (and
+        ``dH``) batched, delays included."""
+        lin = self._linearization()
         th = np.atleast_2d(self.theta0 if theta is None else theta)
-        if D is None:
-            D = self.statespace_batch(th)[3]                                # (b, n_out, n_in)
-        if not np.any(D):
-            return H, dH
-        tau = np.atleast_2d(self.input_delays(theta))                     # (b, n_in)
-        # the nearest sample; a delay of exactly half a sample holds the earlier one
-        ts = sample_time * np.ceil(tau / sample_time - 0.5)
-        wv = np.asarray(w, dtype=float)[None, :, None]
-        Fs = np.exp(-1j * wv * ts[:, None, :])
-        F = np.exp(-1j * wv * tau[:, None, :])
-        hold = np.sinc(wv * sample_time / (2 * np.pi))                     # mid-interval hold
-        diff = Fs / hold - F                                                # (b, f, n_in)
-        if not np.any(np.abs(diff) > 0):
-            return H, dH
-        H = H + D[:, None, :, :] * diff[:, :, None, :]
-        if dH is not None:
-            if dD is None:
-                lin = self._linearization()
-                if lin.affine:
-                    dD = lin.dD
-                else:
-                    full, _ = self._full_vectors(th)
-                    dD = self._batch_value_and_jacobian(full)[7]
-            if dD.ndim == 3:        # the same for every set (affine models)
-                dD = np.broadcast_to(dD[None], (th.shape[0],) + dD.shape)
-            dH = dH + np.einsum("bkoi,bfi->bfoik", dD, diff)
-            free = self.free_names
-            for j, u in enumerate(self.input_names):
-                p = f"delay_{u}"
-                if p in free:     # d/dtau of -D e^{-j w tau}; tau_s is piecewise constant
-                    q = free.index(p)
-                    dH[..., j, q] = dH[..., j, q] + (1j * wv[..., 0] * F[..., j])[:, :, None] \
-                        * D[:, None, :, j]
-        return H, dH
+        full, _ = self._full_vectors(th)
+        if not jacobian:
+            A, B, C, D = self.statespace_batch(th)
+            derivs: dict[str, Any] = {}
+        elif lin.affine:
+            A, B, C, D = self.statespace_batch(th)
+            derivs = {"dA": lin.dA, "dB": lin.dB, "dC": lin.dC, "dD": lin.dD}
+        else:
+            A, B, C, D, dA, dB, dC, dD = self._batch_value_and_jacobian(full)
+            derivs = {"dA": dA, "dB": dB, "dC": dC, "dD": dD}
+        # every input of the state space (a frequency view may show fewer) and its delay
+        names, free = self.parameters.names, self.free_names
+        inputs = list(lin.ss0.input_names) or [f"u{j}" for j in range(np.shape(B)[-1])]
+        tau = np.zeros((th.shape[0], len(inputs)))
+        free_delays = []
+        for j, u in enumerate(inputs):
+            p = f"delay_{u}"
+            if p in self.parameters:
+                tau[:, j] = full[:, names.index(p)]
+                if p in free:
+                    free_delays.append((j, free.index(p)))
+        r = held_response(A, B, C, D, sample_time, w, tau, input_hold, **derivs,
+                          delay_sensitivity=jacobian and bool(free_delays))
+        dH = r.dH
+        if dH is not None and r.dH_ddelay is not None:
+            for j, q in free_delays:
+                dH[..., j, q] += r.dH_ddelay[..., j]
+        return r.H, dH
 
     def describe(self) -> str:
         return f"{type(self).__name__} '{self.name}'\n{self.parameters.table()}"
@@ -537,8 +517,8 @@ class Model(ABC):
             lin.engines[key] = eng
         return lin, eng
 
-    def frequency_response(self, omega, theta=None, *, sample_time: float | None = None
-                           ) -> np.ndarray:
+    def frequency_response(self, omega, theta=None, *, sample_time: float | None = None,
+                           input_hold: str = "zoh-mid") -> np.ndarray:
         """Complex frequency response at ``omega`` (rad/s).
 
         Parameters
@@ -549,9 +529,14 @@ class Model(ABC):
             Free-parameter values, shape ``(n_free,)`` or ``(batch, n_free)``, or a mapping
         ``{free name: value}`` (the others at their current values); default current.
         sample_time
-            For data transformed from a record sampled every ``sample_time`` s with
-            mid-interval held inputs: the feed-through of a delayed input as those samples
-            see it (at the nearest whole-sample delay; matters only with input delays).
+            For data transformed from a record sampled every ``sample_time`` s with held
+            inputs (outputs by the rectangle rule, the input by its hold's exact transform,
+            :func:`aeframe.signals.fourier.time_to_frequency`): the response those transforms
+            see, exactly -- the sampled-data transfer function over the hold's factor
+            (:mod:`aeframe.lti.held`). Default: the continuous response.
+        input_hold
+            The record's hold with ``sample_time``: ``"zoh-mid"`` (the command changes halfway
+            between samples, aeframe's simulations) or ``"zoh"`` (at the samples).
 
         Returns
         -------
@@ -562,6 +547,9 @@ class Model(ABC):
         """
         omega = omega_values(omega)
         theta = self._theta(theta)
+        if sample_time is not None:
+            H, _ = self._sampled_response(omega, theta, sample_time, input_hold, False)
+            return H if theta is not None and np.ndim(theta) == 2 else H[0]
         lin, eng = self._engine(omega)
         if eng.linear:
             delta, batched = self._offsets(lin, theta)
@@ -575,14 +563,12 @@ class Model(ABC):
                 App, Bp, Cp = eng.blocks(A, B, C)
                 H = eng.evaluate(App, Bp, Cp, D)
         H, _ = self._apply_delays(omega, theta, H)
-        H, _ = self._sampled_feedthrough(omega, theta, H, None, sample_time,
-                                         None if eng.linear else D)
         return H if batched else H[0]
 
-    def sensitivities(self, omega, theta=None, *, sample_time: float | None = None
-                      ) -> tuple[np.ndarray, np.ndarray]:
+    def sensitivities(self, omega, theta=None, *, sample_time: float | None = None,
+                      input_hold: str = "zoh-mid") -> tuple[np.ndarray, np.ndarray]:
         """Frequency response and its exact derivatives with respect to the free parameters
-        (``sample_time`` as in :meth:`frequency_response`).
+        (``sample_time``, ``input_hold`` as in :meth:`frequency_response`).
 
         Returns
         -------
@@ -593,12 +579,15 @@ class Model(ABC):
         """
         omega = omega_values(omega)
         theta = self._theta(theta)
+        if sample_time is not None:
+            H, dH = self._sampled_response(omega, theta, sample_time, input_hold, True)
+            assert dH is not None
+            return (H, dH) if theta is not None and np.ndim(theta) == 2 else (H[0], dH[0])
         lin, eng = self._engine(omega)
         if eng.linear:
             delta, batched = self._offsets(lin, theta)
             H, dH = eng.evaluate_linear_with_jacobian(delta)
             H, dH = self._apply_delays(omega, theta, H, dH)
-            H, dH = self._sampled_feedthrough(omega, theta, H, dH, sample_time)
             return (H, dH) if batched else (H[0], dH[0])
         batched = theta is not None and np.ndim(theta) == 2
         th = np.atleast_2d(self.theta0 if theta is None else theta)
@@ -611,13 +600,11 @@ class Model(ABC):
             if eng.row_partition:
                 H, dH = eng.evaluate_varying_with_jacobian(A, B, C, D, dA, dB, dC, dD)
                 H, dH = self._apply_delays(omega, theta, H, dH)
-                H, dH = self._sampled_feedthrough(omega, theta, H, dH, sample_time, D, dD)
                 return (H, dH) if batched else (H[0], dH[0])
         App, Bp, Cp = eng.blocks(A, B, C)
         dApp, dBp, dCp = eng.blocks(dA, dB, dC)
         H, dH = eng.evaluate_with_jacobian(App, Bp, Cp, D, dApp, dBp, dCp, dD)
         H, dH = self._apply_delays(omega, theta, H, dH)
-        H, dH = self._sampled_feedthrough(omega, theta, H, dH, sample_time, D, dD)
         return (H, dH) if batched else (H[0], dH[0])
 
     # -- state-space derivatives (time-domain estimators) -----------------------------------------

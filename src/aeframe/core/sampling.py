@@ -9,8 +9,8 @@ import inspect
 from collections.abc import Sequence
 from typing import Any
 
-#: the metadata a record's transforms carry that the model's response depends on (the held
-#: input's factor on the feed-through, see ``Model._sampled_feedthrough``)
+#: the metadata a record's transforms carry that the model's response depends on (the exact
+#: sampled-data response, see ``Model._sampled_response``)
 SAMPLING_KEYS = ("sample_time", "input_hold")
 
 
@@ -33,19 +33,22 @@ def parse_sampling_comments(lines: Sequence[str]) -> dict[str, Any]:
     return out
 
 
-def sampled_response_options(model: Any, data: Any) -> dict[str, float]:
+def sampled_response_options(model: Any, data: Any) -> dict[str, Any]:
     """Keyword arguments of :meth:`Model.frequency_response` / :meth:`Model.sensitivities` for
-    frequency data transformed from a record with mid-interval held inputs
-    (``metadata["input_hold"] == "zoh-mid"``, ``metadata["sample_time"]``):
-    ``{"sample_time": dt}`` (delayed feed-through and the hold's factor on it, see
-    ``Model._sampled_feedthrough``); else ``{}``, and ``{}`` for a model whose
-    ``sensitivities`` override takes no ``sample_time`` keyword (it keeps working as before)."""
+    frequency data transformed from a record with held inputs (``metadata["input_hold"]`` in
+    ``("zoh", "zoh-mid")``, ``metadata["sample_time"]``): ``{"sample_time": dt, "input_hold":
+    hold}`` (the exact sampled-data response those transforms see, ``Model._sampled_response``);
+    else ``{}``, and ``{}`` for a model whose ``sensitivities`` override takes no
+    ``sample_time`` keyword (it keeps working as before; one without ``input_hold`` gets
+    ``sample_time`` alone for a ``"zoh-mid"`` record)."""
     meta = getattr(data, "metadata", None) or {}
-    dt = meta.get("sample_time")
-    if dt is None or meta.get("input_hold") != "zoh-mid":
+    dt, hold = meta.get("sample_time"), meta.get("input_hold")
+    if dt is None or hold not in ("zoh", "zoh-mid"):
         return {}
     try:
-        takes = "sample_time" in inspect.signature(model.sensitivities).parameters
+        params = inspect.signature(model.sensitivities).parameters
     except (TypeError, ValueError):
-        takes = False
-    return {"sample_time": float(dt)} if takes else {}
+        return {}
+    if "input_hold" in params or any(p.kind is p.VAR_KEYWORD for p in params.values()):
+        return {"sample_time": float(dt), "input_hold": str(hold)}
+    return {"sample_time": float(dt)} if "sample_time" in params and hold == "zoh-mid" else {}

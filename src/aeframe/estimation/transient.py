@@ -16,9 +16,12 @@ std on flexwing's orthogonal multisines, ~200 std on C2's ``Cm_q``).
 The data of :func:`aeframe.signals.fourier.time_to_frequency` are ratios :math:`Z/U_r` (the
 reference input's transform, ``metadata["input_transform"]``), so the term is
 :math:`G(\omega)\Delta x` with :math:`G = C R / U_r`. Outputs transformed by the rectangle rule
-(held inputs) are sums over samples that stand for the window :math:`[-\Delta t/2, T-\Delta t/2]`:
-the term then carries :math:`e^{j\omega\Delta t/2}` (error :math:`O((\omega\Delta t)^2)`);
-the cubic rule integrates over :math:`[0, T]` exactly.
+(held inputs, whose model response is the exact sampled one, :mod:`aeframe.lti.held`) are sums
+over samples of the exact recursion :math:`x_{n+1} = \Phi x_n + \ldots`, whose transient is
+exactly its discrete counterpart :math:`\Delta t\,C(zI - \Phi)^{-1}z\,\Delta x`,
+:math:`z = e^{j\omega\Delta t}`, :math:`\Phi = e^{A\Delta t}`, :math:`\Delta x = x_0 - x_N`
+(the same vector, its basis the continuous one to :math:`O((\omega\Delta t)^2)`); the cubic
+rule integrates over :math:`[0, T]` exactly and keeps the continuous basis.
 
 :math:`\Delta x` enters linearly: :class:`Transient` solves for it by weighted least squares at
 every :math:`\theta` and projects it out of the Jacobian (variable projection), so the
@@ -36,6 +39,8 @@ import numpy as np
 from ..core.data import FrequencyResponseData
 from ..core.errors import DataError, InputError
 from ..core.model import Model
+from ..core.sampling import sampled_response_options
+from ..lti.held import discrete_resolvent
 
 __all__ = ["TRANSIENT_MODES", "Transient", "transient_mode"]
 
@@ -102,24 +107,42 @@ class Transient:
         meta = data.metadata
         w = np.asarray(data.omega, dtype=float)
         self.jw = 1j * w
+        self.w = w
         scale = 1.0 / np.asarray(meta["input_transform"], dtype=complex)
         quad = meta.get("quadrature") or {}
-        if (quad.get("outputs") if isinstance(quad, dict) else None) == "rectangle":
+        rect = (quad.get("outputs") if isinstance(quad, dict) else None) == "rectangle"
+        #: sample interval of a held record whose model response is the sampled one (then the
+        #: discrete basis dt C (zI - Phi)^{-1} z, consistent with it), else None
+        self.dt: float | None = (float(meta["sample_time"])
+                                 if rect and sampled_response_options(model, data) else None)
+        if self.dt is not None:
+            scale = scale * self.dt * np.exp(1j * w * self.dt)
+        elif rect:
             # rectangle sums over samples t_n = n dt integrate over [-dt/2, T - dt/2]
             scale = scale * np.exp(0.5j * w * float(meta["sample_time"]))
         self.scale = scale                                   # (nf,)
         self.n_states = int(model.statespace().A.shape[-1])
 
     def basis(self, theta: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``G = C R / U`` ``(nf, ny, nx)``, ``R`` ``(nf, nx, nx)`` and ``C R / U``'s parts."""
+        """``G = C R / U`` ``(nf, ny, nx)`` (times ``dt z`` for a sampled record), ``R``
+        ``(nf, nx, nx)`` (the continuous or the discrete resolvent, module docstring) and ``C``."""
+        return self._parts(theta, None)[:3]
+
+    def _parts(self, theta: np.ndarray, dA: np.ndarray | None):
+        """:meth:`basis` and the derivatives of the matrix ``R`` inverts against: ``dA``
+        itself, or for a sampled record the exact ``dPhi`` (``None`` without ``dA``)."""
         ss = self.model.statespace(theta)
-        A = np.asarray(ss.A, dtype=complex)
         C = np.asarray(ss.C, dtype=complex)[self.out_idx]
-        n = A.shape[0]
-        M = self.jw[:, None, None] * np.eye(n) - A[None]
-        R = np.linalg.solve(M, np.broadcast_to(np.eye(n, dtype=complex), M.shape))
+        if self.dt is not None:
+            R, _, dM = discrete_resolvent(np.asarray(ss.A, dtype=float), self.dt, self.w, dA)
+        else:
+            A = np.asarray(ss.A, dtype=complex)
+            n = A.shape[0]
+            M = self.jw[:, None, None] * np.eye(n) - A[None]
+            R = np.linalg.solve(M, np.broadcast_to(np.eye(n, dtype=complex), M.shape))
+            dM = dA
         G = np.einsum("yi,fij->fyj", C, R) * self.scale[:, None, None]
-        return G, R, C
+        return G, R, C, dM
 
     def fit(self, theta: np.ndarray, r: np.ndarray, dH: np.ndarray, W: np.ndarray
             ) -> dict[str, Any]:
@@ -128,8 +151,8 @@ class Transient:
         ``r = z - H`` and ``dH`` squeezed to ``(nf, ny)`` / ``(nf, ny, k)``, ``W`` the weights
         ``(nf, ny)``. Returns the residual ``e``, the projected sensitivities, :math:`\Delta x`,
         the term :math:`G\Delta x`, and the blocks of the joint information."""
-        G, R, C = self.basis(theta)
-        dA, _, dC, _ = self.model.statespace_jacobian(theta)
+        dA0, _, dC, _ = self.model.statespace_jacobian(theta)
+        G, R, C, dA = self._parts(theta, np.asarray(dA0, dtype=float))
         Wg = W[..., None] * G
         Fxx = np.real(np.einsum("fyi,fyj->ij", np.conj(Wg), G))
         gx = np.real(np.einsum("fyi,fy->i", np.conj(Wg), r))
@@ -139,6 +162,7 @@ class Transient:
         term = G @ dx
         e = r - term
         # the model's prediction moves with theta at fixed dx: d(C R)dx = dC R dx + C R dA R dx
+        # (dA: the derivative of A, or of Phi for a sampled record)
         v = np.einsum("fij,j->fi", R, dx)                                   # R dx
         dCv = np.einsum("kyi,fi->fyk", np.asarray(dC, dtype=complex)[:, self.out_idx], v)
         dAv = np.einsum("kij,fj->fki", np.asarray(dA, dtype=complex), v)

@@ -1,0 +1,210 @@
+r"""The frequency response a sampled record of a held input sees, exactly (one idea: the exact
+sampled-data transfer function, divided by the hold).
+
+A record of :math:`N` samples :math:`y_n = y(n\Delta t)` of a continuous system driven by a
+*held* input (a zero-order hold: constant between command changes) is exactly the discrete
+system of :func:`aeframe.lti.discrete.sample` -- :math:`x_{n+1} = \Phi x_n + \Gamma_0 u_{n-k}
++ \Gamma_1 u_{n-k-1}`, :math:`y_n = C x_n + D u_{n-k-[f>0]}` for the total delay
+:math:`\tau = (k + f)\Delta t` of each input (a transport delay plus the hold's own offset:
+``"zoh"`` changes the command at the samples, offset 0; ``"zoh-mid"`` halfway between them,
+offset :math:`-\Delta t/2`). Summing the recursion against :math:`z^{-n}`,
+:math:`z = e^{j\omega\Delta t}`, gives for the plain sums :math:`Y_d = \sum y_n z^{-n}`,
+:math:`U_d = \sum u_n z^{-n}`
+
+.. math::
+
+    Y_d = H_d(z)\,U_d + C(zI - \Phi)^{-1} z\,(x_0 - z^{-N}x_N) + \text{(input end terms)},\qquad
+    H_d(z) = C(zI - \Phi)^{-1}\big(\Gamma_0 z^{-k} + \Gamma_1 z^{-k-1}\big) + D z^{-k-[f>0]},
+
+with no approximation. The data compare the rectangle rule :math:`\Delta t\,Y_d` of the
+outputs with the *exact* transform of the held input, :math:`U(\omega) = \Delta t\,
+\eta(\omega)\,U_d` with the hold's factor (:func:`hold_factor`)
+
+.. math::
+
+    \eta_{zoh}(\omega) = \frac{1 - e^{-j\omega\Delta t}}{j\omega\Delta t}
+    = e^{-j\omega\Delta t/2}\,\mathrm{sinc}\frac{\omega\Delta t}{2},\qquad
+    \eta_{zoh\text{-}mid}(\omega) = \mathrm{sinc}\frac{\omega\Delta t}{2}
+
+(the transform of one held pulse, :math:`\int e^{-j\omega t}dt` over :math:`[0, \Delta t]`
+or :math:`[-\Delta t/2, \Delta t/2]`, over :math:`\Delta t`). So the response the data see is
+:math:`H_{seen}(\omega) = H_d(e^{j\omega\Delta t})/\eta(\omega)`, exactly, at every
+frequency below Nyquist; the continuous :math:`H(j\omega)e^{-j\omega\tau}` is its limit for
+:math:`\omega\Delta t \to 0`, off by the alias series (:math:`O((\omega\Delta t)^2/24)`).
+On the record's own Fourier bins (:math:`z^N = 1`) the second term is
+:math:`C(zI - \Phi)^{-1}z\,\Delta x` with one vector :math:`\Delta x = x_0 - x_N`: the
+discrete transient (:mod:`aeframe.estimation.transient`). The input end terms vanish for a
+record that starts and ends at its held trim (they are of the transient's form for the state
+part).
+
+Sensitivities are exact: with :math:`R = (zI - \Phi)^{-1}`, :math:`X = R\,G(z)`,
+:math:`G(z) = \Gamma_0 z^{-k} + \Gamma_1 z^{-k-1}`,
+
+.. math::
+
+    H_d' = C' X + C R\,\Phi' X + C R\,G'(z) + D' z^{-k-[f>0]},\qquad
+    \frac{\partial H_d}{\partial\tau_j} = C R\,\frac{\partial\Gamma_0}{\partial\tau_j}
+    \big(z^{-k} - z^{-k-1}\big),
+
+:math:`\Phi', \Gamma_0', \Gamma_1'` and :math:`\partial\Gamma_0/\partial\tau` from the Van Loan
+exponentials of :func:`aeframe.lti.discrete.sample` (the one discretization); the feed-through
+is piecewise constant in the delay (derivative zero between whole samples). Everything is
+vectorized over parameter sets and frequencies (one batched inverse of :math:`zI - \Phi`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..core.errors import InputError
+from .discrete import sample, zoh_sensitivities
+
+__all__ = ["HOLDS", "hold_factor", "HeldResponse", "held_response", "discrete_resolvent"]
+
+#: the holds whose records :func:`held_response` describes exactly, and each one's offset (in
+#: samples) of the command change from the sample instants
+HOLDS = {"zoh": 0.0, "zoh-mid": -0.5}
+
+
+def _check_hold(hold: str) -> float:
+    if hold not in HOLDS:
+        raise InputError(f"unknown input hold {hold!r} for a sampled response", field="input_hold",
+                         fix=f"use one of {tuple(HOLDS)}")
+    return HOLDS[hold]
+
+
+def hold_factor(omega: np.ndarray, dt: float, hold: str) -> np.ndarray:
+    r"""The exact transform of a held signal over :math:`\Delta t` times the plain sum of its
+    samples: :math:`\eta(\omega)` of the module docstring, ``(n_freq,)`` complex."""
+    _check_hold(hold)
+    wd = np.asarray(omega, dtype=float) * float(dt)
+    if hold == "zoh-mid":
+        return np.sinc(wd / (2 * np.pi)).astype(complex)
+    small = np.abs(wd) < 1e-8
+    return np.where(small, 1 - 0.5j * wd, -np.expm1(-1j * wd) / np.where(small, 1.0, 1j * wd))
+
+
+@dataclass
+class HeldResponse:
+    """Result of :func:`held_response`.
+
+    Attributes
+    ----------
+    H
+        ``(b, n_freq, p, m)``: :math:`H_d(e^{j\\omega\\Delta t})/\\eta(\\omega)`.
+    dH
+        ``(b, n_freq, p, m, k)`` parameter derivatives, or ``None``.
+    dH_ddelay
+        ``(b, n_freq, p, m)``: column *j* is :math:`\\partial H[..., j]/\\partial\\tau_j`, or
+        ``None``.
+    """
+
+    H: np.ndarray
+    dH: np.ndarray | None = None
+    dH_ddelay: np.ndarray | None = None
+
+
+def held_response(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, dt: float,
+                  omega: np.ndarray, delay: np.ndarray | None = None, hold: str = "zoh-mid", *,
+                  dA: np.ndarray | None = None, dB: np.ndarray | None = None,
+                  dC: np.ndarray | None = None, dD: np.ndarray | None = None,
+                  delay_sensitivity: bool = False) -> HeldResponse:
+    r"""The response a record sampled every ``dt`` with held, delayed inputs sees (module).
+
+    Parameters
+    ----------
+    A, B, C, D
+        ``(b, n, n)``, ``(b, n, m)``, ``(b, p, n)``, ``(b, p, m)`` (or without the batch axis).
+    dt
+        Sample interval, s.
+    omega
+        Frequencies, rad/s, ``(n_freq,)``.
+    delay
+        Transport delay of each input in s, ``(m,)`` or ``(b, m)`` (the hold's offset is added
+        here); default none.
+    hold
+        ``"zoh"`` or ``"zoh-mid"`` (:data:`HOLDS`).
+    dA, dB, dC, dD
+        Parameter derivatives ``(b, k, ...)`` or ``(k, ...)`` (shared): give them for ``dH``.
+    delay_sensitivity
+        Also :math:`\partial H/\partial\tau`.
+
+    Returns
+    -------
+    HeldResponse
+    """
+    offset = _check_hold(hold) * float(dt)
+    A = np.asarray(A, dtype=float)
+    b = A.shape[0] if A.ndim == 3 else 1
+    m = np.shape(B)[-1]
+    tau = np.zeros((b, m)) if delay is None else np.broadcast_to(
+        np.asarray(delay, dtype=float), (b, m))
+    derivs = any(x is not None for x in (dA, dB, dC, dD))
+    # the dense route: its Phi' and Gamma' are what the response needs (the modal route keeps
+    # them in the eigenbasis)
+    sys = sample(A, B, C, D, dt, tau + offset, dA=dA, dB=dB, dC=dC, dD=dD,
+                 delay_sensitivity=delay_sensitivity, method="dense")
+    w = np.asarray(omega, dtype=float)
+    wd = w * sys.dt
+    # z^{-k}, z^{-k-1} and the feed-through's z^{-k-[f>0]} per set, frequency and input
+    z0 = np.exp(-1j * wd[None, :, None] * sys.shift[:, None, :])           # (b, f, m)
+    z1 = z0 * np.exp(-1j * wd)[None, :, None]
+    zf = np.where((sys.frac > 0)[:, None, :], z1, z0)
+    eta = hold_factor(w, sys.dt, hold)[None, :, None, None]
+    Gz = sys.Gamma0[:, None] * z0[:, :, None, :] + sys.Gamma1[:, None] * z1[:, :, None, :]
+    R = _resolvent(sys.Phi, wd)                                            # (b, f, n, n)
+    X = R @ Gz                                                             # (b, f, n, m)
+    H = (sys.C[:, None] @ X + sys.D[:, None] * zf[:, :, None, :]) / eta
+    out = HeldResponse(H)
+    if not (derivs or delay_sensitivity):
+        return out
+    W = sys.C[:, None] @ R                                                 # C R: (b, f, p, n)
+    if derivs:
+        assert sys.dPhi is not None and sys.dGamma0 is not None and sys.dGamma1 is not None
+        assert sys.dC is not None and sys.dD is not None
+        k = sys.dPhi.shape[1]
+        dG = (sys.dGamma0[:, :, None] * z0[:, None, :, None, :]
+              + sys.dGamma1[:, :, None] * z1[:, None, :, None, :])         # (b, k, f, n, m)
+        if k:
+            PX = sys.dPhi[:, :, None] @ X[:, None]                         # (b, k, f, n, m)
+            dH = (sys.dC[:, :, None] @ X[:, None] + W[:, None] @ (PX + dG)
+                  + sys.dD[:, :, None] * zf[:, None, :, None, :])          # (b, k, f, p, m)
+            out.dH = np.moveaxis(dH, 1, -1) / eta[..., None]
+        else:
+            out.dH = np.zeros(H.shape + (0,), dtype=complex)
+    if delay_sensitivity:
+        g = sys.dGamma0_dtau
+        assert g is not None
+        out.dH_ddelay = (W @ g[:, None]) * (z0 - z1)[:, :, None, :] / eta
+    return out
+
+
+def _resolvent(Phi: np.ndarray, wd: np.ndarray) -> np.ndarray:
+    """``(e^{j w dt} I - Phi)^{-1}``, ``(b, f, n, n)``, one batched inverse."""
+    n = Phi.shape[-1]
+    M = np.exp(1j * wd)[None, :, None, None] * np.eye(n) - Phi[:, None]
+    return np.linalg.inv(M)
+
+
+def discrete_resolvent(A: np.ndarray, dt: float, omega: np.ndarray,
+                       dA: np.ndarray | None = None
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    r"""``(R, Phi, dPhi)`` of one system: :math:`R = (e^{j\omega\Delta t}I - \Phi)^{-1}`
+    ``(n_freq, n, n)``, :math:`\Phi = e^{A\Delta t}` and its parameter derivatives ``(k, n, n)``
+    when ``dA`` ``(k, n, n)`` is given (the discrete transient's basis, module docstring)."""
+    A = np.asarray(A, dtype=float)
+    n = A.shape[-1]
+    zero_b = np.zeros((1, n, 1))
+    if dA is None:
+        Phi, _, _, _ = zoh_sensitivities(A[None], zero_b, np.zeros((1, 0, n, n)),
+                                         np.zeros((1, 0, n, 1)), dt)
+        dPhi = None
+    else:
+        dA = np.asarray(dA, dtype=float)
+        Phi, _, dP, _ = zoh_sensitivities(A[None], zero_b, dA[None],
+                                          np.zeros((1, dA.shape[0], n, 1)), dt)
+        dPhi = dP[0]
+    wd = np.asarray(omega, dtype=float) * float(dt)
+    return _resolvent(Phi, wd)[0], Phi[0], dPhi
