@@ -57,6 +57,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import scipy.linalg
 
 from ..core.errors import InputError
 from .discrete import sample, zoh_sensitivities
@@ -142,6 +143,17 @@ def held_response(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, dt
     tau = np.zeros((b, m)) if delay is None else np.broadcast_to(
         np.asarray(delay, dtype=float), (b, m))
     derivs = any(x is not None for x in (dA, dB, dC, dD))
+    # a balanced state basis (the response is invariant): e^{A dt} of a badly scaled A (modal
+    # coordinates beside angles) loses digits that zI - Phi, a difference of numbers near 1,
+    # would magnify
+    sc = _balancing(A)
+    A, B, C = A * (1 / sc)[:, None] * sc, B * (1 / sc)[:, None], C * sc
+    if dA is not None:
+        dA = np.asarray(dA, dtype=float) * (1 / sc)[:, None] * sc
+    if dB is not None:
+        dB = np.asarray(dB, dtype=float) * (1 / sc)[:, None]
+    if dC is not None:
+        dC = np.asarray(dC, dtype=float) * sc
     # the dense route: its Phi' and Gamma' are what the response needs (the modal route keeps
     # them in the eigenbasis)
     sys = sample(A, B, C, D, dt, tau + offset, dA=dA, dB=dB, dC=dC, dD=dD,
@@ -181,6 +193,17 @@ def held_response(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, dt
     return out
 
 
+def _balancing(A: np.ndarray) -> np.ndarray:
+    """Powers of two ``s`` (``(n,)``) that balance the first system's ``A``: ``S^-1 A S``,
+    ``S = diag(s)``, has rows and columns of comparable norms (LAPACK's ``gebal``; one scaling
+    for the batch, whose sets differ by parameter steps)."""
+    A0 = np.asarray(A, dtype=float).reshape((-1,) + A.shape[-2:])[0]
+    if not np.all(np.isfinite(A0)):
+        return np.ones(A0.shape[0])
+    _, (sc, _) = scipy.linalg.matrix_balance(A0, permute=False, separate=True)
+    return np.asarray(sc, dtype=float)
+
+
 def _resolvent(Phi: np.ndarray, wd: np.ndarray) -> np.ndarray:
     """``(e^{j w dt} I - Phi)^{-1}``, ``(b, f, n, n)``, one batched inverse."""
     n = Phi.shape[-1]
@@ -197,6 +220,10 @@ def discrete_resolvent(A: np.ndarray, dt: float, omega: np.ndarray,
     A = np.asarray(A, dtype=float)
     n = A.shape[-1]
     zero_b = np.zeros((1, n, 1))
+    sc = _balancing(A)                         # as in held_response; undone on the way out
+    A = A * (1 / sc)[:, None] * sc
+    if dA is not None:
+        dA = np.asarray(dA, dtype=float) * (1 / sc)[:, None] * sc
     if dA is None:
         Phi, _, _, _ = zoh_sensitivities(A[None], zero_b, np.zeros((1, 0, n, n)),
                                          np.zeros((1, 0, n, 1)), dt)
@@ -205,6 +232,7 @@ def discrete_resolvent(A: np.ndarray, dt: float, omega: np.ndarray,
         dA = np.asarray(dA, dtype=float)
         Phi, _, dP, _ = zoh_sensitivities(A[None], zero_b, dA[None],
                                           np.zeros((1, dA.shape[0], n, 1)), dt)
-        dPhi = dP[0]
+        dPhi = dP[0] * sc[:, None] * (1 / sc)
     wd = np.asarray(omega, dtype=float) * float(dt)
-    return _resolvent(Phi, wd)[0], Phi[0], dPhi
+    R = _resolvent(Phi, wd)[0] * sc[:, None] * (1 / sc)
+    return R, Phi[0] * sc[:, None] * (1 / sc), dPhi

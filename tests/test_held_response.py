@@ -1,0 +1,192 @@
+"""The exact response a sampled record of a held input sees (``aeframe.lti.held``,
+``Model.frequency_response(..., sample_time=dt, input_hold=...)``).
+
+References: an independent event-driven simulation written here (the held, delayed input
+changes at its own instants; the state is integrated exactly between every change and sample by
+``scipy.linalg.expm`` of ``[[A, B], [0, 0]] h``), the rectangle rule of its samples and the held
+input's exact transform as a sum of pulse integrals; central finite differences; a noise-free
+fd-mle fit of C2's phase-optimized multisine from trim at the planned sensor noise."""
+
+from __future__ import annotations
+
+import dataclasses
+import warnings
+
+import numpy as np
+import pytest
+import scipy.linalg
+
+import aeframe
+from aeframe.core.errors import InputError
+from aeframe.lti.held import hold_factor, held_response
+from aeframe.studies import design
+
+OFFSET = {"zoh": 0.0, "zoh-mid": -0.5}
+
+
+def event_record(A, B, C, D, u, dt, tau, hold):
+    """Samples ``y(n dt)`` of the system driven by input *j* held at ``u[n, j]`` on
+    ``[n dt + o + tau_j, (n + 1) dt + o + tau_j)`` (``o`` the hold's offset), zero before; an
+    exact integration between the sorted instants of every input change and every sample (a
+    change at a sample instant acts first: the held signal is right-continuous)."""
+    n, m = A.shape[0], B.shape[1]
+    N = u.shape[0]
+    off = OFFSET[hold] * dt
+    events = [(round(i * dt + off + tau[j], 12), 0, j, i) for j in range(m) for i in range(N)]
+    events += [(round(i * dt, 12), 1, -1, i) for i in range(N)]
+    events.sort(key=lambda e: (e[0], e[1]))
+    x, uc, t, cache, ys = np.zeros(n), np.zeros(m), events[0][0], {}, []
+    for te, kind, j, i in events:
+        h = round(te - t, 12)
+        if h > 0:
+            if h not in cache:
+                M = np.zeros((n + m, n + m))
+                M[:n, :n], M[:n, n:] = A * h, B * h
+                cache[h] = scipy.linalg.expm(M)
+            E = cache[h]
+            x = E[:n, :n] @ x + E[:n, n:] @ uc
+        t = te
+        if kind == 0:
+            uc[j] = u[i, j]
+        else:
+            ys.append(C @ x + D @ uc)
+    return np.array(ys)
+
+
+def measured_response(A, B, C, D, dt, tau, hold, w, N=2600, seed=3):
+    """``Y_rect / U_exact`` of one record per input: a random held sequence from rest that
+    returns to zero and waits for the states to decay (so neither end leaks)."""
+    rng = np.random.default_rng(seed)
+    n_idx = np.arange(N)
+    start = n_idx * dt + OFFSET[hold] * dt
+    pulse = (np.exp(-1j * np.outer(w, start)) - np.exp(-1j * np.outer(w, start + dt))) / (
+        1j * w[:, None])                                     # exact transform of each pulse
+    kernel = dt * np.exp(-1j * np.outer(w, n_idx * dt))      # the outputs' rectangle rule
+    H = np.empty((w.size, C.shape[0], B.shape[1]), dtype=complex)
+    for j in range(B.shape[1]):
+        u = np.zeros((N, B.shape[1]))
+        u[10:1100, j] = rng.standard_normal(1090)
+        y = event_record(A, B, C, D, u, dt, tau, hold)
+        H[:, :, j] = (kernel @ y) / (pulse @ u[:, j])[:, None]
+    return H
+
+
+def continuous(A, B, C, D, w, tau):
+    R = np.linalg.solve(1j * w[:, None, None] * np.eye(A.shape[0]) - A,
+                        np.broadcast_to(B, (w.size,) + B.shape))
+    return (C @ R + D) * np.exp(-1j * w[:, None, None] * np.asarray(tau))
+
+
+def test_hold_factor_is_one_pulse_over_its_sample_sum():
+    dt = 0.02
+    w = np.array([1e-10, 0.3, 10.0, 60.0, 150.0])
+    for hold, (a, b) in {"zoh": (0.0, dt), "zoh-mid": (-dt / 2, dt / 2)}.items():
+        ref = (np.exp(-1j * w * a) - np.exp(-1j * w * b)) / (1j * w) / dt
+        np.testing.assert_allclose(hold_factor(w, dt, hold), ref, rtol=1e-9)
+    with pytest.raises(InputError):
+        hold_factor(w, dt, "foh")
+
+
+@pytest.mark.parametrize("hold", ["zoh", "zoh-mid"])
+def test_two_input_system_with_delays_matches_the_record_exactly(hold):
+    """Two inputs, feed-through in both, a fractional delay and one of exactly 2.5 / 2 samples
+    (zoh / zoh-mid: a change on a sample instant), omega dt up to 1.2."""
+    A = np.array([[-2.0, 5.0, 0.0], [-5.0, -2.0, 1.0], [0.0, 0.0, -8.0]])
+    B = np.array([[1.0, 0.3], [0.5, 0.0], [0.0, 2.0]])
+    C = np.array([[1.0, 0.0, 0.4], [0.0, 1.0, 1.0]])
+    D = np.array([[0.0, 0.0], [0.7, -0.2]])
+    dt, tau = 0.02, np.array([0.013, 0.05])
+    w = np.linspace(0.5, 1.2 / dt, 30)
+    meas = measured_response(A, B, C, D, dt, tau, hold, w)
+    got = held_response(A, B, C, D, dt, w, tau, hold).H[0]
+    scale = np.abs(meas).max(axis=0)
+    assert np.max(np.abs(got - meas) / scale) < 1e-9
+    # the continuous response is not what the samples see (aliasing, the feed-through's timing)
+    assert np.max(np.abs(continuous(A, B, C, D, w, tau) - meas) / scale) > 1e-2
+
+
+@pytest.mark.parametrize("hold", ["zoh", "zoh-mid"])
+def test_model_response_with_sample_time_is_the_records(hold):
+    """C2 with an input delay and a_z's feed-through: ``frequency_response(sample_time=dt)``
+    equals the record's rectangle-rule transform over the held input's exact one to ~1e-9
+    (measured 1e-12) at omega dt up to 1.2; the continuous response is 0.4-1.3 % off there."""
+    tau, dt = 0.033, 0.02
+    model = aeframe.get_model("rigid", "c2", delays=True, values={"delay_delta": tau})
+    ss = model.statespace()
+    A, B, C, D = (np.asarray(getattr(ss, m), dtype=float) for m in "ABCD")
+    w = np.linspace(0.5, 1.2 / dt, 25)
+    meas = measured_response(A, B, C, D, dt, [tau], hold, w)
+    got = model.frequency_response(w, sample_time=dt, input_hold=hold)
+    scale = np.abs(meas).max(axis=0)
+    assert np.max(np.abs(got - meas) / scale) < 1e-9
+    assert np.max(np.abs(model.frequency_response(w) - meas) / scale) > 2e-3
+    # batched parameter sets: each set's response
+    th = np.stack([model.theta0, model.theta0 * 1.1])
+    Hb = model.frequency_response(w, th, sample_time=dt, input_hold=hold)
+    np.testing.assert_allclose(Hb[0], got, rtol=1e-12)
+    np.testing.assert_allclose(Hb[1], model.frequency_response(w, th[1], sample_time=dt,
+                                                               input_hold=hold), rtol=1e-12)
+
+
+@pytest.mark.parametrize("hold", ["zoh", "zoh-mid"])
+@pytest.mark.parametrize("name, free", [
+    ("rigid", None),                                              # affine
+    ("full", ["Cz_alpha", "Cm_q", "omega_1", "delay_delta"]),     # non-affine, delay free
+])
+def test_sampled_sensitivities_match_finite_differences(hold, name, free):
+    model = aeframe.get_model(name, "c2", delays=True, values={"delay_delta": 0.027})
+    if free is not None:
+        model = model.free(free)
+    else:
+        model = model.free(["delay_delta"])
+    w = np.linspace(0.5, 50.0, 20)
+    th = model.theta0
+    opts = {"sample_time": 0.02, "input_hold": hold}
+    H, dH = model.sensitivities(w, th, **opts)
+    np.testing.assert_allclose(H, model.frequency_response(w, th, **opts), rtol=1e-10,
+                               atol=1e-13 * np.abs(H).max())
+    Hb, dHb = model.sensitivities(w, np.stack([th, th]), **opts)
+    np.testing.assert_allclose(dHb[1], dH, rtol=1e-12, atol=1e-15)
+    for k in range(th.size):
+        h = 1e-6 * max(abs(th[k]), 1.0)
+        e = np.zeros_like(th)
+        e[k] = h
+        fdiff = (model.frequency_response(w, th + e, **opts)
+                 - model.frequency_response(w, th - e, **opts)) / (2 * h)
+        np.testing.assert_allclose(dH[..., k], fdiff, rtol=1e-5, atol=1e-8 * np.abs(H).max(),
+                                   err_msg=model.free_names[k])
+
+
+def test_unknown_hold_is_a_named_error():
+    model = aeframe.get_model("rigid", "c2")
+    with pytest.raises(InputError, match="hold"):
+        model.frequency_response([1.0, 2.0], sample_time=0.02, input_hold="linear")
+
+
+@pytest.mark.parametrize("kind", ["schroeder", pytest.param("oms", marks=pytest.mark.slow)])
+def test_fdmle_is_unbiased_on_a_noise_free_multisine_from_trim(kind):
+    """C2, a 30-s multisine from trim at 50 Hz (the design module's default Schroeder sweep, or
+    a phase-optimized multisine: its phase optimization takes ~30 s on a loaded machine, hence
+    slow), noise-free, fitted by fd-mle with the planned sensor noise as known noise (the design
+    module's setup; the transient term estimated on the record's bins): every derivative within
+    0.1 of its std (measured < 1e-6 std, the residual's non-centrality 2e-19; with the
+    continuous model and the feed-through's sinc, before: Cm_q / Cm_delta 0.09 / 0.15 std
+    (Schroeder), 0.15 / 0.19 std (OMS), non-centrality 0.14)."""
+    noise = {"alpha": 1e-3, "q": 1e-3, "a_z": 5e-3}
+    lo, hi = design.default_band(aeframe.load_aircraft("c2"), 30.0, 50.0)
+    # (a short phase optimization: the bias does not depend on the peak factor's last per cent)
+    oms = {"kind": "oms", "omega_min": lo, "omega_max": hi, "duration": 30.0,
+           "amplitude": np.deg2rad(2.0), "restarts": 1, "iterations": 10}
+    exp = design.Experiment("c2", duration=30, sample_rate=50, noise_std=noise,
+                            **({"input": oms} if kind == "oms" else {}))
+    data = aeframe.get_datasource("simulated-time", aircraft="c2", model="full",
+                                  input=exp.input_samples(), sample_rate=50.0).load()
+    data = dataclasses.replace(data, noise_std=np.array([noise[c] for c in data.output_names]))
+    model = aeframe.get_model("full", "c2")
+    truth = dict(data.metadata["true_values"])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = aeframe.get_estimator("fd-mle", noise="known", covariance="white").fit(model, data)
+    assert res.info["transient"] == "estimated"
+    off = {p: abs(res.estimates[p] - truth[p]) / res.std[p] for p in res.parameter_names}
+    assert max(off.values()) < 0.1, off
