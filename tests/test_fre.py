@@ -9,9 +9,10 @@ The records: orthogonal multisines on the three effectors of ``flexwing``, two 3
 100 Hz in periodic steady state, harmonics 1-30 rad/s (short period and first bending), 1 deg
 each, white sensor noise at amplitude SNR 20. At 100 Hz and 30 rad/s the sampled-data transform
 of the records (feed-through outputs divided by the hold's transform, aliasing) is exact to
-~0.5 % of a response, below the noise; at 50 Hz and 60 rad/s it is 2 % on the wing-tip
-accelerometers, which fre (weighting by the measured noise) turns into a bias of up to 7 std
-(docs/estimators.md, "Frequency-response error").
+~0.5 % of a response with the continuous model; at 50 Hz and 60 rad/s 2 % on the wing-tip
+accelerometers, which fre (weighting by the measured noise) turned into a bias of up to 3 std.
+The model's exact sampled response (``sample_time``, ``aeframe.lti.held``) removes it (the
+50-Hz test below; docs/multi_input.md section 4).
 """
 
 from __future__ import annotations
@@ -220,3 +221,26 @@ def test_frequency_file_keeps_how_the_record_was_transformed(tmp_path, suffix):
         bare = read_frequency_file(write_frequency_file(
             FrequencyResponseData(w, H, ["alpha", "q"], ins), tmp_path / f"b{len(ins)}{suffix}"))
         assert "sample_time" not in bare.metadata and "input_hold" not in bare.metadata
+
+
+@pytest.mark.slow
+def test_fre_is_unbiased_at_50_hz_up_to_60_rad_s():
+    """The wing-tip accelerometers at 50 Hz, OMS harmonics 1-60 rad/s (omega dt up to 1.2): the
+    same record at SNR 20 and SNR 2000 (the same noise, 100 x smaller) gives the same errors in
+    units of each fit's std when the fit is unbiased; a bias b shows up 100 x larger at SNR 2000.
+    Measured: equal to 0.005 std, i.e. |bias| < 1e-4 std at SNR 20. With the continuous model and
+    the feed-through's sinc alone (before) the errors at SNR 2000 were up to 280 std (Cm_bf; the
+    Cm derivatives 195-265 std on average over seeds 100-102): a bias of 2-2.7 std at SNR 20."""
+    d = orthogonal_multisines(EFFECTORS, 30.0, 1 / 50.0, 1.0, 60.0, amplitude_deg=1.0,
+                              periods=2, restarts=0)
+    z = []
+    for snr in (20.0, 2000.0):
+        rec = aeframe.get_datasource("simulated-time", aircraft="flexwing", sample_rate=50.0,
+                                     input=d.u, initial_state="periodic", noise_snr=snr,
+                                     seed=100).load()
+        assert {"a_z@tip_fwd", "a_z@tip_aft"} <= set(rec.output_names)
+        truth = rec.metadata["true_values"]
+        res = _fit("fre", rec)
+        z.append(np.array([(res.estimates[p] - truth[p]) / res.std[p]
+                           for p in res.parameter_names]))
+    np.testing.assert_allclose(z[1], z[0], atol=0.05)

@@ -18,7 +18,7 @@ import scipy.linalg
 
 import aeframe
 from aeframe.core.errors import InputError
-from aeframe.lti.held import hold_factor, held_response
+from aeframe.lti.held import held_response, hold_factor
 from aeframe.studies import design
 
 OFFSET = {"zoh": 0.0, "zoh-mid": -0.5}

@@ -41,8 +41,11 @@ input. Its :math:`k = 0` term is the continuous relation, so transforming the ou
 :math:`O((\omega\Delta t)^2/24)` when the command changes halfway between samples (``"zoh-mid"``,
 aeframe's simulations). When it changes *at* the samples (``"zoh"``) the feed-through term
 ``D u`` is sampled at its jumps and leaves an :math:`O(\omega\Delta t/2)` error in outputs with
-feed-through (``a_z``) that no transform of the data can remove; prefer ``"zoh-mid"``. For
-measured continuous channels every signal is transformed with ``"cubic"``.
+feed-through (``a_z``). Both are removed on the model side: the result's ``sample_time`` and
+``input_hold`` metadata make fd-mle, fre and the frequency likelihood compare with the exact
+response these transforms see, :math:`H_d(e^{j\omega\Delta t})/\eta(\omega)` (the hold's
+factor :math:`\eta`, :mod:`aeframe.lti.held`), at every frequency below Nyquist. For measured
+continuous channels every signal is transformed with ``"cubic"``.
 """
 
 from __future__ import annotations
@@ -276,7 +279,9 @@ def usable_band(band: Any, dt: float, hold: str, src: str, given: bool = False
     place for the check, whether the band is the input's, the data source's or the user's.
 
     The highest usable frequency is ``0.25/dt`` for held inputs (the quadrature's aliasing error
-    ``O((w dt)^2 / 24)`` stays below 0.3 %) and half the Nyquist frequency for measured signals
+    ``O((w dt)^2 / 24)`` against the continuous response stays below 0.3 %; the sampled response
+    of :mod:`aeframe.lti.held`, which the estimators use for such data, is exact beyond it, so a
+    given band up to Nyquist is fitted without bias) and half the Nyquist frequency for measured signals
     (the cubic rule's error is ``O((w dt)^4)``). A band starting above it is an error; a default
     band is capped at it; a band the user gave (``given``) is used as given up to the Nyquist
     frequency ``pi/dt`` and refused beyond it (no bin there is a measurement).
