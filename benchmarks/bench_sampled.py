@@ -52,7 +52,9 @@ def timed(fn, repeat: int, per: int = 1, budget: float = 0.1) -> dict:
 
 
 def _unsampled(fd):
-    meta = {k: v for k, v in fd.metadata.items() if k not in ("sample_time", "input_hold")}
+    """The same data without ``input_hold``: the estimators then compare with the continuous
+    response (the route before ``aeframe.lti.held``, less the feed-through's sinc)."""
+    meta = {k: v for k, v in fd.metadata.items() if k != "input_hold"}
     return dataclasses.replace(fd, metadata=meta)
 
 
@@ -93,8 +95,7 @@ def run(repeat: int) -> dict:
         m = mimo_response(frec, "oms")
         flex = aeframe.get_model("full", "flexwing")
         fre = aeframe.get_estimator("fre")
-        m_plain = dataclasses.replace(m, metadata={k: v for k, v in m.metadata.items()
-                                                   if k not in ("sample_time", "input_hold")})
+        m_plain = _unsampled(m)
         t["fre_fit_continuous"] = timed(lambda: fre.fit(flex, m_plain), max(1, repeat // 2))
         t["fre_fit_sampled"] = timed(lambda: fre.fit(flex, m), max(1, repeat // 2))
 

@@ -7,6 +7,7 @@ import warnings
 
 import numpy as np
 import pytest
+import scipy.linalg
 
 import aeframe
 from aeframe.core.errors import DataError, EstimationWarning, InputError
@@ -244,35 +245,49 @@ def _delayed_record(tau, rate=50):
 
 @pytest.mark.parametrize("tau, rate", [(0.043, 50), (0.043, 25), (0.017, 100)])
 def test_delayed_feedthrough_matches_the_transform_of_the_record(tau, rate):
-    """A noise-free record with a fractional input delay: a_z (feed-through D u(t - tau)) is
-    sampled at the nearest whole-sample delay. The sampled response matches the record's
-    transform as closely as without a delay; the plain e^{-j w tau} response is off by the
-    feed-through's timing error (up to half a sample), a few per cent near 10 rad/s."""
+    """A noise-free record with a fractional input delay: the sampled response is the exact
+    sampled-data transfer function over the hold's factor (here transcribed with plain scipy:
+    the delay split into whole samples k and a fraction f by hand, one expm per piece), and the
+    record's transform minus it is exactly the discrete transient dt C (zI - Phi)^-1 z dx (least
+    squares in dx: 1e-12 left). The plain e^{-j w tau} response is off by the feed-through's
+    timing error (up to half a sample, a few per cent) and the aliasing."""
     data = _delayed_record(tau, rate)
     fd = data.to_frequency_data()
     model = aeframe.get_model("rigid", "c2", delays=True, values={"delay_delta": tau})
     meas = fd.response[:, :, 0]
     ss = model.statespace()
-    # independent reference: the continuous response by dense solves, the delay split by hand,
-    # the feed-through's samples relative to the held input's transform: 1/sinc(w dt/2)
-    w = fd.omega
-    Hs = np.array([ss.C @ np.linalg.solve(1j * x * np.eye(ss.A.shape[0]) - ss.A, ss.B)
-                   for x in w])[:, :, 0]
-    dt = 1.0 / rate
-    ref = Hs * np.exp(-1j * w * tau)[:, None] + ss.D[None, :, 0] * (
-        np.exp(-1j * w * dt * np.ceil(tau / dt - 0.5)) / np.sinc(w * dt / (2 * np.pi)))[:, None]
+    A, B, C, D = (np.asarray(getattr(ss, m), dtype=float) for m in "ABCD")
+    n, w, dt = A.shape[0], fd.omega, 1.0 / rate
+
+    def expm_pair(h):
+        M = np.zeros((n + 1, n + 1))
+        M[:n, :n], M[:n, n:] = A * h, B * h
+        E = scipy.linalg.expm(M)
+        return E[:n, :n], E[:n, n:]
+
+    # total delay tau - dt/2 (the mid-interval hold) = (k + f) dt
+    k = int(np.floor((tau - dt / 2) / dt))
+    f = (tau - dt / 2) / dt - k
+    Phi, Gam = expm_pair(dt)
+    _, G0 = expm_pair((1 - f) * dt)
+    G1 = Gam - G0
+    z = np.exp(1j * w * dt)
+    Hd = np.array([C @ np.linalg.solve(zi * np.eye(n) - Phi, G0 * zi**-k + G1 * zi**(-k - 1))
+                   + D * zi ** (-k - (f > 0)) for zi in z])[:, :, 0]
+    ref = Hd / np.sinc(w * dt / (2 * np.pi))[:, None]
     got = model.frequency_response(w, sample_time=dt)[:, :, 0]
-    np.testing.assert_allclose(got, ref, rtol=1e-10, atol=1e-14)
+    np.testing.assert_allclose(got, ref, rtol=1e-10, atol=1e-12 * np.abs(ref).max())
+    # what is left in the record is the discrete transient, to rounding
+    G = np.array([dt * C @ np.linalg.inv(zi * np.eye(n) - Phi) * zi for zi in z]) \
+        / fd.metadata["input_transform"][:, None, None]
+    r = meas - got
+    M = np.concatenate([G.reshape(-1, n).real, G.reshape(-1, n).imag])
+    dx = np.linalg.lstsq(M, np.concatenate([r.ravel().real, r.ravel().imag]), rcond=None)[0]
+    assert np.max(np.abs(r - G @ dx) / np.abs(got)) < 1e-9
     iz = fd.output_names.index("a_z")
-    err_sampled = np.max(np.abs(meas[:, iz] - got[:, iz]) / np.abs(got[:, iz]))
-    err_plain = np.max(np.abs(meas[:, iz] - model.frequency_response(w)[:, iz, 0])
+    err_plain = np.max(np.abs(meas[:, iz] - model.frequency_response(w)[:, iz, 0] - (G @ dx)[:, iz])
                        / np.abs(got[:, iz]))
-    # the same record without a delay: the transform's own O(dt^2) error is the floor
-    fd0 = _delayed_record(0.0, rate).to_frequency_data()
-    h0 = aeframe.get_model("rigid", "c2", delays=True).frequency_response(fd0.omega)[:, iz, 0]
-    base = np.max(np.abs(fd0.response[:, iz, 0] - h0) / np.abs(h0))
-    assert err_sampled < 1.3 * base, (err_sampled, base)
-    assert err_plain > 1.5 * base, (err_plain, base)
+    assert err_plain > 1e-3, err_plain
 
 
 def test_delayed_feedthrough_sensitivities_are_exact():

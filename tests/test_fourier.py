@@ -206,7 +206,9 @@ def test_feedthrough_of_a_held_input_carries_the_hold_factor():
     """A record with mid-interval held inputs, simulated independently (scipy's exact zoh
     discretization on half steps, the command changing halfway between samples): its transforms
     give D / sinc(w dt / 2) for the feed-through, so an accelerometer's response differs from
-    H(jw) by (w dt)^2/24; ``sample_time`` puts the factor into the model's response."""
+    H(jw) by (w dt)^2/24; ``sample_time`` gives the response the samples see, exactly (the
+    sampled-data transfer function over the hold's factor; the record starts at rest and ends
+    there, so no transient)."""
     from scipy.signal import cont2discrete, dlsim, lfilter
 
     model = aeframe.get_model("rigid", "c2")
@@ -228,11 +230,11 @@ def test_feedthrough_of_a_held_input_carries_the_hold_factor():
     Z = f.response[:, j, 0]
     H = model.frequency_response(f.omega)[:, j, 0]
     Hs = model.frequency_response(f.omega, sample_time=dt)[:, j, 0]
-    # the feed-through's share of the error, by the closed form
-    wdt = f.omega * dt
-    Hc = ss.D[j, 0] * (1 / np.sinc(wdt / (2 * np.pi)) - 1)
-    np.testing.assert_allclose(Hs - H, Hc, rtol=1e-12, atol=0)
     err, err_s = np.abs(Z - H) / np.abs(H), np.abs(Z - Hs) / np.abs(H)
     assert err[-1] > 0.05                     # (1.2)^2/24 = 6 % at 60 rad/s, 50 Hz
-    # what is left is the state part's aliasing, about 20x smaller at 60 rad/s
-    assert np.all(err_s < 0.5 * err) and err_s[-1] < 0.003 and err_s[-1] < 0.06 * err[-1]
+    assert np.all(err_s < 1e-9), err_s        # measured 1e-13
+    # the same for every output (the continuous response's aliasing is 4-7 % on alpha and q at
+    # 60 rad/s), relative to each output's peak (the record's rounding is ~1e-10 absolute)
+    Zall = f.response[:, :, 0]
+    Hall = model.frequency_response(f.omega, sample_time=dt)[:, :, 0]
+    assert np.max(np.abs(Zall - Hall) / np.abs(Hall).max(axis=0)) < 1e-9

@@ -176,16 +176,21 @@ def held_response(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, dt
     if derivs:
         assert sys.dPhi is not None and sys.dGamma0 is not None and sys.dGamma1 is not None
         assert sys.dC is not None and sys.dD is not None
-        k = sys.dPhi.shape[1]
-        dG = (sys.dGamma0[:, :, None] * z0[:, None, :, None, :]
-              + sys.dGamma1[:, :, None] * z1[:, None, :, None, :])         # (b, k, f, n, m)
-        if k:
-            PX = sys.dPhi[:, :, None] @ X[:, None]                         # (b, k, f, n, m)
-            dH = (sys.dC[:, :, None] @ X[:, None] + W[:, None] @ (PX + dG)
-                  + sys.dD[:, :, None] * zf[:, None, :, None, :])          # (b, k, f, p, m)
-            out.dH = np.moveaxis(dH, 1, -1) / eta[..., None]
-        else:
-            out.dH = np.zeros(H.shape + (0,), dtype=complex)
+        b, k, n = sys.dPhi.shape[:3]
+        f, p, m = X.shape[1], W.shape[2], X.shape[-1]
+        # large matrix products, batched over the sets only (not over sets x parameters x
+        # frequencies of tiny ones): columns (frequency, input), rows (parameter, state)
+        Xc = np.moveaxis(X, 1, 2).reshape(b, n, f * m)                     # (b, n, f m)
+        PX = (sys.dPhi.reshape(b, k * n, n) @ Xc).reshape(b, k, n, f, m)
+        Y = np.moveaxis(PX, 3, 1)                                          # (b, f, k, n, m)
+        Y = Y + (sys.dGamma0[:, None] * z0[:, :, None, None, :]
+                 + sys.dGamma1[:, None] * z1[:, :, None, None, :])
+        Y = np.moveaxis(Y, 2, 3).reshape(b, f, n, k * m)
+        dH = (W @ Y).reshape(b, f, p, k, m)                                # C R (Phi' X + G')
+        CX = (sys.dC.reshape(b, k * p, n) @ Xc).reshape(b, k, p, f, m)
+        dH = dH + np.moveaxis(CX, (1, 3), (3, 1))                          # C' X
+        dH = dH + (np.swapaxes(sys.dD, 1, 2)[:, None] * zf[:, :, None, None, :])
+        out.dH = np.moveaxis(dH, 3, 4) / eta[..., None]
     if delay_sensitivity:
         g = sys.dGamma0_dtau
         assert g is not None
