@@ -190,3 +190,28 @@ def test_fdmle_is_unbiased_on_a_noise_free_multisine_from_trim(kind):
     assert res.info["transient"] == "estimated"
     off = {p: abs(res.estimates[p] - truth[p]) / res.std[p] for p in res.parameter_names}
     assert max(off.values()) < 0.1, off
+
+
+def test_fdmle_is_unbiased_beyond_the_default_band_cap():
+    """C2 at 25 Hz, a multisine to 30 rad/s, noise-free, fitted with the band given up to
+    omega dt = 1.2 (the default cap is 0.25): the exact sampled response leaves no bias (measured
+    1e-10 std); the continuous response is 1.8 std off on the same data."""
+    noise = {"alpha": 1e-3, "q": 1e-3, "a_z": 5e-3}
+    inp = [{"kind": "multisine", "amplitude": 0.02, "omega_min": 0.3, "omega_max": 30.0,
+            "duration": 30.0, "rest": 0.0}]
+    rec = aeframe.get_datasource("simulated-time", aircraft="c2", model="full", sample_rate=25.0,
+                                 input=inp).load()
+    rec = dataclasses.replace(rec, noise_std=np.array([noise[c] for c in rec.output_names]))
+    truth = rec.metadata["true_values"]
+    fd = rec.to_frequency_data(band=(0.3, 30.0))
+    assert fd.omega.max() / 25.0 > 1.15
+    plain = dataclasses.replace(fd, metadata={k: v for k, v in fd.metadata.items()
+                                              if k != "input_hold"})
+    off = []
+    for d in (fd, plain):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            r = aeframe.get_estimator("fd-mle", noise="known").fit(aeframe.get_model("full", "c2"),
+                                                                   d)
+        off.append(max(abs(r.estimates[p] - truth[p]) / r.std[p] for p in r.parameter_names))
+    assert off[0] < 0.01 and off[1] > 0.5, off

@@ -319,9 +319,11 @@ class FrequencyLikelihood(Likelihood):
         # faster still for aeframe models on the affine p = 2 route: the sums of squares straight
         # from the model's frequency-response engine, without forming H (see _plan_sumsq)
         self._row_idx = idx
-        # (input delays act outside the engine, in Model.frequency_response)
+        # (input delays act outside the engine, in Model.frequency_response; the exact sampled
+        # response of a held record's transforms does not go through the continuous engine)
         self._use_plan = (getattr(type(model), "frequency_response", None)
-                          is Model.frequency_response and not model.delay_parameters())
+                          is Model.frequency_response and not model.delay_parameters()
+                          and not sampled_response_options(model, data))
         self._plan: tuple[Any, Any] | None = None
         #: complex points per output (frequencies x inputs)
         self.n_points = self.z.shape[0] * self.z.shape[2]
