@@ -40,7 +40,7 @@ from scipy.signal import savgol_coeffs
 
 from aeframe.core.data import TimeSeriesData
 from aeframe.core.errors import InputError
-from aeframe.core.estimator import Estimator, require_model
+from aeframe.core.estimator import Estimator, require_free, require_model
 from aeframe.core.model import Model
 from aeframe.core.result import EstimationResult
 from aeframe.inference.covariance import smoothed_frequency_meat
@@ -132,7 +132,7 @@ class EquationError(Estimator):
 
     def fit(self, model: Model, data: Any) -> EstimationResult:
         self.check_settings()
-        model = require_model(model, "eq-error")
+        model = require_free(require_model(model, "eq-error"), "eq-error")
         problem = regression_problem(model, data, self.window, self.polyorder, self.outputs)
         lo, hi = model.parameters.bounds
         theta, W, it, converged = _solve(problem, model.theta0, (lo, hi), self.max_iter, self.tol)

@@ -55,10 +55,17 @@ def add_arguments_design(p: argparse.ArgumentParser) -> None:
                    help="directory for design.json, input.csv, design.txt and plots (default: print only)")
 
 
-def _read_input_csv(path: Path) -> object:
+def _read_input_csv(path: Path, controls: list[str], sample_rate: float) -> object:
+    """The input file's samples, rad: ``(N,)`` for one effector, ``(N, m)`` in the aircraft's
+    control order for several (effectors the file leaves out stay at trim). Its columns must be
+    the aircraft's effectors (one unnamed column is fine on a one-effector aircraft) and its time
+    step the planned ``--sample-rate``: the samples are played one per ``1/sample_rate``, so a
+    file at another rate would be flown faster or slower than written."""
+    import warnings
+
     import numpy as np
 
-    from ..core.errors import DataError
+    from ..core.errors import DataError, DataWarning
     try:
         raw = np.genfromtxt(path, delimiter=",", names=True)
     except (OSError, ValueError) as exc:
@@ -68,7 +75,37 @@ def _read_input_csv(path: Path) -> object:
     if len(names) < 2 or names[0] != "time":
         raise DataError("the input file's first column must be 'time', then one per effector",
                         source=str(path), field="--input", fix="write it with aeframe design")
-    return np.asarray(raw[names[1]], dtype=float)
+    cols = names[1:]
+    unknown = [c for c in cols if c not in controls]
+    if unknown and not (len(controls) == 1 and len(cols) == 1):
+        raise DataError(f"column(s) {unknown} are not effectors of the aircraft",
+                        source=str(path), field=f"--input.{unknown[0]}",
+                        fix=f"name the columns after the effectors {controls}")
+    t = np.atleast_1d(np.asarray(raw["time"], dtype=float))
+    step = np.diff(t)
+    dt = 1.0 / float(sample_rate) if float(sample_rate) > 0 else float("nan")
+    rate_ok = np.isfinite(float(sample_rate)) and float(sample_rate) > 0   # else Experiment says
+    if rate_ok and t.size >= 2 and not (np.all(np.isfinite(step))
+                            and np.allclose(step, dt, rtol=1e-6, atol=1e-9)):
+        have = float(np.median(step)) if np.all(np.isfinite(step)) else float("nan")
+        raise DataError(f"time step {have:.6g} s (or not uniform); the plan samples every "
+                        f"{dt:.6g} s (--sample-rate {float(sample_rate):g})", source=str(path),
+                        field="--input.time",
+                        fix=f"resample the file to {float(sample_rate):g} Hz, or plan at its rate: "
+                            f"--sample-rate {1.0 / have:.6g}" if have > 0 else
+                            "give uniformly increasing times")
+    if len(controls) == 1:
+        u = np.atleast_1d(np.asarray(raw[cols[0]], dtype=float))
+    else:
+        u = np.zeros((t.size, len(controls)))
+        for c in cols:
+            u[:, controls.index(c)] = np.atleast_1d(np.asarray(raw[c], dtype=float))
+    peak = float(np.nanmax(np.abs(u))) if u.size else 0.0
+    if peak > np.deg2rad(30.0):
+        warnings.warn(f"{path}: the input peaks at {np.rad2deg(peak):.3g} deg ({peak:.3g} rad): "
+                      "input files are in rad; is it written in degrees?", DataWarning,
+                      stacklevel=2)
+    return u
 
 
 def run_design(args: argparse.Namespace) -> int:
@@ -76,11 +113,15 @@ def run_design(args: argparse.Namespace) -> int:
     from ..studies import design
     if args.out:
         ensure_output_dir(args.out)
+    from ..aero.aircraft import load_aircraft
     spec: object = None
+    aircraft = load_aircraft(args.aircraft)
     if args.input is not None:
         p = Path(args.input)
-        spec = _read_input_csv(p) if p.suffix.lower() == ".csv" else args.input
-    exp = design.Experiment(args.aircraft, input=spec, duration=args.duration,
+        controls = [c.name for c in getattr(aircraft, "controls", [])] or ["delta"]
+        spec = (_read_input_csv(p, controls, args.sample_rate) if p.suffix.lower() == ".csv"
+                else args.input)
+    exp = design.Experiment(aircraft, input=spec, duration=args.duration,
                             sample_rate=args.sample_rate, noise_std=_noise(args.noise),
                             amplitude_deg=args.amplitude, effectors=args.effectors,
                             band=tuple(args.band) if args.band else None)

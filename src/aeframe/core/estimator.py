@@ -105,6 +105,19 @@ def require_model(model: Any, estimator: str, *, nonlinear: bool = False
                      field="model", fix=hint)
 
 
+def require_free(model: Model, estimator: str) -> Model:
+    """``model`` if it has free parameters; a :class:`~aeframe.core.errors.ParameterError`
+    otherwise, for an estimator that estimates nothing else (rather than a shape error from an
+    empty Jacobian deep inside numpy)."""
+    if model.free_names:
+        return model
+    from .errors import ParameterError
+    raise ParameterError(f"{estimator}: nothing to estimate: the model has no free parameters",
+                         source=model.name or type(model).__name__, field="free",
+                         fix="free some parameters (e.g. -o \"free=['Cm_alpha']\"), or compare "
+                             "fixed values with a record by aeframe validate")
+
+
 class DataSource(_Configurable, ABC):
     """Abstract data source: configured by keyword arguments, produces data via :meth:`load`."""
 

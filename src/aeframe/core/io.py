@@ -42,9 +42,18 @@ def atomic_write(path: str | Path, writer: Callable[[Path], object], *,
     loss ``path`` holds either the old or the new content, never a torn or empty file.
     ``sync_folder=False`` leaves the folder's fsync to a later atomic write into the same folder
     (its fsync makes both renames durable together)."""
+    from .errors import InputError
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    if path.is_dir():
+        raise InputError("is a folder, not a file", source=str(path), field="path",
+                         fix="give the path of the file to write (in that folder)")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    except OSError as exc:      # a file where a folder should be, no permission, read-only
+        raise InputError(f"cannot write into '{path.parent}' ({exc.strerror or exc})",
+                         source=str(path), field="path",
+                         fix="give a path in a folder you can write to") from None
     os.close(fd)
     tmp_path = Path(tmp)
     # mkstemp creates 0600; give the result the permissions a plain open() would (0666 & ~umask)

@@ -278,6 +278,50 @@ class NonlinearModel(ABC):
         d = np.swapaxes(d, 1, 2)                                      # (b, out, k)
         return d[:, :, :n], d[:, :, n:]
 
+    def check_complex_step(self, x: np.ndarray, u: np.ndarray, p: ParameterBatch,
+                           t: float = 0.0) -> None:
+        """A :class:`ModelError` if :attr:`complex_step` is set but ``f`` or ``h`` drops the
+        imaginary part (``abs``, ``np.real``, ``float()``, ``astype(float)``, comparisons): the
+        complex-step derivatives with respect to the states and free parameters are then zero
+        or wrong, and the sensitivities, estimates and their std with them -- silently. Compared
+        with central differences at one point (``x`` ``(n,)``, ``u`` ``(m,)``, the first row of
+        ``p``); the simulator checks once, at the start of its first sensitivities."""
+        if not self.complex_step:
+            return
+        import warnings
+        x1 = np.asarray(np.real(x), dtype=float).reshape(1, -1)
+        u1 = np.asarray(np.real(u), dtype=float).reshape(1, -1)
+        p1 = ParameterBatch(p.names, np.real(p.array[:1]).astype(float))
+        n, free = x1.shape[1], self.parameters.free_index
+        cols = np.r_[np.arange(n), n + free]
+        base = np.concatenate([x1, p1.array], axis=1)[0]
+        h = 1e-6 * np.maximum(np.abs(base[cols]), 1.0)
+        z = np.repeat(base[None], 2 * cols.size, axis=0)
+        z[2 * np.arange(cols.size), cols] += h
+        z[2 * np.arange(cols.size) + 1, cols] -= h
+        zu = np.repeat(u1, z.shape[0], axis=0)
+        for which in ("f", "h"):
+            with warnings.catch_warnings():     # numpy's ComplexWarning: the fault itself
+                warnings.simplefilter("ignore")
+                jx, jp = NonlinearModel.jacobian(self, which, x1, u1, p1, t)
+            cs = np.concatenate([jx[0], jp[0][:, free]], axis=1)
+            out = self.evaluate(which, z[:, :n], zu, ParameterBatch(p.names, z[:, n:]), t)
+            cd = (out[0::2] - out[1::2]).T / (2 * h)
+            level = np.abs(self.evaluate(which, x1, u1, p1, t)).max() + 1.0
+            bad = np.abs(cs - cd) > 1e-4 * np.abs(cd) + 1e-9 * level / h
+            if bad.any():
+                i, j = np.argwhere(bad)[0]
+                rows = self.state_names if which == "f" else self.output_names
+                wrt = (self.state_names + [self.parameters.names[k] for k in free])[j]
+                raise ModelError(
+                    f"{which}'s complex-step derivative d {rows[i]} / d {wrt} is {cs[i, j]:.6g}, "
+                    f"central differences give {cd[i, j]:.6g}: {which}(x, u, p, t) drops the "
+                    "imaginary part of its arguments (abs, np.real, float(), astype(float), "
+                    "np.maximum, comparisons), so every sensitivity through it would be wrong",
+                    source=self._who(), field="complex_step",
+                    fix="write f and h with plain arithmetic (e.g. x * np.sign(x.real) for |x|),"
+                        " or set complex_step = False on the class (central differences)")
+
     # -- records ----------------------------------------------------------------------------------
     def initial_state(self, data: TimeSeriesData | None = None) -> np.ndarray:
         """Start of the simulation, ``(n,)``: each state recorded as an output channel of the

@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from ..core.data import TimeSeriesData, check_channels_used, check_excited
-from ..core.errors import DataError, InputError
+from ..core.errors import DataError, InputError, ParameterError
 from ..core.model import Model
 from ..lti import discrete
 from .results import symmetric
@@ -231,6 +231,12 @@ class TimeProblem:
             self.offsets.append(pos)
             pos += r.n_nuisance
         P = self.P = pos
+        if P == 0:      # else the normal equations fail on an empty Jacobian, deep inside numpy
+            raise ParameterError(f"{prefix}: nothing to estimate: the model has no free parameters"
+                                 " and no initial state or output bias is estimated",
+                                 source=model.name or type(model).__name__, field="free",
+                                 fix="free some parameters (e.g. -o \"free=['Cm_alpha']\"), or "
+                                     "compare fixed values with a record by aeframe validate")
         self.phi0 = np.zeros(P)
         self.phi0[:k] = theta0
         for r, o in zip(recs, self.offsets, strict=True):

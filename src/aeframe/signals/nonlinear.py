@@ -29,6 +29,7 @@ exact to rounding) or central differences with a relative step.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -45,6 +46,15 @@ CS_STEP = 1e-30
 FD_STEP = 1e-5
 #: a state growing beyond this factor of its start (plus one) is diverging
 GROWTH_LIMIT = 1e6
+
+
+
+def _array_valued(fn: Any) -> Any:
+    """``fn`` returning an array: a model's ``f`` may return a list of rows (its shape is
+    checked as given), which the RK4 stages' arithmetic would not take."""
+    def call(*args: Any) -> np.ndarray:
+        return np.asarray(fn(*args))
+    return call
 
 
 @dataclass
@@ -182,7 +192,7 @@ class NonlinearSimulator:
         # the stage inputs as (N-1, B, m) views: indexing one is cheap, broadcasting is not
         U, Um, Ue = (np.broadcast_to(a[:, None, :], (a.shape[0], B, m))
                      for a in (self.U, self._umid, self._uend))
-        f = model.f
+        f = _array_valued(model.f)
         X[:, 0] = x
         t = self.t0
         for k in range(N - 1):
@@ -248,6 +258,9 @@ class NonlinearSimulator:
         x = np.asarray(x, dtype=float)
         B = x.shape[0]
         t = self.t0 + k * dt
+        if jacobian and not getattr(self, "_cs_checked", False):
+            model.check_complex_step(x[0], self.U[k], p, t)
+            self._cs_checked = True
         u1, um, ue = (np.broadcast_to(a[k], (B, a.shape[1])) for a in (self.U, self._umid,
                                                                         self._uend))
         stages = ((0.0, 0.0, u1), (half, half, um), (half, half, um), (dt, dt, ue))
@@ -255,7 +268,7 @@ class NonlinearSimulator:
         ks: list[np.ndarray] = []
         for c, offset, u in stages:
             xs = x + c * ks[-1] if ks else x
-            ki = model.f(xs, u, p, t + offset)
+            ki = np.asarray(model.f(xs, u, p, t + offset))
             if np.shape(ki) != x.shape:
                 model.evaluate("f", xs, u, p, t + offset)      # raises the named shape error
             xs_all.append(xs)
@@ -388,6 +401,9 @@ class NonlinearSimulator:
                              fix="use 'auto', 'variational', 'complex-step' or 'central'")
         base = model.full_vectors(th)                               # (1, P)
         idx = model.parameters.free_index
+        if method != "central" and not getattr(self, "_cs_checked", False):
+            model.check_complex_step(x, self.U[0], model.values(th), self.t0)
+            self._cs_checked = True
         if method == "variational":
             return self._variational(base[0], x, idx, jx)
         if method == "complex-step":
@@ -425,7 +441,7 @@ class NonlinearSimulator:
         dt, half = self.dt, 0.5 * self.dt
         u1, um, ue = self.U[ks], self._umid[ks], self._uend[ks]
         t = self.t0 + ks * dt
-        f = self.model.f
+        f = _array_valued(self.model.f)
         k1 = f(x, u1, p, t)
         if np.shape(k1) != x.shape:
             self.model.evaluate("f", x, u1, p, t)

@@ -48,7 +48,8 @@ import numpy as np
 
 from ..aero.equations import equivalent_derivatives
 from ..core.data import TimeSeriesData
-from ..core.errors import InputError
+from ..core.separability import check_input_separability
+from ..core.errors import DataWarning, InputError
 from ..core.io import atomic_write, atomic_write_json, atomic_write_text
 from ..core.registry import available, get_datasource, get_estimator, get_model
 from .design_sandwich import misspecified_covariance
@@ -128,6 +129,7 @@ def _record(exp: Experiment, u: np.ndarray, truth: str,
     data = get_datasource("simulated-time", aircraft=exp.aircraft, model=truth,
                           model_options=dict(truth_options or {}), input=u,
                           sample_rate=float(exp.sample_rate)).load()
+    exp.check_noise_channels(data.output_names)
     missing = [c for c in data.output_names if exp.noise_for(c) is None]
     if missing:
         raise InputError(f"no sensor noise for output channel(s) {missing}",
@@ -198,6 +200,10 @@ def predict(experiment: Experiment, models: Mapping[str, Mapping[str, Any]] | Se
                              fix=f"choose from {sorted(known_estimators)}")
     u = experiment.input_samples() if input_samples is None else np.asarray(input_samples, float)
     data = _record(experiment, u, truth, truth_options)
+    # a planned input that cannot separate the effectors it moves: said once, on the prediction
+    input_notes = check_input_separability(data, list(experiment.effectors or []))
+    for note in input_notes:
+        warnings.warn(f"planned input: {note}", DataWarning, stacklevel=2)
     truth_values = dict(data.metadata["true_values"])
     eq = {k: float(v) for k, v in equivalent_derivatives(ac).items()}
     out: dict[str, dict[str, ModelPrediction]] = {}
@@ -223,7 +229,8 @@ def predict(experiment: Experiment, models: Mapping[str, Mapping[str, Any]] | Se
                 sand = misspecified_covariance(estimator, model, data,
                                                np.array([res.estimates[p] for p in names]))
                 if sand is not None:
-                    d = np.sqrt(np.diag(sand[0]))
+                    with np.errstate(invalid="ignore"):     # a negative variance: keep the bound
+                        d = np.sqrt(np.diag(sand[0]))
                     std.update({p: float(v) for p, v in zip(names, d, strict=True)
                                 if math.isfinite(v)})
             notes = sorted({str(w.message).split(":")[0] for w in caught
@@ -235,7 +242,7 @@ def predict(experiment: Experiment, models: Mapping[str, Mapping[str, Any]] | Se
                 truth={p: float(truth_values[p]) for p in names if p in truth_values},
                 equivalent={p: eq[p] for p in names if p in eq},
                 noncentrality=lam, dof=dof, converged=bool(res.converged), notes=notes)
-    return DesignPrediction(experiment, u, out, data.output_names)
+    return DesignPrediction(experiment, u, out, data.output_names, input_notes)
 
 
 @dataclass
@@ -246,6 +253,8 @@ class DesignPrediction:
     input: np.ndarray
     by_estimator: dict[str, dict[str, ModelPrediction]]
     output_names: list[str]
+    #: what the planned input cannot do (effectors it moves together, or not at all)
+    input_notes: list[str] = field(default_factory=list)
 
     def _per_effector(self, stat: Callable[[np.ndarray], Any]) -> dict[str, float]:
         U = np.asarray(self.input, dtype=float).reshape(len(self.input), -1)
@@ -266,6 +275,7 @@ class DesignPrediction:
             "input_rms_deg": self._per_effector(lambda u: np.sqrt(np.mean(u**2))),
             "input_peak_deg": self._per_effector(lambda u: np.max(np.abs(u))),
             "noise_std": {c: self.experiment.noise_for(c) for c in self.output_names},
+            "input_notes": list(self.input_notes),
             "estimator": self.primary,
             "models": {k: {"std": v.std, "bias": v.bias, **{kk: vv for kk, vv in v.to_dict().items()
                                                           if kk not in ("std", "bias")}}
@@ -284,6 +294,7 @@ class DesignPrediction:
                  + ", ".join(f"{e} {peak[e]:.3g} / {rms[e]:.3g}" for e in peak)
                  + "; sensor noise "
                  + ", ".join(f"{c} {self.experiment.noise_for(c):.3g}" for c in self.output_names)]
+        lines += [f"NOTE planned input: {n}" for n in self.input_notes]
         for est, models in self.by_estimator.items():
             lines.append("")
             lines.append(f"{est}: predicted estimate, std, bias = estimate - truth, bias/std")

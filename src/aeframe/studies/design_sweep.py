@@ -202,9 +202,24 @@ def check_design(sections: Sequence[DesignSection], resolved: Mapping[str, Any],
                 raise err(f"target std of {p} must be a positive number, got {v!r}",
                           f"{where}.target_std.{p}", "e.g. target_std = { Cm_alpha = 0.01 }")
         d.target_std = {str(p): float(v) for p, v in d.target_std.items()}
+        _check_targets(d, aircraft, where, err)
         for job in _design_points(d, aircraft):
             _check_point(job, aircraft[job.aircraft], where, err)
     return list(sections), aircraft
+
+
+def _check_targets(d: DesignSection, aircraft: Mapping[str, Any], where: str, err) -> None:
+    """Every target std names a free parameter of a predicted model (a typo would leave the
+    report without its record length, silently)."""
+    from ..core.registry import get_model
+    if not d.target_std:
+        return
+    free = {n for lab in d.aircraft for name, opts in _models(d, aircraft[lab]).items()
+            for n in get_model(name, aircraft[lab], **opts).free_names}
+    for p in d.target_std:
+        if p not in free:
+            raise err(f"target std of '{p}', which no predicted model estimates",
+                      f"{where}.target_std.{p}", f"name a free parameter: {sorted(free)}")
 
 
 def _check_noise(noise: Mapping[str, Any], fld: str, err) -> dict[str, Any]:
@@ -271,9 +286,10 @@ def _check_point(job: DesignJob, ac: Any, where: str, err) -> None:
                   "together: their derivatives are not separable", f"{where}.input",
                   "use input = [\"multisine\"] (orthogonal multisines), or move one effector per "
                   f"design: effectors = {controls}")
+    from ..core.registry import get_model
     from .experiment import default_band
     try:
-        experiment_of(job, ac)
+        experiment_of(job, ac).check_noise_channels(get_model("full", ac).output_names)
         default_band(ac, job.duration, job.sample_rate)     # a band fits the record
         if job.input != "multisine":
             spec = planned_input(job.input, ac, ["x"], job.duration, job.sample_rate,

@@ -110,6 +110,14 @@ class Experiment:
                                  field="design.amplitude_deg",
                                  fix="give the effector's peak deflection, e.g. 2")
         self.amplitudes = {e: float(amps[e]) for e in self.effectors}
+        for c in getattr(self.aircraft, "controls", []):
+            if c.name in self.amplitudes and c.has_limits and \
+                    np.deg2rad(self.amplitudes[c.name]) > max(abs(c.limits[0]), abs(c.limits[1])):
+                raise InputError(f"amplitude_deg {self.amplitudes[c.name]:g} of {c.name!r} is "
+                                 f"beyond its limits {np.rad2deg(c.limits).round(6).tolist()} deg "
+                                 "(the aircraft file's [controls] limits)",
+                                 field="design.amplitude_deg",
+                                 fix=f"give at most {np.rad2deg(max(map(abs, c.limits))):.4g} deg")
         for name in ("duration", "sample_rate"):
             v = getattr(self, name)
             try:
@@ -161,6 +169,20 @@ class Experiment:
             return noise[channel]
         return noise.get(channel.split("@")[0])
 
+    def check_noise_channels(self, outputs: Sequence[str]) -> None:
+        """An :class:`InputError` if ``noise_std`` names a channel that none of ``outputs`` (the
+        planned record's channels) is or is a sensor of (``a_z`` covers ``a_z@tip``): a typo
+        (``a_zz``) would otherwise leave that channel at the typical noise, silently."""
+        bases = {o.split("@")[0] for o in outputs}
+        unknown = [str(k) for k in dict(self.noise_std or {})
+                   if str(k) not in outputs and str(k) not in bases]
+        if unknown:
+            raise InputError(f"noise_std names channel(s) {unknown} the planned record of "
+                             f"{self.aircraft.name} does not have", field=f"design.noise_std."
+                             f"{unknown[0]}", fix=f"give the noise of its channels {list(outputs)}"
+                                                  " (a base channel such as a_z covers its "
+                                                  "sensors a_z@...)")
+
     @property
     def noise(self) -> dict[str, float]:
         out = dict(TYPICAL_NOISE_STD)
@@ -202,7 +224,23 @@ class Experiment:
         if not np.any(u != 0):
             raise InputError("the planned input never moves the effector", field="design.input",
                              fix="give a non-zero amplitude")
-        return np.r_[u, np.zeros(max(0, n - u.size))][:n]
+        return self._within_limits(np.r_[u, np.zeros(max(0, n - u.size))][:n])
+
+    def _within_limits(self, u: np.ndarray) -> np.ndarray:
+        """``u`` (the controls in order), or an :class:`InputError` naming the first effector
+        it drives beyond the aircraft file's ``[controls]`` limits: the surface would saturate,
+        and the prediction would be for a manoeuvre it cannot fly."""
+        U = u.reshape(u.shape[0], -1)
+        for j, c in enumerate(getattr(self.aircraft, "controls", [])[:U.shape[1]]):
+            lo, hi = c.limits
+            if c.has_limits and (U[:, j].min() < lo - 1e-12 or U[:, j].max() > hi + 1e-12):
+                raise InputError(f"the planned input drives {c.name!r} to "
+                                 f"[{np.rad2deg(U[:, j].min()):.4g}, "
+                                 f"{np.rad2deg(U[:, j].max()):.4g}] deg, beyond its limits "
+                                 f"[{np.rad2deg(lo):.4g}, {np.rad2deg(hi):.4g}] deg",
+                                 field="design.input",
+                                 fix="lower the amplitude, or give an input within the limits")
+        return u
 
     def _multi_input_samples(self, n: int) -> np.ndarray:
         from ..signals.multi_input import effector_inputs
@@ -223,7 +261,7 @@ class Experiment:
                              field="design.input", fix="give finite, non-zero samples in rad")
         out = np.zeros((n, u.shape[1]))
         out[:min(n, u.shape[0])] = u[:n]
-        return out
+        return self._within_limits(out)
 
     def to_dict(self) -> dict[str, Any]:
         return {"aircraft": self.aircraft.name, "duration": float(self.duration),

@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from ..aero.aircraft import load_aircraft, parse_aircraft
-from ..core.data import FrequencyResponseData, TimeSeriesData
+from ..core.data import FrequencyResponseData, TimeSeriesData, check_input_separability
 from ..core.errors import DataError, DataWarning, EstimationWarning, InputError, PluginError
 from ..core.io import atomic_write_json, atomic_write_text
 from ..core.nonlinear import NonlinearModel
@@ -202,6 +202,8 @@ def fit_file(data_path: str | Path, aircraft: Any, *, channels: Any = None,
     msgs = list(result.warnings)
     msgs += [str(w.message) for w in caught if issubclass(w.category, EstimationWarning)
              and str(w.message) not in msgs]
+    if fitted is not data:      # the record's transform has no time history to check
+        msgs += [n for n in check_input_separability(data, mdl) if n not in msgs]
     # the record's own checks first: a wrong unit explains the misfit warnings after it
     checks = list(data.metadata.get("data_checks", []))
     result.warnings = []
