@@ -118,6 +118,7 @@ class NonlinearSimulator:
         self.model = model
         self.U = U
         self.dt = dt
+        self._cs_checked = False        # model.check_complex_step, once, at the first sensitivities
         self.t0 = float(t0)
         self.hold = hold
         ny = len(model.output_names)
@@ -258,7 +259,7 @@ class NonlinearSimulator:
         x = np.asarray(x, dtype=float)
         B = x.shape[0]
         t = self.t0 + k * dt
-        if jacobian and not getattr(self, "_cs_checked", False):
+        if jacobian and not self._cs_checked:
             model.check_complex_step(x[0], self.U[k], p, t)
             self._cs_checked = True
         u1, um, ue = (np.broadcast_to(a[k], (B, a.shape[1])) for a in (self.U, self._umid,
@@ -401,7 +402,7 @@ class NonlinearSimulator:
                              fix="use 'auto', 'variational', 'complex-step' or 'central'")
         base = model.full_vectors(th)                               # (1, P)
         idx = model.parameters.free_index
-        if method != "central" and not getattr(self, "_cs_checked", False):
+        if method != "central" and not self._cs_checked:
             model.check_complex_step(x, self.U[0], model.values(th), self.t0)
             self._cs_checked = True
         if method == "variational":
