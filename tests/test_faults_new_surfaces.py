@@ -24,8 +24,15 @@ import pytest
 
 import aeframe
 from aeframe.cli import main as cli_main
-from aeframe.core.errors import (AircraftError, DataError, DataWarning, EstimationWarning,
-                                 InputError, ModelError, ParameterError)
+from aeframe.core.errors import (
+    AircraftError,
+    DataError,
+    DataWarning,
+    EstimationWarning,
+    InputError,
+    ModelError,
+    ParameterError,
+)
 from aeframe.core.registry import REGISTRY
 from aeframe.signals import orthogonal_multisines, write_input_file
 from test_nonlinear import _Decay

@@ -48,10 +48,10 @@ import numpy as np
 
 from ..aero.equations import equivalent_derivatives
 from ..core.data import TimeSeriesData
-from ..core.separability import check_input_separability
 from ..core.errors import DataWarning, InputError
 from ..core.io import atomic_write, atomic_write_json, atomic_write_text
 from ..core.registry import available, get_datasource, get_estimator, get_model
+from ..core.separability import check_input_separability
 from .design_sandwich import misspecified_covariance
 from .experiment import TYPICAL_NOISE_STD, Experiment, default_band, default_models
 
