@@ -50,6 +50,63 @@ def test_rpf_four_inputs_fifteen_harmonics(four):
     assert np.all(_rpf(four.u) <= 1.1), _rpf(four.u)
 
 
+def _cross_spectra_vanish(d):
+    """Every other input is zero at input i's harmonics (so is the cross-spectrum), plain FFT."""
+    U = np.fft.rfft(d.u, axis=0)
+    for i, ki in enumerate(d.harmonics):
+        others = [j for j in range(d.n_inputs) if j != i]
+        cross = np.conj(U[ki, i])[:, None] * U[np.ix_(ki, others)]
+        assert np.max(np.abs(cross)) < 1e-10 * np.max(np.abs(U[ki, i])) ** 2
+
+
+@pytest.mark.parametrize("m", [3, 4])
+def test_rpf_ten_harmonics_with_power_tolerance(m):
+    """3 and 4 interleaved inputs x 10 harmonics: RPF <= 1.1 once each harmonic's power may move
+    by 20 % (flat, the best of a 400-start search is 1.1296 / 1.1345 for 3 inputs and 1.1036 /
+    1.12 for 4: docs/multi_input.md)."""
+    d = _design(m, 10, power_tolerance=0.2)
+    assert [k.size for k in d.harmonics] == [10] * m
+    assert np.all(_rpf(d.u) <= 1.1), _rpf(d.u)
+    U = np.abs(np.fft.rfft(d.u, axis=0))
+    for j, k in enumerate(d.harmonics):
+        p = U[k, j] ** 2
+        p = p / p.mean()                                     # relative to the flat spectrum
+        assert np.all((p > 0.8 - 1e-9) & (p < 1.2 + 1e-9)), p
+        np.testing.assert_allclose(U[k, j] * 2 / d.u.shape[0], d.amplitudes[j], rtol=1e-9)
+    _cross_spectra_vanish(d)
+
+
+def test_minimax_polish_is_a_local_minimum_of_the_sampled_peak_to_peak():
+    """From an L_p-polished start, the minimax polish lowers the sampled RPF, and no small phase
+    change lowers it further (the first-order optimality of a minimax point, checked with
+    plain numpy on 300 random directions)."""
+    from aeframe.signals.peak_factor import _lp_polish, _minimax_polish
+
+    n, k = 2000, np.arange(4, 32, 3)
+    a = np.ones(k.size)
+    t = np.arange(n) / n
+
+    def rpf(phi):
+        u = np.cos(2 * np.pi * np.outer(t, k) + phi) @ a
+        return (u.max() - u.min()) / (2 * np.sqrt(2) * np.sqrt(np.mean(u**2)))
+
+    rng = np.random.default_rng(3)
+    phi0 = _lp_polish(n, k, np.zeros(k.size, int), a, rng.uniform(-np.pi, np.pi, k.size), 1,
+                      (8, 32, 128, 512))
+    phi, amp = _minimax_polish(n, k, a, phi0)
+    np.testing.assert_array_equal(amp, a)                    # no power tolerance: flat kept
+    assert rpf(phi) < rpf(phi0) - 1e-4
+    worse = [rpf(phi + 1e-4 * d / np.linalg.norm(d)) - rpf(phi)
+             for d in rng.standard_normal((300, k.size))]
+    assert min(worse) > -1e-7, min(worse)
+
+
+def test_power_tolerance_is_checked():
+    with pytest.raises(InputError) as exc:
+        _design(2, 10, power_tolerance=1.5, restarts=0)
+    assert exc.value.field == "power_tolerance"
+
+
 @pytest.mark.slow
 def test_rpf_three_inputs():
     """Three inputs: each input's harmonics 3 apart. Inputs whose harmonics are not multiples

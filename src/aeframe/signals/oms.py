@@ -46,10 +46,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from ..core.errors import InputError
 from ..core.io import atomic_write_text
 from .inputs import _check_band, _check_dt, _n_samples, register_design
+from .peak_factor import _optimize_phases, _synth, relative_peak_factor, schroeder_phases
 
 
 @dataclass
@@ -110,31 +112,6 @@ class MultisineDesign:
     def write_csv(self, path: str | Path) -> Path:
         """Write the input file for the flight-test team (see :func:`write_input_file`)."""
         return write_input_file(self, path)
-
-
-def relative_peak_factor(u: Any) -> np.ndarray:
-    r"""Morelli's relative peak factor :math:`(\max u - \min u)/(2\sqrt 2\,\mathrm{rms}(u))` of
-    each column of ``u`` (``(N,)`` or ``(N, m)``); 1 for a sinusoid sampled at its peaks."""
-    x = np.asarray(u, dtype=float)
-    x2 = x[:, None] if x.ndim == 1 else x
-    rms = np.sqrt(np.mean(x2**2, axis=0))
-    if np.any(rms == 0):
-        raise InputError("an input is identically zero: it has no peak factor", field="u",
-                         fix="give signals with some energy")
-    r = (x2.max(axis=0) - x2.min(axis=0)) / (2 * np.sqrt(2) * rms)
-    return r[0] if x.ndim == 1 else r
-
-
-def schroeder_phases(power: Any) -> np.ndarray:
-    r"""Schroeder's low-peak phases :math:`\phi_k = -2\pi\sum_{i<k}(k-i)p_i` for relative powers
-    ``power`` (normalized here to sum 1) of consecutive harmonics; for equal powers this is
-    :math:`-\pi k(k-1)/K`, the phases of :func:`aeframe.signals.inputs.multisine`."""
-    p = np.asarray(power, dtype=float)
-    p = p / p.sum()
-    k = np.arange(p.size)
-    # sum_{i<k} (k - i) p_i for every k at once: the lower-triangular (k - i) matrix times p
-    lag = np.clip(k[:, None] - k[None, :], 0, None)
-    return -2 * np.pi * (lag @ p)
 
 
 def _names_for(inputs: int | Sequence[str]) -> list[str]:
@@ -279,80 +256,6 @@ def _amplitudes(names: list[str], freqs: list[np.ndarray], power: Any) -> list[n
     return out
 
 
-# ---------------------------------------------------------------------------------------------
-# phase optimization (every input at once: columns of one FFT)
-# ---------------------------------------------------------------------------------------------
-
-
-def _synth(n: int, rows: np.ndarray, cols: np.ndarray, amp: np.ndarray, phi: np.ndarray,
-           m: int) -> np.ndarray:
-    """Samples ``(n, m)`` of the cosine sums whose harmonic ``rows[i]`` belongs to input
-    ``cols[i]`` (one inverse real FFT of all inputs)."""
-    X = np.zeros((n // 2 + 1, m), complex)
-    X[rows, cols] = 0.5 * n * amp * np.exp(1j * phi)
-    return np.fft.irfft(X, n=n, axis=0)
-
-
-def _clip_iterations(n: int, rows: np.ndarray, cols: np.ndarray, amp: np.ndarray,
-                     phi: np.ndarray, m: int, iterations: int) -> np.ndarray:
-    """Iterative clipping: clip each input below its peak, keep only the phases of the clipped
-    signal's spectrum at the input's harmonics; the best phases seen (per input) are returned."""
-    best_phi, best = phi.copy(), relative_peak_factor(_synth(n, rows, cols, amp, phi, m))
-    for it in range(iterations):
-        u = _synth(n, rows, cols, amp, phi, m)
-        r = relative_peak_factor(u)
-        better = r < best
-        if np.any(better):
-            sel = better[cols]
-            best_phi[sel], best[better] = phi[sel], r[better]
-        peak = np.max(np.abs(u), axis=0)
-        level = (0.85 + 0.13 * it / max(1, iterations - 1)) * peak   # clip less as it settles
-        Xc = np.fft.rfft(np.clip(u, -level, level), axis=0)
-        phi = np.angle(Xc[rows, cols])
-    return best_phi
-
-
-def _lp_polish(n: int, rows: np.ndarray, cols: np.ndarray, amp: np.ndarray, phi: np.ndarray,
-               m: int, powers: Sequence[int]) -> np.ndarray:
-    r"""Minimize :math:`\sum_j \frac1p\log\sum_n (u_j[n] - c_j)^p` (p even, growing) over the
-    phases and an offset :math:`c_j` per input with BFGS. With the offset the norm approaches
-    half the peak-to-peak range, the numerator of the RPF, rather than the largest magnitude.
-    The phase gradient :math:`-a_k\,\mathrm{Im}(e^{j\phi_k}\overline{G_k})/\sum v^p`,
-    :math:`G = \mathrm{FFT}(v^{p-1})`, :math:`v = u - c`, costs one FFT."""
-    from scipy.optimize import minimize
-
-    scale = np.sqrt(np.bincount(cols, amp**2, minlength=m) / 2)      # rms of each input
-    nk = phi.size
-
-    def fun(x: np.ndarray, p: int) -> tuple[float, np.ndarray]:
-        v = _synth(n, rows, cols, amp, x[:nk], m) / scale - x[nk:]
-        # (1/p) log sum v^p = log vmax + (1/p) log sum (v/vmax)^p: no overflow at any p
-        vmax = np.max(np.abs(v), axis=0)
-        r = v / vmax
-        rp1 = r ** (p - 1)
-        s = (rp1 * r).sum(axis=0)
-        G = np.fft.rfft(rp1, axis=0)
-        den = vmax * s
-        g_phi = -(amp / scale[cols]) * np.imag(np.exp(1j * x[:nk]) * np.conj(G[rows, cols])) \
-            / den[cols]
-        g_c = -rp1.sum(axis=0) / den
-        return float(np.sum(np.log(vmax) + np.log(s) / p)), np.r_[g_phi, g_c]
-
-    best_phi = phi.copy()
-    best = relative_peak_factor(_synth(n, rows, cols, amp, phi, m))
-    x = np.r_[phi, np.zeros(m)]
-    for p in powers:
-        res = minimize(fun, x, args=(p,), jac=True, method="BFGS",
-                       options={"maxiter": 150, "gtol": 1e-9})
-        x = res.x
-        r = relative_peak_factor(_synth(n, rows, cols, amp, x[:nk], m))
-        better = r < best
-        if np.any(better):
-            sel = better[cols]
-            best_phi[sel], best[better] = x[:nk][sel], r[better]
-    return best_phi
-
-
 def _zero_start(n: int, dt: float, k: np.ndarray, amp: np.ndarray, phi: np.ndarray,
                 end_tolerance: float) -> tuple[float, np.ndarray]:
     """The time shift that puts one input's first sample on a zero crossing (refined to machine
@@ -388,7 +291,8 @@ def orthogonal_multisines(inputs: int | Sequence[str], duration: float, dt: floa
                           amplitude_deg: Any = 1.0, harmonics: Any = None, power: Any = None,
                           noise_every: int | None = None, periods: int = 1, seed: int | None = 0,
                           restarts: int = 3, iterations: int = 60,
-                          end_tolerance: float = 0.05) -> MultisineDesign:
+                          end_tolerance: float = 0.05,
+                          power_tolerance: float = 0.0) -> MultisineDesign:
     r"""Design orthogonal phase-optimized multisines for ``m`` inputs (Morelli; SIDPAC
     ``mkmsswp``).
 
@@ -427,6 +331,13 @@ def orthogonal_multisines(inputs: int | Sequence[str], duration: float, dt: floa
     end_tolerance
         The largest end sample, as a fraction of the peak, accepted when choosing the zero
         crossing to start on (the flattest crossing is used if none meets it).
+    power_tolerance
+        How far each harmonic's power may move from the requested spectrum, relative (0 to
+        1, default 0: exactly the spectrum). With :math:`\epsilon > 0` the final minimax polish
+        optimizes the amplitudes with the phases, :math:`a_k^2` within
+        :math:`[1-\epsilon, 1+\epsilon]` times the requested, each input's total power kept:
+        with interleaved harmonics 3 or 4 inputs x 10 harmonics reach RPF <= 1.1 at
+        :math:`\epsilon = 0.2` and not with a flat spectrum (docs/multi_input.md).
 
     Returns
     -------
@@ -455,6 +366,12 @@ def orthogonal_multisines(inputs: int | Sequence[str], duration: float, dt: floa
     if int(periods) < 1:
         raise InputError(f"periods must be >= 1, got {periods}", field="periods",
                          fix="give a whole number of periods")
+    tol = float(power_tolerance)
+    if not 0 <= tol < 1:
+        raise InputError(f"power_tolerance must be in [0, 1), got {power_tolerance!r}",
+                         field="power_tolerance",
+                         fix="give the relative power change allowed per harmonic, e.g. 0.2, "
+                             "or 0 for the exact spectrum")
     ks = _assign_harmonics(names, n, dt, omega_min, omega_max, harmonics, noise_every)
     period = n * dt
     freqs = [2 * np.pi * k / period for k in ks]
@@ -470,24 +387,16 @@ def orthogonal_multisines(inputs: int | Sequence[str], duration: float, dt: floa
     rpf0 = relative_peak_factor(_synth(n, rows, cols, amp, phi0, m))
     rng = np.random.default_rng(seed)
     starts = [phi0] + [rng.uniform(-np.pi, np.pi, phi0.size) for _ in range(int(restarts))]
-    powers = (8, 32, 128, 512)
-    best_phi, best = phi0.copy(), rpf0.copy()
-    one = [np.zeros(int(np.sum(cols == j)), int) for j in range(m)]
-    for start in starts:
-        phi = _clip_iterations(n, rows, cols, amp, start, m, int(iterations))   # all inputs
-        for j in range(m):      # the L_p problems are separate: one small BFGS per input
+    with threadpool_limits(limits=1, user_api="blas"):     # see _optimize_phases: 10-25x
+        best_phi, amp = _optimize_phases(n, rows, cols, amp, m, starts, int(iterations),
+                                         tol)
+        # per input: shift to a zero start, scale to the limit
+        shifts, phases, amps = np.zeros(m), [], []
+        for j in range(m):
             sel = cols == j
-            phj = _lp_polish(n, rows[sel], one[j], amp[sel], phi[sel], 1, powers)
-            r = relative_peak_factor(_synth(n, rows[sel], one[j], amp[sel], phj, 1))[0]
-            if r < best[j]:
-                best_phi[sel], best[j] = phj, r
-    # per input: shift to a zero start, scale to the limit
+            shifts[j], ph = _zero_start(n, dt, ks[j], amp[sel], best_phi[sel], end_tolerance)
+            phases.append(ph)
     limits = np.deg2rad(limits_deg)
-    shifts, phases, amps = np.zeros(m), [], []
-    for j in range(m):
-        sel = cols == j
-        shifts[j], ph = _zero_start(n, dt, ks[j], amp[sel], best_phi[sel], end_tolerance)
-        phases.append(ph)
     u1 = _synth(n, rows, cols, amp, np.concatenate(phases), m)
     gain = limits / np.max(np.abs(u1), axis=0)
     for j in range(m):
@@ -502,7 +411,7 @@ def orthogonal_multisines(inputs: int | Sequence[str], duration: float, dt: floa
         rpf=rpf, rpf_schroeder=rpf0, end_values=ends, time_shift=shifts, limits=limits,
         metadata={"method": "orthogonal phase-optimized multisines (Morelli)", "seed": seed,
                   "band": None if harmonics is not None else (omega_min, omega_max),
-                  "noise_every": noise_every})
+                  "noise_every": noise_every, "power_tolerance": tol})
 
 
 def write_input_file(design: MultisineDesign, path: str | Path) -> Path:
