@@ -76,6 +76,25 @@ def test_rpf_ten_harmonics_with_power_tolerance(m):
     _cross_spectra_vanish(d)
 
 
+# the lowest sampled RPF per input of an extensive search (flat spectrum, n = 2000): 300-400
+# random starts, each clipping + L_p (p = 8...512) + an SLSQP minimax of the sampled
+# peak-to-peak, plus 60 direct minimax starts and 150 basin-hopping steps (docs/multi_input.md)
+SEARCH_BEST = {3: [1.1296, 0.9736, 1.1345], 4: [0.9651, 1.1036, 0.9732, 1.1198]}
+
+
+@pytest.mark.parametrize("m", [3, 4])
+def test_flat_ten_harmonics_reach_the_global_search(m):
+    """Flat, 10 harmonics each: the default design (4 starts) comes within 0.5 % of the global
+    search's best on the inputs whose harmonics are offset (k = 3i+1, 3i+2, 4i+1, 4i+3), which
+    stay above 1.1: the done-when RPF <= 1.1 needs power_tolerance (above)."""
+    d = _design(m, 10)
+    r = _rpf(d.u)
+    hard = [j for j, b in enumerate(SEARCH_BEST[m]) if b > 1.1]
+    assert np.all(r[hard] <= 1.005 * np.array(SEARCH_BEST[m])[hard]), r
+    assert np.all(r <= 1.14), r
+    _cross_spectra_vanish(d)
+
+
 def test_minimax_polish_is_a_local_minimum_of_the_sampled_peak_to_peak():
     """From an L_p-polished start, the minimax polish lowers the sampled RPF, and no small phase
     change lowers it further (the first-order optimality of a minimax point, checked with

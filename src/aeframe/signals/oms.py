@@ -51,7 +51,13 @@ from threadpoolctl import threadpool_limits
 from ..core.errors import InputError
 from ..core.io import atomic_write_text
 from .inputs import _check_band, _check_dt, _n_samples, register_design
-from .peak_factor import _optimize_phases, _synth, relative_peak_factor, schroeder_phases
+from .peak_factor import (
+    _minimax_polish,
+    _optimize_phases,
+    _synth,
+    relative_peak_factor,
+    schroeder_phases,
+)
 
 
 @dataclass
@@ -286,6 +292,36 @@ def _zero_start(n: int, dt: float, k: np.ndarray, amp: np.ndarray, phi: np.ndarr
     return float(tau[c]), np.mod(shifted[c] + np.pi, 2 * np.pi) - np.pi
 
 
+# the minimax polish is for inputs of at most this many harmonics: with more, the L_p polish at
+# p = 512 is within a few 0.1 % of it and SLSQP's cost (~K^3 per step) reaches tens of seconds
+MINIMAX_HARMONICS = 40
+
+
+def _finish_input(n: int, dt: float, k: np.ndarray, amp: np.ndarray,
+                  candidates: Sequence[np.ndarray], power_tolerance: float,
+                  end_tolerance: float) -> tuple[float, np.ndarray, np.ndarray]:
+    """Shift, amplitudes and phases of one input: each candidate shifted to its zero start,
+    then (up to :data:`MINIMAX_HARMONICS` harmonics) minimax-polished with the start pinned;
+    the lowest sampled RPF wins. With a power tolerance every candidate is polished (moving
+    the powers changes which basin is best), else the two best."""
+    best: tuple[float, float, np.ndarray, np.ndarray] | None = None
+    nz = np.zeros(k.size, int)
+    for ph in candidates if power_tolerance > 0 else candidates[:2]:
+        shift, phs = _zero_start(n, dt, k, amp, ph, end_tolerance)
+        a = amp
+        if k.size <= MINIMAX_HARMONICS:
+            phs, a = _minimax_polish(n, k, amp, phs, power_tolerance, end_tolerance)
+            w = 2 * np.pi * k / n                              # rad per sample
+            for _ in range(3):          # SLSQP holds u(0) = 0 to ~1e-10: Newton to rounding
+                tau = np.cos(phs) @ a / (np.sin(phs) * w @ a)
+                phs = phs + w * tau
+        r = float(relative_peak_factor(_synth(n, k, nz, a, phs, 1))[0])
+        if best is None or r < best[0]:
+            best = (r, shift, np.mod(phs + np.pi, 2 * np.pi) - np.pi, a)
+    assert best is not None
+    return best[1], best[2], best[3]
+
+
 def orthogonal_multisines(inputs: int | Sequence[str], duration: float, dt: float,
                           omega_min: float | None = None, omega_max: float | None = None, *,
                           amplitude_deg: Any = 1.0, harmonics: Any = None, power: Any = None,
@@ -388,19 +424,20 @@ def orthogonal_multisines(inputs: int | Sequence[str], duration: float, dt: floa
     rng = np.random.default_rng(seed)
     starts = [phi0] + [rng.uniform(-np.pi, np.pi, phi0.size) for _ in range(int(restarts))]
     with threadpool_limits(limits=1, user_api="blas"):     # see _optimize_phases: 10-25x
-        best_phi, amp = _optimize_phases(n, rows, cols, amp, m, starts, int(iterations),
-                                         tol)
-        # per input: shift to a zero start, scale to the limit
+        found = _optimize_phases(n, rows, cols, amp, m, starts, int(iterations))
+        # per input: shift to a zero start, polish the peak-to-peak there, scale to the limit
         shifts, phases, amps = np.zeros(m), [], []
         for j in range(m):
             sel = cols == j
-            shifts[j], ph = _zero_start(n, dt, ks[j], amp[sel], best_phi[sel], end_tolerance)
+            shifts[j], ph, a = _finish_input(n, dt, ks[j], amp[sel], found[j], tol,
+                                             end_tolerance)
             phases.append(ph)
+            amps.append(a)
+    amp = np.concatenate(amps)
     limits = np.deg2rad(limits_deg)
     u1 = _synth(n, rows, cols, amp, np.concatenate(phases), m)
     gain = limits / np.max(np.abs(u1), axis=0)
-    for j in range(m):
-        amps.append(amp[cols == j] * gain[j])
+    amps = [a * g for a, g in zip(amps, gain, strict=True)]
     u1 = u1 * gain
     u = np.tile(u1, (int(periods), 1))
     rpf = relative_peak_factor(u1)

@@ -120,8 +120,9 @@ def _lp_polish(n: int, rows: np.ndarray, cols: np.ndarray, amp: np.ndarray, phi:
 
 
 def _minimax_polish(n: int, k: np.ndarray, amp: np.ndarray, phi: np.ndarray,
-                    power_tolerance: float = 0.0, rounds: int = 20,
-                    band: float = 0.5, spread: int = 2) -> tuple[np.ndarray, np.ndarray]:
+                    power_tolerance: float = 0.0, end_tolerance: float | None = None,
+                    rounds: int = 20, band: float = 0.5,
+                    spread: int = 2) -> tuple[np.ndarray, np.ndarray]:
     r"""Minimize one input's sampled peak-to-peak exactly: SLSQP on
 
     .. math::
@@ -134,8 +135,13 @@ def _minimax_polish(n: int, k: np.ndarray, amp: np.ndarray, phi: np.ndarray,
     constrained samples). The samples are refreshed each round, until three rounds in a row
     fail. With ``power_tolerance``
     :math:`\epsilon > 0` each amplitude may also move, :math:`a_k^2 \in [1-\epsilon, 1+\epsilon]`
-    times its own, the total power (the rms) held fixed. Returns the phases and amplitudes of
-    the lowest RPF seen (the start's if no round improved it)."""
+    times its own, the total power (the rms) held fixed. With ``end_tolerance`` the start is
+    pinned: :math:`u(t_0) = 0` stays (an equality constraint) and the last sample stays within
+    ``end_tolerance`` times the peak (or the start's value, if larger) -- the polish then runs
+    after the zero-start shift, on the samples the design returns, since a minimax optimum has
+    many samples at the peak and a later fractional-sample shift would expose the peaks between
+    them. Returns the phases and amplitudes of the lowest RPF seen (the start's if no round
+    improved it)."""
     from scipy.optimize import minimize
 
     K = k.size
@@ -156,6 +162,18 @@ def _minimax_polish(n: int, k: np.ndarray, amp: np.ndarray, phi: np.ndarray,
                    for i in range(K)] if free else [])
     total = float(np.sum(a0**2))
     step, fails = 0.3, 0
+    E = (2 * np.pi / n) * np.outer([0, n - 1], k)             # the first and last sample
+    end_bound = max(abs(u[-1]), (end_tolerance or 0.0) * np.max(np.abs(u)))
+
+    def ends_of(z: np.ndarray) -> np.ndarray:
+        return np.cos(E + z[:K]) @ (z[K:2 * K] if free else a0)
+
+    def ends_jac(z: np.ndarray) -> np.ndarray:
+        am = z[K:2 * K] if free else a0
+        d = -np.sin(E + z[:K]) * am
+        d = np.c_[d, np.cos(E + z[:K])] if free else d
+        return np.c_[d, np.zeros((2, 2))]
+
     for _ in range(rounds):
         c0, t0 = 0.5 * (u.max() + u.min()), 0.5 * np.ptp(u)
         v = u - c0
@@ -181,6 +199,11 @@ def _minimax_polish(n: int, k: np.ndarray, amp: np.ndarray, phi: np.ndarray,
             return np.r_[np.c_[-d, one, one], np.c_[d, -one, one]]
 
         cs: list[dict[str, Any]] = [{"type": "ineq", "fun": cons, "jac": jac}]
+        if end_tolerance is not None:
+            cs += [{"type": "eq", "fun": lambda z: np.array([ends_of(z)[0]]),
+                    "jac": lambda z: ends_jac(z)[:1]},
+                   {"type": "ineq", "fun": lambda z: end_bound - np.array([1, -1]) * ends_of(z)[1],
+                    "jac": lambda z: -np.array([[1.0], [-1.0]]) * ends_jac(z)[1:]}]
         if free:
             cs.append({"type": "eq", "fun": lambda z: np.array([np.sum(z[K:2 * K]**2) - total]),
                        "jac": lambda z: np.r_[np.zeros(K), 2 * z[K:2 * K], 0.0, 0.0][None, :]})
@@ -205,18 +228,15 @@ def _minimax_polish(n: int, k: np.ndarray, amp: np.ndarray, phi: np.ndarray,
 
 
 def _optimize_phases(n: int, rows: np.ndarray, cols: np.ndarray, amp: np.ndarray, m: int,
-                     starts: Sequence[np.ndarray], iterations: int,
-                     power_tolerance: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
-    """The lowest-RPF phases (and amplitudes) per input over the starts: clipping and the L_p
-    polish from every start, then the minimax polish of each input's best (with
-    ``power_tolerance`` of every start's: moving the powers changes which basin is best).
+                     starts: Sequence[np.ndarray], iterations: int) -> list[list[np.ndarray]]:
+    """Per input, the phases reached from every start by clipping and the L_p polish, lowest
+    sampled RPF first (the caller shifts and minimax-polishes them).
 
     Run it with one BLAS thread (the caller does): scipy's BFGS updates its inverse Hessian with
     small dense matrix products, and OpenBLAS hands those to its thread pool, whose wake-ups
-    on a loaded machine cost more than the products (flexwing's default input: 130-280 s at
-    load 7 on 2 cores with threads, 11 s without)."""
+    on a loaded machine cost more than the products (flexwing's default input: 130-290 s at
+    load 7-9 on 2 cores with threads, 11-13 s without)."""
     powers = (8, 32, 128, 512)
-    best_phi, best_amp, best = starts[0].copy(), amp.copy(), np.full(m, np.inf)
     one = [np.zeros(int(np.sum(cols == j)), int) for j in range(m)]
     found: list[list[np.ndarray]] = [[] for _ in range(m)]
     for start in starts:
@@ -224,14 +244,10 @@ def _optimize_phases(n: int, rows: np.ndarray, cols: np.ndarray, amp: np.ndarray
         for j in range(m):      # the L_p problems are separate: one small BFGS per input
             sel = cols == j
             found[j].append(_lp_polish(n, rows[sel], one[j], amp[sel], phi[sel], 1, powers))
+    out = []
     for j in range(m):
         sel = cols == j
-        k, a = rows[sel], amp[sel]
-        r_lp = [relative_peak_factor(_synth(n, k, one[j], a, ph, 1))[0] for ph in found[j]]
-        order = np.argsort(r_lp) if power_tolerance > 0 else np.argsort(r_lp)[:1]
-        for i in order:
-            ph, aj = _minimax_polish(n, k, a, found[j][i], power_tolerance)
-            r = relative_peak_factor(_synth(n, k, one[j], aj, ph, 1))[0]
-            if r < best[j]:
-                best_phi[sel], best_amp[sel], best[j] = ph, aj, r
-    return best_phi, best_amp
+        r = [relative_peak_factor(_synth(n, rows[sel], one[j], amp[sel], ph, 1))[0]
+             for ph in found[j]]
+        out.append([found[j][i] for i in np.argsort(r, kind="stable")])
+    return out
