@@ -28,10 +28,14 @@ and are then optimized for the minimum **relative peak factor**
 (1 for a single sinusoid): iterative clipping (Van der Ouderaa, Schoukens & Renneboog, IEEE
 Trans. Instrum. Meas. 37, 1988) followed by minimizing the :math:`L_p` norm of the signal for
 growing :math:`p` (Guillaume et al., IEEE Trans. Circuits Syst. 38, 1991), a smooth stand-in for
-the peak, with its exact gradient from one FFT. Each input is finally shifted in time so that it
-starts at a zero crossing (Morelli's time shift; the crossing where the signal is flattest, so the
-last sample is near zero too) -- a shift changes the phases, not the harmonics, the power or the
-RPF of the continuous waveform -- and scaled to its amplitude limit.
+the peak, with its exact gradient from one FFT (:mod:`aeframe.signals.peak_factor`). Each input
+is then shifted in time so that it starts at a zero crossing (Morelli's time shift; the crossing
+where the signal is flattest, so the last sample is near zero too) -- a shift changes the phases,
+not the harmonics, the power or the RPF of the continuous waveform -- and, with up to 40
+harmonics, its sampled peak-to-peak is minimized exactly (SLSQP minimax, the first sample held at
+zero); finally it is scaled to its amplitude limit. The phase optimization runs with one BLAS
+thread (``threadpoolctl``): scipy's BFGS makes many small matrix products, which a BLAS thread
+pool on a loaded machine slows 10-25x.
 
 Frequencies are in rad/s, amplitudes in rad (limits given in deg), times in s.
 """
@@ -363,7 +367,8 @@ def orthogonal_multisines(inputs: int | Sequence[str], duration: float, dt: floa
     restarts
         Random phase sets tried besides Schroeder's; the lowest RPF per input wins.
     iterations
-        Clipping iterations per start (then an :math:`L_p` polish, p = 8...512).
+        Clipping iterations per start (then an :math:`L_p` polish, p = 8...512, and for inputs
+        of at most 40 harmonics the minimax polish of the two best starts).
     end_tolerance
         The largest end sample, as a fraction of the peak, accepted when choosing the zero
         crossing to start on (the flattest crossing is used if none meets it).

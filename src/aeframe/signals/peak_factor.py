@@ -108,8 +108,10 @@ def _lp_polish(n: int, rows: np.ndarray, cols: np.ndarray, amp: np.ndarray, phi:
     best = relative_peak_factor(_synth(n, rows, cols, amp, phi, m))
     x = np.r_[phi, np.zeros(m)]
     for p in powers:
+        # BFGS needs a few steps per variable: 150 stopped flexwing's 104-harmonic inputs at
+        # RPF 1.19 / 1.08 / 1.16 instead of 1.14 / 0.98 / 1.08
         res = minimize(fun, x, args=(p,), jac=True, method="BFGS",
-                       options={"maxiter": 150, "gtol": 1e-9})
+                       options={"maxiter": max(150, 6 * nk), "gtol": 1e-9})
         x = res.x
         r = relative_peak_factor(_synth(n, rows, cols, amp, x[:nk], m))
         better = r < best
