@@ -7,7 +7,7 @@ Every case is a named error (``InputError`` and subclasses, with ``field`` and `
 command line one ``error:`` line, no traceback), or a specific warning with the result flagged,
 or the right numbers checked against an independent computation. Cases that passed before this
 corpus are part of it too; the ones fixed with it say so (``# fixed``). Cases whose fix belongs
-in a module other work was changing at the time are ``xfail(strict=True)`` with the reason.
+in a module other work was changing at the time were fixed after it landed (``# fixed``).
 """
 
 from __future__ import annotations
@@ -462,10 +462,7 @@ def test_frequency_file_with_inputs_in_another_order(mimo_file, tmp_path, estima
         assert got.std[n] == pytest.approx(ref.std[n], rel=1e-5), n
 
 
-@pytest.mark.xfail(strict=True, reason="signals/mimo.py (being changed by other work): "
-                   "mimo_response('auto') swallows oms_response's 'no noise-only frequencies' "
-                   "DataError and falls back to conditioned spectra without a word")
-def test_fre_on_a_record_without_noise_only_harmonics_says_so():
+def test_fre_on_a_record_without_noise_only_harmonics_says_so():   # fixed
     """Every bin of a one-period record carries one input's harmonic: the OMS noise estimate is
     impossible; fre silently used conditioned spectra instead (its result flagged only by the
     adequacy check). Expected: a warning naming the missing noise-only frequencies."""
@@ -731,21 +728,12 @@ def test_orthogonal_multisines_bad_arguments(label, kw, field):
     assert e.value.field == field and e.value.fix
 
 
-_OMS_XFAIL = "signals/oms.py (being changed by other work): "
-
-
 @pytest.mark.parametrize("label,kw,field", [
-    pytest.param("fractional periods", {**_BAND, "periods": 1.5}, "periods",
-                 marks=pytest.mark.xfail(strict=True, reason=_OMS_XFAIL + "periods=1.5 is "
-                                         "silently one period (no named error)")),
-    pytest.param("duration a string", {**_BAND, "duration": "20"}, "duration",
-                 marks=pytest.mark.xfail(strict=True, reason=_OMS_XFAIL + "a raw numpy "
-                                         "TypeError from np.isfinite")),
-    pytest.param("negative restarts", {**_BAND, "restarts": -1}, "restarts",
-                 marks=pytest.mark.xfail(strict=True, reason=_OMS_XFAIL + "restarts=-1 is "
-                                         "silently 0")),
+    ("fractional periods", {**_BAND, "periods": 1.5}, "periods"),            # fixed
+    ("duration a string", {**_BAND, "duration": "20"}, "duration"),          # fixed
+    ("negative restarts", {**_BAND, "restarts": -1}, "restarts"),            # fixed
 ], ids=["fractional periods", "duration a string", "negative restarts"])
-def test_orthogonal_multisines_bad_arguments_not_yet_named(label, kw, field):
+def test_orthogonal_multisines_bad_arguments_named(label, kw, field):
     kw = {"restarts": 0, **kw}
     with pytest.raises(InputError) as e:
         orthogonal_multisines(**kw)
@@ -767,10 +755,8 @@ def test_write_input_file_to_an_impossible_path(oms_design, tmp_path, where):
     assert e.value.field == "path" and str(path) in str(e.value) and e.value.fix
 
 
-@pytest.mark.xfail(strict=True, reason=_OMS_XFAIL + "write_input_file(ndarray) is a raw "
-                   "AttributeError ('numpy.ndarray' object has no attribute 'names')")
-def test_write_input_file_of_samples_instead_of_a_design(tmp_path):
-    with pytest.raises(InputError):
+def test_write_input_file_of_samples_instead_of_a_design(tmp_path):   # fixed
+    with pytest.raises(InputError, match="MultisineDesign"):
         write_input_file(np.zeros((10, 2)), tmp_path / "x.csv")
 
 

@@ -33,13 +33,17 @@ from ..core.errors import InputError
 
 
 def _n_samples(duration: float, dt: float, what: str) -> int:
-    if not (np.isfinite(duration) and duration > 0):
+    if isinstance(duration, bool) or not isinstance(duration, int | float | np.number) or not (
+            np.isfinite(duration) and duration > 0):
         raise InputError(f"{what} must be > 0 s, got {duration!r}", field=what,
                          fix="give a positive duration in seconds")
     return int(round(duration / dt))
 
 
 def _check_dt(dt: float) -> float:
+    if isinstance(dt, bool) or not isinstance(dt, int | float | np.number):
+        raise InputError(f"sample interval must be a number of seconds, got {dt!r}", field="dt",
+                         fix="give a positive sample interval (e.g. dt=0.01)")
     dt = float(dt)
     if not (np.isfinite(dt) and dt > 0):
         raise InputError(f"sample interval must be > 0 s, got {dt!r}", field="dt",

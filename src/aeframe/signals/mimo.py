@@ -93,9 +93,9 @@ from typing import Any
 
 import numpy as np
 
-from ..core.errors import DataError, EstimationWarning, InputError
+from ..core.errors import DataError, DataWarning, EstimationWarning, InputError
 from .fourier import fourier_transform
-from .mimo_noise import _interp, equivalent_averages, shrink_to_diagonal
+from .mimo_noise import NoNoiseBinsError, _interp, equivalent_averages, shrink_to_diagonal
 
 HOLDS = ("none", "zoh", "zoh-mid")
 
@@ -324,7 +324,7 @@ def oms_response(u: Any, y: Any, dt: float, frequencies: Any = None, *,
     lo, hi = excited[0], excited[-1]
     noise = usable[(owner[usable] < 0) & (usable >= lo - n_noise) & (usable <= hi + n_noise)]
     if noise.size < 2:
-        raise DataError(
+        raise NoNoiseBinsError(
             "no noise-only frequencies near the band: every bin is excited, so the noise "
             "cannot be measured", field="u",
             fix="record two or more periods of the design, or design it with noise_every "
@@ -627,7 +627,12 @@ def mimo_response(data: Any, method: str = "auto", *, inputs: Sequence[str] | No
         try:
             res = oms_response(u, y, data.dt, input_names=ins, output_names=outs,
                                input_hold=hold, **opts_for(oms_response))
-        except DataError:
+        except NoNoiseBinsError as exc:
+            # an orthogonal multisine whose noise cannot be measured: not the analysis asked for
+            warnings.warn(f"{src}: OMS responses need noise-only frequencies ({exc}); "
+                          f"conditioned spectra used instead. {exc.fix}", DataWarning, 2)
+            method_used = "spectral"
+        except DataError:          # not an OMS record: conditioned spectra are the analysis
             method_used = "spectral"
         else:
             res.metadata["source"] = f"MIMO response of {src}"
@@ -640,11 +645,5 @@ def mimo_response(data: Any, method: str = "auto", *, inputs: Sequence[str] | No
     return res
 
 
-__all__ = [
-    "MimoResponse",
-    "oms_response",
-    "spectral_response",
-    "equivalent_averages",
-    "mimo_response",
-    "shrink_to_diagonal",
-]
+__all__ = ["MimoResponse", "oms_response", "spectral_response", "equivalent_averages",
+           "mimo_response", "shrink_to_diagonal"]

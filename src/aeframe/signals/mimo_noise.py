@@ -15,9 +15,15 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..core.errors import InputError
+from ..core.errors import DataError, InputError
 
-__all__ = ["equivalent_averages", "shrink_to_diagonal"]
+__all__ = ["NoNoiseBinsError", "equivalent_averages", "shrink_to_diagonal"]
+
+
+class NoNoiseBinsError(DataError):
+    """An orthogonal-multisine record without noise-only frequencies near its band: its
+    responses are exact but their uncertainty cannot be measured (``mimo_response("auto")``
+    says so and falls back to conditioned spectra)."""
 
 
 def _interp(w_src: np.ndarray, w_dst: np.ndarray, vals: np.ndarray, var: np.ndarray,

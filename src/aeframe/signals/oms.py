@@ -404,9 +404,11 @@ def orthogonal_multisines(inputs: int | Sequence[str], duration: float, dt: floa
         raise InputError(f"amplitude limit of input(s) {bad} is not > 0 deg: nothing would be "
                          "excited", field="amplitude_deg",
                          fix="give each effector a positive amplitude limit in deg (e.g. 2)")
-    if int(periods) < 1:
-        raise InputError(f"periods must be >= 1, got {periods}", field="periods",
-                         fix="give a whole number of periods")
+    for what, v, least in (("periods", periods, 1), ("restarts", restarts, 0),
+                           ("iterations", iterations, 0)):
+        if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < least:
+            raise InputError(f"{what} must be a whole number >= {least}, got {v!r}", field=what,
+                             fix=f"give a whole number of {what} (e.g. {what}={max(least, 1)})")
     tol = float(power_tolerance)
     if not 0 <= tol < 1:
         raise InputError(f"power_tolerance must be in [0, 1), got {power_tolerance!r}",
@@ -467,6 +469,10 @@ def write_input_file(design: MultisineDesign, path: str | Path) -> Path:
     -------
     pathlib.Path
     """
+    if not isinstance(design, MultisineDesign):
+        raise InputError(f"write_input_file takes a MultisineDesign, got {type(design).__name__}",
+                         field="design", fix="pass the result of orthogonal_multisines(...) (its "
+                                             "names, time and samples are written)")
     buf = io.StringIO()
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(["time", *design.names])
