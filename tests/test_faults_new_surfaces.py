@@ -298,8 +298,6 @@ CONTROLS_ERRORS = [
     ("effector derivative in [derivatives]", ("Cm_q = -10.0\n", "Cm_q = -10.0\nCz_bf = -0.3\n"),
      "derivatives.Cz_bf"),
     ("effector named q", ("[controls.bf]", "[controls.q]"), "controls.q"),
-    # fixed: 'thrust' was accepted, and nonlinear-flexible then had two inputs named thrust
-    ("effector named thrust", ("[controls.bf]", "[controls.thrust]"), "controls.thrust"),
 ]
 
 
@@ -309,6 +307,20 @@ def test_controls_table_bad_entries(label, edit, field):
     with pytest.raises(AircraftError) as e:
         aeframe.aero.aircraft.parse_aircraft(FLEXWING.replace(edit[0], edit[1], 1), source="x.toml")
     assert e.value.field == field and e.value.fix and "x.toml" in str(e.value)
+
+
+def test_effector_named_thrust_clashes_only_with_a_measured_thrust():
+    """fixed: 'thrust' was accepted and nonlinear-flexible then had two inputs named thrust; an
+    effector may carry the name for the linear models (and nonlinear-flexible with the file's
+    constant thrust), the measured-thrust model refuses it by name."""
+    ac = aeframe.aero.aircraft.parse_aircraft(FLEXWING.replace("[controls.bf]",
+                                                               "[controls.thrust]"), source="x.toml")
+    assert "thrust" in aeframe.get_model("full", ac).input_names
+    assert aeframe.get_model("nonlinear-flexible", ac, thrust="constant").input_names.count(
+        "thrust") == 1
+    with pytest.raises(ParameterError) as e:
+        aeframe.get_model("nonlinear-flexible", ac)
+    assert e.value.field == "thrust" and "thrust='constant'" in e.value.fix
 
 
 def test_controls_table_duplicate_effector():
@@ -767,3 +779,12 @@ def test_write_input_file_round_trip(oms_design, tmp_path):
     assert list(raw.dtype.names) == ["time", "a", "b"]
     assert np.array_equal(raw["a"], np.asarray(oms_design.u)[:, 0])
     assert np.allclose(np.diff(raw["time"]), 0.02)
+
+
+def test_orthogonal_multisines_take_numpy_scalars_and_whole_floats():
+    """The argument checks refuse strings, bools and fractions, not numbers in another type:
+    a 0-d array duration, a numpy dt, whole-valued floats for the counts."""
+    a = orthogonal_multisines(["a", "b"], np.array(20.0), np.float64(0.02), 0.5, 10,
+                              restarts=1.0, periods=2.0)
+    b = orthogonal_multisines(["a", "b"], 20, 0.02, 0.5, 10, restarts=1, periods=2)
+    assert a.periods == 2 and np.array_equal(a.u, b.u)

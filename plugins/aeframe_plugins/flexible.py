@@ -117,6 +117,10 @@ class NonlinearFlexible(NonlinearModel):
                                      "aircraft file's trim thrust)")
         self.thrust = thrust
         self.controls = list(ac.control_names)
+        if thrust == "measured" and "thrust" in self.controls:    # two inputs of one name
+            raise ParameterError(f"{ac.name} has an effector named 'thrust', the measured thrust "
+                                 "input's name", field="thrust", fix="rename the effector in "
+                                 "its [controls] table, or thrust='constant'")
         self.modes, self.residualized = quasi.mode_partition(modes, residualized, ac.n_modes)
         self._retained = sorted(self.modes + self.residualized)
         # positions of the dynamic and the residualized modes among the retained ones

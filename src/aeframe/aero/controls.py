@@ -23,8 +23,7 @@ _CONTROL_KEYS = {"description", "limits", "Cz", "Cm", "Cx", "Ceta"}
 #: names an effector may not take: the model's other variables and channels (a parameter name
 #: ``Cz_<name>`` or an input ``<name>`` would collide with them)
 RESERVED_CONTROL_NAMES = frozenset({"alpha", "q", "eta", "etadot", "V", "theta", "const", "time",
-                                    "a_z", "a_x", "q_dot", "0",
-                                    "thrust"})   # the nonlinear models' measured input
+                                    "a_z", "a_x", "q_dot", "0"})
 #: an effector name: letters/digits in ``_``-separated words that start with a letter (no word
 #: of digits only: parameter names carry mode numbers as such words)
 _CONTROL_NAME = re.compile(r"[A-Za-z][A-Za-z0-9]*(?:_[A-Za-z][A-Za-z0-9]*)*")

@@ -32,16 +32,21 @@ import numpy as np
 from ..core.errors import InputError
 
 
+def _real_scalar(x: Any) -> bool:
+    """A real number: a Python or numpy scalar or a 0-d numeric array (not a bool, a string)."""
+    return (not isinstance(x, bool | np.bool_) and np.ndim(x) == 0
+            and np.asarray(x).dtype.kind in "iuf")
+
+
 def _n_samples(duration: float, dt: float, what: str) -> int:
-    if isinstance(duration, bool) or not isinstance(duration, int | float | np.number) or not (
-            np.isfinite(duration) and duration > 0):
-        raise InputError(f"{what} must be > 0 s, got {duration!r}", field=what,
+    if not _real_scalar(duration) or not (np.isfinite(duration) and duration > 0):
+        raise InputError(f"{what} must be a number of seconds > 0, got {duration!r}", field=what,
                          fix="give a positive duration in seconds")
     return int(round(duration / dt))
 
 
 def _check_dt(dt: float) -> float:
-    if isinstance(dt, bool) or not isinstance(dt, int | float | np.number):
+    if not _real_scalar(dt):
         raise InputError(f"sample interval must be a number of seconds, got {dt!r}", field="dt",
                          fix="give a positive sample interval (e.g. dt=0.01)")
     dt = float(dt)

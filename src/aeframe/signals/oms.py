@@ -406,7 +406,9 @@ def orthogonal_multisines(inputs: int | Sequence[str], duration: float, dt: floa
                          fix="give each effector a positive amplitude limit in deg (e.g. 2)")
     for what, v, least in (("periods", periods, 1), ("restarts", restarts, 0),
                            ("iterations", iterations, 0)):
-        if isinstance(v, bool) or not isinstance(v, int | np.integer) or v < least:
+        # a whole number, also as a float (2.0) or numpy scalar; not 1.5, not True
+        if isinstance(v, bool | np.bool_) or np.ndim(v) != 0 or np.asarray(v).dtype.kind \
+                not in "iuf" or not np.isfinite(v) or v != int(v) or v < least:
             raise InputError(f"{what} must be a whole number >= {least}, got {v!r}", field=what,
                              fix=f"give a whole number of {what} (e.g. {what}={max(least, 1)})")
     tol = float(power_tolerance)
