@@ -66,11 +66,8 @@ def innovation_sensitivities(sys: AugmentedSystem, theta: np.ndarray, step: np.n
     if isinstance(sys, NonlinearAugmentedModel):
         return _nonlinear_innovation_sensitivities(sys, theta, step, z0, P0, Q, R, data,
                                                    n_samples)
-    ns, k, ny = sys.ns, sys.k, sys.ny
-    sel = np.r_[np.arange(ns), np.arange(ns + k, sys.L)]
-    m = sel.size
+    k = sys.k
     TH = theta + np.concatenate((np.zeros((1, k)), np.diag(step), -np.diag(step)))
-    nB = TH.shape[0]
     _, _, C, D = sys.matrices(TH)
     mats = [sys.step_matrices(th) for th in TH]
     Ph = np.array([a for a, _ in mats])
@@ -79,41 +76,18 @@ def innovation_sensitivities(sys: AugmentedSystem, theta: np.ndarray, step: np.n
         Phi, G0, G1 = Ph, Gh, np.zeros_like(Gh)
     else:                              # two half steps, as AugmentedModel.step_map
         Phi, G0, G1 = Ph @ Ph, Ph @ Gh, Gh
-    y, u = data.outputs[:n_samples], data.inputs[:n_samples]
-    N = y.shape[0]
-    x = np.repeat(z0[sel][None], nB, axis=0)
-    P = np.repeat(P0[np.ix_(sel, sel)][None], nB, axis=0)
-    Qm = Q[np.ix_(sel, sel)]
-    nb = m - ns
-    innov = np.empty((nB, N, ny))
-    S_all = np.empty((N, ny, ny))
-    Ct = np.swapaxes(C, 1, 2)
+    u = data.inputs[:n_samples]
     Du = np.einsum("bij,nj->nbi", D, u)
     # the input terms of every step at once: (N - 1, B, n_s)
     Gu = np.einsum("bij,nj->nbi", G0, u[:-1]) + np.einsum("bij,nj->nbi", G1, u[1:])
-    for n in range(N):
-        yp = np.einsum("bij,bj->bi", C, x[:, :ns]) + Du[n]
-        HP = C @ P[:, :ns, :]                                   # (B, ny, m)
-        if nb:
-            yp += x[:, ns:]
-            HP += P[:, ns:, :]
-        S = HP[:, :, :ns] @ Ct + R
-        if nb:
-            S += HP[:, :, ns:]
-        S = symmetric(S)
-        e = y[n] - yp
-        innov[:, n] = e
-        S_all[n] = S[0]
-        Kt = np.linalg.solve(S, HP)                             # K^T, (B, ny, m)
-        x = x + np.einsum("bji,bj->bi", Kt, e)
-        P = symmetric(P - np.swapaxes(HP, 1, 2) @ Kt)
-        if n < N - 1:
-            x[:, :ns] = np.einsum("bij,bj->bi", Phi, x[:, :ns]) + Gu[n]
-            P[:, :ns, :] = Phi @ P[:, :ns, :]
-            P[:, :, :ns] = P[:, :, :ns] @ np.swapaxes(Phi, 1, 2)
-            P = P + Qm
-    psi = np.moveaxis((innov[1:k + 1] - innov[k + 1:]) / (2.0 * step[:, None, None]), 0, -1)
-    return innov[0], S_all, psi
+
+    def measure(n: int, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return np.einsum("bij,bj->bi", C, X) + Du[n], C
+
+    def predict(n: int, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return np.einsum("bij,bj->bi", Phi, X) + Gu[n], Phi
+
+    return _fixed_parameter_filters(sys, step, z0, P0, Q, R, data, n_samples, measure, predict)
 
 
 def _nonlinear_innovation_sensitivities(sys: NonlinearAugmentedModel, theta: np.ndarray,
@@ -128,26 +102,48 @@ def _nonlinear_innovation_sensitivities(sys: NonlinearAugmentedModel, theta: np.
     it), so the central differences are as good as the linear filter's. For the ``ukf`` this is
     the extended filter's prediction-error criterion, not the unscented one's (the two agree to
     the second order terms the sigma points add)."""
+    k = sys.k
+    TH = theta + np.concatenate((np.zeros((1, k)), np.diag(step), -np.diag(step)))
+    p = sys.values(TH)
+    u, oi = data.inputs[:n_samples], sys.out_idx
+
+    def measure(n: int, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        uu = np.broadcast_to(u[n], (X.shape[0], u.shape[1]))
+        t = sys._time(n)
+        return (sys.model.evaluate("h", X, uu, p, t)[:, oi],
+                sys.model.jacobian("h", X, uu, p, t)[0][:, oi])
+
+    def predict(n: int, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        xn, Fx, _ = sys.sim.step(X, p, n, jacobian=True)
+        assert Fx is not None
+        return xn, Fx
+
+    return _fixed_parameter_filters(sys, step, z0, P0, Q, R, data, n_samples, measure, predict)
+
+
+def _fixed_parameter_filters(sys: AugmentedSystem, step: np.ndarray, z0: np.ndarray,
+                             P0: np.ndarray, Q: np.ndarray, R: np.ndarray,
+                             data: TimeSeriesData, n_samples: int | None, measure: Any,
+                             predict: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The ``2k + 1`` Kalman filters of the model states and biases (parameters held at the
+    rows of ``theta +- step``) in one batched pass, and the central differences of their
+    innovations. ``measure(n, X)`` gives the predicted measurement of the states ``X`` (B, n_s)
+    at sample ``n`` and its Jacobian (B, n_y, n_s); ``predict(n, X)`` the states one step on
+    and the transition (B, n_s, n_s) -- the linear model's exact discretization or the
+    nonlinear model's RK4 step and its Jacobian; the bias states are constant."""
     ns, k, ny = sys.ns, sys.k, sys.ny
     sel = np.r_[np.arange(ns), np.arange(ns + k, sys.L)]
     nb = sel.size - ns
-    TH = theta + np.concatenate((np.zeros((1, k)), np.diag(step), -np.diag(step)))
-    nB = TH.shape[0]
-    p = sys.values(TH)
-    y, u = data.outputs[:n_samples], data.inputs[:n_samples]
+    nB = 2 * k + 1
+    y = data.outputs[:n_samples]
     N = y.shape[0]
     x = np.repeat(z0[sel][None], nB, axis=0)
     P = np.repeat(P0[np.ix_(sel, sel)][None], nB, axis=0)
     Qm = Q[np.ix_(sel, sel)]
     innov = np.empty((nB, N, ny))
     S_all = np.empty((N, ny, ny))
-    oi = sys.out_idx
     for n in range(N):
-        X = np.ascontiguousarray(x[:, :ns])
-        uu = np.broadcast_to(u[n], (nB, u.shape[1]))
-        t = sys._time(n)
-        yp = sys.model.evaluate("h", X, uu, p, t)[:, oi]
-        Hx = sys.model.jacobian("h", X, uu, p, t)[0][:, oi]      # (B, ny, ns)
+        yp, Hx = measure(n, np.ascontiguousarray(x[:, :ns]))
         HP = Hx @ P[:, :ns, :]                                   # (B, ny, m)
         if nb:
             yp = yp + x[:, ns:]
@@ -163,11 +159,10 @@ def _nonlinear_innovation_sensitivities(sys: NonlinearAugmentedModel, theta: np.
         x = x + np.einsum("bji,bj->bi", Kt, e)
         P = symmetric(P - np.swapaxes(HP, 1, 2) @ Kt)
         if n < N - 1:
-            xn, Fx, _ = sys.sim.step(np.ascontiguousarray(x[:, :ns]), p, n, jacobian=True)
-            assert Fx is not None
+            xn, F = predict(n, np.ascontiguousarray(x[:, :ns]))
             x[:, :ns] = xn
-            P[:, :ns, :] = Fx @ P[:, :ns, :]
-            P[:, :, :ns] = P[:, :, :ns] @ np.swapaxes(Fx, 1, 2)
+            P[:, :ns, :] = F @ P[:, :ns, :]
+            P[:, :, :ns] = P[:, :, :ns] @ np.swapaxes(F, 1, 2)
             P = P + Qm
     psi = np.moveaxis((innov[1:k + 1] - innov[k + 1:]) / (2.0 * step[:, None, None]), 0, -1)
     return innov[0], S_all, psi
