@@ -215,3 +215,134 @@ def test_fdmle_is_unbiased_beyond_the_default_band_cap():
                                                                    d)
         off.append(max(abs(r.estimates[p] - truth[p]) / r.std[p] for p in r.parameter_names))
     assert off[0] < 0.01 and off[1] > 0.5, off
+
+
+def test_measured_inputs_see_the_continuous_response_held_ones_the_sampled():
+    """C2 longitudinal with V and theta measured, 50 Hz, ``"zoh"``: a record from an
+    independent event simulation (the elevator held; V, theta smooth outputs of a third-order
+    filter of a second held sequence, simulated with the aircraft) transformed by
+    ``time_to_frequency(measured=["V", "theta"])``. With the response the data's metadata asks
+    for (``sampled_response_options``: held column sampled, measured columns continuous) the
+    model matches the empirical ``Z/U_delta`` to the cubic rule's accuracy (measured 6.5e-7 of
+    each output's peak, a_z; 2e-8 the others); with the held response in every column (the old
+    behaviour) a_z is off by 5.3e-3 of its peak (the V column's feed-through D e^{j w dt/2}/sinc
+    instead of D: 12.5 % at omega dt = 0.25), with the continuous one everywhere 8.3e-3 (and
+    7.7e-2 in q_dot). The elevator column matches a record of the elevator alone to 1e-11."""
+    from aeframe.core.data import TimeSeriesData
+    from aeframe.core.sampling import sampled_response_options
+    from aeframe.signals.fourier import bin_frequencies, time_to_frequency
+
+    dt, hold, N = 0.02, "zoh", 3200
+    model = aeframe.get_model("rigid", "c2", rigid_body="longitudinal",
+                              measured_inputs=["V", "theta"])
+    assert model.input_names == ["delta", "V", "theta"]
+    ss = model.statespace()
+    A, B, C, D = (np.asarray(getattr(ss, m), dtype=float) for m in "ABCD")
+    n = A.shape[0]
+    # the measured variables: a triple pole at -4 rad/s driven by a held sequence; V and theta
+    # two of its states (smooth: their third derivative is the first to jump)
+    Ae = np.array([[-4.0, 1.0, 0.0], [0.0, -4.0, 1.0], [0.0, 0.0, -4.0]])
+    Be = np.array([[0.0], [0.0], [64.0]])
+    cV, cth = np.array([3.0, 0.0, 0.0]), np.array([0.0, 0.02, 0.0])
+    Aa = np.block([[A, B[:, 1:2] * cV + B[:, 2:3] * cth], [np.zeros((3, n)), Ae]])
+    Ba = np.block([[B[:, :1], np.zeros((n, 1))], [np.zeros((3, 1)), Be]])
+    Ca = np.block([[C, D[:, 1:2] * cV + D[:, 2:3] * cth], [np.zeros((2, n)), np.stack([cV, cth])]])
+    Da = np.vstack([np.column_stack([D[:, 0], np.zeros(C.shape[0])]), np.zeros((2, 2))])
+    rng = np.random.default_rng(11)
+    u = np.zeros((N, 2))
+    u[10:1100, 0] = 0.02 * rng.standard_normal(1090)
+    u[10:1100, 1] = rng.standard_normal(1090)
+    y = event_record(Aa, Ba, Ca, Da, u, dt, [0.0, 0.0], hold)
+    p = C.shape[0]
+    rec = TimeSeriesData(np.arange(N) * dt, np.column_stack([u[:, 0], y[:, p:]]), y[:, :p],
+                         ["delta", "V", "theta"], list(model.output_names),
+                         metadata={"input_hold": hold})
+    w = bin_frequencies(N * dt, (0.5, 0.25 / dt))
+    frd = time_to_frequency(rec, w, measured=["V", "theta"], hold=hold)
+    assert frd.metadata["measured_inputs"] == ["V", "theta"]
+    opts = sampled_response_options(model, frd)
+    assert opts == {"sample_time": dt, "input_hold": hold, "measured_inputs": ["V", "theta"]}
+    r = np.asarray(frd.metadata["input_ratios"])                   # U_V/U_delta, U_theta/U_delta
+    assert frd.metadata["ratio_inputs"] == ["V", "theta"]
+
+    def seen(H):
+        return H[:, :, 0] + H[:, :, 1] * r[:, :1] + H[:, :, 2] * r[:, 1:]
+
+    w = frd.omega
+    z = frd.response[:, :, 0]
+    live = np.abs(z).max(axis=0) > 0                        # (C2's a_x sees none of these)
+    z, scale = z[:, live], np.abs(z[:, live]).max(axis=0)
+    iz = [o for o, keep in zip(model.output_names, live, strict=True) if keep].index("a_z")
+    got = model.frequency_response(w, **opts)[:, live]
+    err = np.abs(seen(got) - z) / scale
+    assert np.max(err) < 1e-5
+    # the old behaviour (every column held) and the continuous response: visibly off
+    old = model.frequency_response(w, sample_time=dt, input_hold=hold, measured_inputs=[])
+    old = old[:, live]
+    assert np.max(np.abs(seen(old) - z)[:, iz] / scale[iz]) > 100 * np.max(err[:, iz])
+    Hc = model.frequency_response(w)[:, live]
+    np.testing.assert_allclose(got[:, :, 1:], Hc[:, :, 1:], rtol=1e-13, atol=0)
+    ia = model.output_names.index("a_z")
+    cap = model.frequency_response([0.25 / dt], sample_time=dt, input_hold=hold,
+                                   measured_inputs=[])[0, ia, 1]
+    assert abs(cap / model.frequency_response([0.25 / dt])[0, ia, 1] - 1) > 0.12
+    # the held column against a record of the elevator alone (the aircraft's own inputs)
+    meas = measured_response(A, B[:, :1], C, D[:, :1], dt, [0.0], hold, w, N=N)[:, live]
+    assert np.max(np.abs(got[:, :, :1] - meas) / np.abs(meas).max(axis=0)) < 1e-9
+    # sensitivities: the same columns
+    Hs, dHs = model.sensitivities(w, **opts)
+    np.testing.assert_allclose(Hs[:, live], got, rtol=1e-13, atol=0)
+    _, dHc = model.sensitivities(w)
+    np.testing.assert_allclose(dHs[..., 1:, :], dHc[..., 1:, :], rtol=1e-13, atol=0)
+    _, dHh = model.sensitivities(w, sample_time=dt, input_hold=hold, measured_inputs=[])
+    np.testing.assert_allclose(dHs[..., :1, :], dHh[..., :1, :], rtol=1e-12, atol=0)
+
+
+@pytest.mark.parametrize("hold", ["zoh", "zoh-mid"])
+def test_static_gain_is_its_feed_through_delayed_over_the_hold(hold):
+    """No states (a pure gain, where LAPACK's balancing refuses a 0 x 0 matrix): the response
+    is exactly ``D z^{-k-[f>0]}/eta`` for the total delay ``(k + f) dt`` (transport delay plus
+    the hold's offset): the feed-through samples the held input at ``n - k - [f > 0]``."""
+    dt, w = 0.02, np.array([0.5, 7.0, 40.0, np.pi / 0.02])
+    D = np.array([[2.0, -0.5], [0.25, 3.0]])
+    tau = np.array([0.0, 0.031])                   # 0 and 1.55 samples
+    r = held_response(np.zeros((0, 0)), np.zeros((0, 2)), np.zeros((2, 0)), D, dt, w, tau, hold,
+                      dD=np.ones((1, 2, 2)), delay_sensitivity=True)
+    total = tau / dt + OFFSET[hold]                # in samples
+    k = np.floor(total + 1e-12)
+    shift = k + (total - k > 1e-12)
+    wd = w * dt
+    eta = (np.sinc(wd / (2 * np.pi)) * (np.exp(-0.5j * wd) if hold == "zoh" else 1.0))
+    want = D[None] * np.exp(-1j * wd[:, None, None] * shift[None, None, :]) / eta[:, None, None]
+    np.testing.assert_allclose(r.H[0], want, rtol=1e-14, atol=0)
+    assert r.dH is not None and r.dH_ddelay is not None
+    np.testing.assert_allclose(r.dH[0, ..., 0], want / D[None], rtol=1e-14, atol=0)
+    assert not np.any(r.dH_ddelay)                # piecewise constant in the delay
+
+
+def test_sampled_response_refuses_frequencies_above_nyquist():
+    """At omega = 2 pi/dt the hold factor is 0 (C2 returned ~3e16): a named InputError for
+    every frequency above pi/dt; the Nyquist bin itself (a record's own) is finite and kept."""
+    dt = 0.02
+    model = aeframe.get_model("rigid", "c2")
+    for w in ([2 * np.pi / dt], [1.0, 1.01 * np.pi / dt]):
+        with pytest.raises(InputError) as e:
+            model.frequency_response(w, sample_time=dt, input_hold="zoh")
+        assert e.value.field == "omega"
+        with pytest.raises(InputError):
+            model.sensitivities(w, sample_time=dt)
+        with pytest.raises(InputError):
+            held_response(*(np.asarray(getattr(model.statespace(), m), dtype=float)
+                            for m in "ABCD"), dt, np.asarray(w))
+    H = model.frequency_response([np.pi / dt], sample_time=dt, input_hold="zoh")
+    assert np.all(np.isfinite(H)) and np.abs(H).max() < 1e3
+    # the continuous response has no Nyquist
+    assert np.all(np.isfinite(model.frequency_response([2 * np.pi / dt])))
+
+
+def test_measured_inputs_names_model_inputs():
+    """``measured_inputs=`` naming no input of the model is a named error, not a silent no-op."""
+    model = aeframe.get_model("rigid", "c2", rigid_body="longitudinal", measured_inputs=["V"])
+    with pytest.raises(InputError) as e:
+        model.frequency_response([1.0], sample_time=0.02, measured_inputs=["airspeed"])
+    assert e.value.field == "measured_inputs"

@@ -21,11 +21,11 @@ from typing import Any, ClassVar
 import numpy as np
 
 from ..lti.engine import SchurFrequencyResponse
-from ..lti.held import held_response
 from ..lti.statespace import StateSpace, _check_omega
 from .arguments import omega_values, theta_values
 from .errors import ParameterError
 from .parameters import ParameterSet
+from .sampling import sampled_response
 
 _CS_STEP = 1e-30
 
@@ -175,43 +175,11 @@ class Model(ABC):
         return H, dH
 
     def _sampled_response(self, w, theta, sample_time: float, input_hold: str,
-                          jacobian: bool) -> tuple[np.ndarray, np.ndarray | None]:
-        r"""The response as the rectangle-rule transform of a record sampled every
-        ``sample_time`` s, divided by its held input's exact transform, sees it: exactly
-        :math:`H_d(e^{j\omega\Delta t})/\eta(\omega)`, the sampled-data transfer function of
-        the held, delayed inputs over the hold's factor (:mod:`aeframe.lti.held`; the
-        continuous response is its limit for :math:`\omega\Delta t \to 0`). ``H`` (and
-        ``dH``) batched, delays included."""
-        lin = self._linearization()
-        th = np.atleast_2d(self.theta0 if theta is None else theta)
-        full, _ = self._full_vectors(th)
-        if not jacobian:
-            A, B, C, D = self.statespace_batch(th)
-            derivs: dict[str, Any] = {}
-        elif lin.affine:
-            A, B, C, D = self.statespace_batch(th)
-            derivs = {"dA": lin.dA, "dB": lin.dB, "dC": lin.dC, "dD": lin.dD}
-        else:
-            A, B, C, D, dA, dB, dC, dD = self._batch_value_and_jacobian(full)
-            derivs = {"dA": dA, "dB": dB, "dC": dC, "dD": dD}
-        # every input of the state space (a frequency view may show fewer) and its delay
-        names, free = self.parameters.names, self.free_names
-        inputs = list(lin.ss0.input_names) or [f"u{j}" for j in range(np.shape(B)[-1])]
-        tau = np.zeros((th.shape[0], len(inputs)))
-        free_delays = []
-        for j, u in enumerate(inputs):
-            p = f"delay_{u}"
-            if p in self.parameters:
-                tau[:, j] = full[:, names.index(p)]
-                if p in free:
-                    free_delays.append((j, free.index(p)))
-        r = held_response(A, B, C, D, sample_time, w, tau, input_hold, **derivs,
-                          delay_sensitivity=jacobian and bool(free_delays))
-        dH = r.dH
-        if dH is not None and r.dH_ddelay is not None:
-            for j, q in free_delays:
-                dH[..., j, q] += r.dH_ddelay[..., j]
-        return r.H, dH
+                          measured_inputs, jacobian: bool
+                          ) -> tuple[np.ndarray, np.ndarray | None]:
+        """The sampled response (:func:`aeframe.core.sampling.sampled_response`)."""
+        return sampled_response(self, w, theta, sample_time, input_hold, measured_inputs,
+                                jacobian)
 
     def describe(self) -> str:
         return f"{type(self).__name__} '{self.name}'\n{self.parameters.table()}"
@@ -518,7 +486,8 @@ class Model(ABC):
         return lin, eng
 
     def frequency_response(self, omega, theta=None, *, sample_time: float | None = None,
-                           input_hold: str = "zoh-mid") -> np.ndarray:
+                           input_hold: str = "zoh-mid",
+                           measured_inputs: Iterable[str] | None = None) -> np.ndarray:
         """Complex frequency response at ``omega`` (rad/s).
 
         Parameters
@@ -533,10 +502,18 @@ class Model(ABC):
             inputs (outputs by the rectangle rule, the input by its hold's exact transform,
             :func:`aeframe.signals.fourier.time_to_frequency`): the response those transforms
             see, exactly -- the sampled-data transfer function over the hold's factor
-            (:mod:`aeframe.lti.held`). Default: the continuous response.
+            (:mod:`aeframe.lti.held`) -- in the held inputs' columns. Frequencies must lie
+            at or below the Nyquist frequency ``pi/sample_time`` (else a named ``InputError``).
+            Default: the continuous response.
         input_hold
             The record's hold with ``sample_time``: ``"zoh-mid"`` (the command changes halfway
             between samples, aeframe's simulations) or ``"zoh"`` (at the samples).
+        measured_inputs
+            With ``sample_time``: the inputs that are measured, continuous signals (transformed
+            by the cubic rule, ``time_to_frequency(measured=...)``), whose columns are the
+            continuous response; ``[]`` for every input held. Default: the model's own
+            ``measured_inputs`` (``V``, ``theta`` of a model that takes them as known inputs).
+            :func:`aeframe.core.sampling.sampled_response_options` reads it from the data.
 
         Returns
         -------
@@ -548,27 +525,17 @@ class Model(ABC):
         omega = omega_values(omega)
         theta = self._theta(theta)
         if sample_time is not None:
-            H, _ = self._sampled_response(omega, theta, sample_time, input_hold, False)
+            H, _ = self._sampled_response(omega, theta, sample_time, input_hold, measured_inputs,
+                                          False)
             return H if theta is not None and np.ndim(theta) == 2 else H[0]
-        lin, eng = self._engine(omega)
-        if eng.linear:
-            delta, batched = self._offsets(lin, theta)
-            H = eng.evaluate_linear(delta)
-        else:
-            batched = theta is not None and np.ndim(theta) == 2
-            A, B, C, D = self.statespace_batch(self.theta0 if theta is None else theta)
-            if eng.row_partition:
-                H = eng.evaluate_varying(A, B, C, D)
-            else:
-                App, Bp, Cp = eng.blocks(A, B, C)
-                H = eng.evaluate(App, Bp, Cp, D)
-        H, _ = self._apply_delays(omega, theta, H)
+        H, _, batched = self._continuous_response(omega, theta, False)
         return H if batched else H[0]
 
     def sensitivities(self, omega, theta=None, *, sample_time: float | None = None,
-                      input_hold: str = "zoh-mid") -> tuple[np.ndarray, np.ndarray]:
+                      input_hold: str = "zoh-mid", measured_inputs: Iterable[str] | None = None
+                      ) -> tuple[np.ndarray, np.ndarray]:
         """Frequency response and its exact derivatives with respect to the free parameters
-        (``sample_time``, ``input_hold`` as in :meth:`frequency_response`).
+        (``sample_time``, ``input_hold``, ``measured_inputs`` as in :meth:`frequency_response`).
 
         Returns
         -------
@@ -580,15 +547,39 @@ class Model(ABC):
         omega = omega_values(omega)
         theta = self._theta(theta)
         if sample_time is not None:
-            H, dH = self._sampled_response(omega, theta, sample_time, input_hold, True)
+            H, dH = self._sampled_response(omega, theta, sample_time, input_hold, measured_inputs,
+                                           True)
             assert dH is not None
             return (H, dH) if theta is not None and np.ndim(theta) == 2 else (H[0], dH[0])
+        H, dH, batched = self._continuous_response(omega, theta, True)
+        assert dH is not None
+        return (H, dH) if batched else (H[0], dH[0])
+
+    def _continuous_response(self, omega, theta, jacobian: bool
+                             ) -> tuple[np.ndarray, np.ndarray | None, bool]:
+        """``(H, dH or None, batched)`` of the continuous response, ``H`` batched, delays
+        included (:meth:`frequency_response`, :meth:`sensitivities`; ``omega`` and ``theta``
+        already checked)."""
         lin, eng = self._engine(omega)
+        if not jacobian:
+            if eng.linear:
+                delta, batched = self._offsets(lin, theta)
+                H = eng.evaluate_linear(delta)
+            else:
+                batched = theta is not None and np.ndim(theta) == 2
+                A, B, C, D = self.statespace_batch(self.theta0 if theta is None else theta)
+                if eng.row_partition:
+                    H = eng.evaluate_varying(A, B, C, D)
+                else:
+                    App, Bp, Cp = eng.blocks(A, B, C)
+                    H = eng.evaluate(App, Bp, Cp, D)
+            H, _ = self._apply_delays(omega, theta, H)
+            return H, None, batched
         if eng.linear:
             delta, batched = self._offsets(lin, theta)
             H, dH = eng.evaluate_linear_with_jacobian(delta)
             H, dH = self._apply_delays(omega, theta, H, dH)
-            return (H, dH) if batched else (H[0], dH[0])
+            return H, dH, batched
         batched = theta is not None and np.ndim(theta) == 2
         th = np.atleast_2d(self.theta0 if theta is None else theta)
         if lin.affine:
@@ -600,12 +591,12 @@ class Model(ABC):
             if eng.row_partition:
                 H, dH = eng.evaluate_varying_with_jacobian(A, B, C, D, dA, dB, dC, dD)
                 H, dH = self._apply_delays(omega, theta, H, dH)
-                return (H, dH) if batched else (H[0], dH[0])
+                return H, dH, batched
         App, Bp, Cp = eng.blocks(A, B, C)
         dApp, dBp, dCp = eng.blocks(dA, dB, dC)
         H, dH = eng.evaluate_with_jacobian(App, Bp, Cp, D, dApp, dBp, dCp, dD)
         H, dH = self._apply_delays(omega, theta, H, dH)
-        return (H, dH) if batched else (H[0], dH[0])
+        return H, dH, batched
 
     # -- state-space derivatives (time-domain estimators) -----------------------------------------
     def statespace_jacobian(self, theta=None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:

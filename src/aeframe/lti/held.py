@@ -30,7 +30,16 @@ outputs with the *exact* transform of the held input, :math:`U(\omega) = \Delta 
 or :math:`[-\Delta t/2, \Delta t/2]`, over :math:`\Delta t`). So the response the data see is
 :math:`H_{seen}(\omega) = H_d(e^{j\omega\Delta t})/\eta(\omega)`, exactly, at every
 frequency below Nyquist; the continuous :math:`H(j\omega)e^{-j\omega\tau}` is its limit for
-:math:`\omega\Delta t \to 0`, off by the alias series (:math:`O((\omega\Delta t)^2/24)`).
+:math:`\omega\Delta t \to 0`: off by the alias series, :math:`O((\omega\Delta t)^2/24)` for
+``"zoh-mid"``, but :math:`O(\omega\Delta t/2)` for ``"zoh"`` in outputs with feed-through
+(the feed-through term is :math:`D e^{j\omega\Delta t/2}/\mathrm{sinc}(\omega\Delta t/2)`
+instead of :math:`D`: 12.5 % at :math:`\omega\Delta t = 0.25`). Above Nyquist
+(:math:`\omega > \pi/\Delta t`) a sampled record has no information and the hold factor has
+zeros (:math:`\omega\Delta t = 2\pi k`): :func:`held_response` refuses those frequencies.
+The response applies to *held* inputs only: a measured, continuous input transformed by the
+cubic rule (:func:`aeframe.signals.fourier.time_to_frequency`'s ``measured=``) sees the
+continuous response, and ``Model.frequency_response(..., measured_inputs=...)`` gives those
+columns that.
 On the record's own Fourier bins (:math:`z^N = 1`) the second term is
 :math:`C(zI - \Phi)^{-1}z\,\Delta x` with one vector :math:`\Delta x = x_0 - x_N`: the
 discrete transient (:mod:`aeframe.estimation.transient`). The input end terms vanish for a
@@ -62,7 +71,8 @@ import scipy.linalg
 from ..core.errors import InputError
 from .discrete import sample, zoh_sensitivities
 
-__all__ = ["HOLDS", "hold_factor", "HeldResponse", "held_response", "discrete_resolvent"]
+__all__ = ["HOLDS", "check_below_nyquist", "hold_factor", "HeldResponse", "held_response",
+           "discrete_resolvent"]
 
 #: the holds whose records :func:`held_response` describes exactly, and each one's offset (in
 #: samples) of the command change from the sample instants
@@ -74,6 +84,31 @@ def _check_hold(hold: str) -> float:
         raise InputError(f"unknown input hold {hold!r} for a sampled response", field="input_hold",
                          fix=f"use one of {tuple(HOLDS)}")
     return HOLDS[hold]
+
+
+def check_below_nyquist(omega: np.ndarray, dt: float) -> None:
+    """Refuse frequencies above the Nyquist frequency ``pi/dt`` of a sampled record (named
+    :class:`InputError`): a sampled record has no information there (its transforms repeat
+    the aliases), and the hold factor vanishes at ``omega dt = 2 pi k`` (the response would
+    be a division by zero: ~3e16 for C2 at ``2 pi/dt``)."""
+    try:
+        dt = float(dt)
+    except (TypeError, ValueError):
+        return                  # not a sample interval: :func:`sample` names that error
+    if not (np.isfinite(dt) and dt > 0):
+        return
+    w = np.asarray(omega, dtype=float)
+    nyquist = np.pi / dt
+    # the Nyquist bin itself is a record's own (a real DFT's last bin; z = -1, the hold factor
+    # 2/pi or larger): exact there, as usable_band in signals/fourier.py allows it too
+    if w.size and np.max(np.abs(w)) > nyquist * (1 + 1e-12):
+        raise InputError(f"frequencies up to {np.max(np.abs(w)):.6g} rad/s lie above the Nyquist "
+                         f"frequency pi/dt = {nyquist:.6g} rad/s of a record sampled every "
+                         f"{dt:g} s: a sampled record has no information there",
+                         field="omega",
+                         fix=f"use frequencies below {nyquist:.6g} rad/s (the usable limit of "
+                             f"held data is 0.25/dt = {0.25 / dt:.6g} rad/s), or omit "
+                             "sample_time for the continuous response")
 
 
 def hold_factor(omega: np.ndarray, dt: float, hold: str) -> np.ndarray:
@@ -137,6 +172,7 @@ def held_response(A: np.ndarray, B: np.ndarray, C: np.ndarray, D: np.ndarray, dt
     HeldResponse
     """
     offset = _check_hold(hold) * float(dt)
+    check_below_nyquist(omega, dt)
     A = np.asarray(A, dtype=float)
     b = A.shape[0] if A.ndim == 3 else 1
     m = np.shape(B)[-1]
@@ -202,8 +238,10 @@ def _balancing(A: np.ndarray) -> np.ndarray:
     """Powers of two ``s`` (``(n,)``) that balance the first system's ``A``: ``S^-1 A S``,
     ``S = diag(s)``, has rows and columns of comparable norms (LAPACK's ``gebal``; one scaling
     for the batch, whose sets differ by parameter steps)."""
-    A0 = np.asarray(A, dtype=float).reshape((-1,) + A.shape[-2:])[0]
-    if not np.all(np.isfinite(A0)):
+    A = np.asarray(A, dtype=float)
+    A0 = A[(0,) * (A.ndim - 2)]
+    # no states (a static gain): nothing to balance, and LAPACK's gebal refuses a 0 x 0 matrix
+    if A0.shape[0] == 0 or not np.all(np.isfinite(A0)):
         return np.ones(A0.shape[0])
     _, (sc, _) = scipy.linalg.matrix_balance(A0, permute=False, separate=True)
     return np.asarray(sc, dtype=float)

@@ -447,7 +447,10 @@ def time_to_frequency(data: Any, omega=None, *, band: tuple[float, float] | None
                  "input_hold": hold, "quadrature": {"outputs": q_out, "input": q_in},
                  "record_length": T, "n_samples": n, "sample_time": dt, "noise_profile": True,
                  "noise_std_relative": relative, "n_dropped": int((~keep).sum()),
-                 "input_transform": U, **extra})
+                 "input_transform": U, **extra,
+                 # which inputs were measured (cubic rule: the model's continuous response)
+                 # and which held (the sampled response), core.sampling.measured_columns
+                 "measured_inputs": [data.input_names[j] for j in others]})
     j0 = commanded[0]
     return FrequencyResponseData(w, H[:, :, None], data.output_names, [data.input_names[j0]],
                                  data.output_units, [(data.input_units or [""] * (j0 + 1))[j0]],
