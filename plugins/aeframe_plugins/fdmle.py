@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import warnings
 from collections.abc import Sequence
 from typing import Any
@@ -166,7 +165,7 @@ class FrequencyDomainMLE(Estimator):
         model = require_model(model, "fd-mle")
         self.check_settings()
         inseparable = check_input_separability(data, model)     # a record's inputs, by name
-        data = _in_model_order(as_frequency_data(data, model, self.outputs), model)
+        data = as_frequency_data(data, model, self.outputs)     # inputs in the model's order
         model, held = frequency_view(model, data)
         if held:
             warnings.warn(f"fd-mle holds {held} at their values: offsets and measurement biases "
@@ -236,19 +235,3 @@ class FrequencyDomainMLE(Estimator):
             adequacy(result, weights=problem.W, stacklevel=4)
         return result
 
-
-def _in_model_order(data: FrequencyResponseData, model: Model) -> FrequencyResponseData:
-    """``data`` with its input columns in the model's input order. A frequency file lists its
-    inputs in its header's order; taken as they come, columns in another order than the model's
-    would be fitted as a one-input projection, against the wrong effectors."""
-    names = list(data.input_names)
-    if sorted(names) != sorted(model.input_names) or names == list(model.input_names):
-        return data
-    order = [names.index(u) for u in model.input_names]
-    std = data.noise_std
-    if std is not None and np.ndim(std) == 3 and np.shape(std)[2] == len(order):
-        std = np.asarray(std)[:, :, order]
-    units = None if data.input_units is None else [data.input_units[j] for j in order]
-    return dataclasses.replace(data, response=data.response[:, :, order],
-                               input_names=[names[j] for j in order], input_units=units,
-                               noise_std=std)

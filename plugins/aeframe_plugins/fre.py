@@ -211,15 +211,9 @@ class FrequencyResponseError(Estimator):
                             "oms_response, or points='grid'")
         full = data
         data = as_frequency_data(data, model, self.outputs)
-        order = [full.input_names.index(u) for u in model.input_names if u in full.input_names]
-        if order != list(range(len(full.input_names))) and len(order) == len(full.input_names):
-            data = FrequencyResponseData(
-                data.omega, data.response[:, :, order], data.output_names,
-                [data.input_names[j] for j in order], data.output_units,
-                [(data.input_units or [""] * len(order))[j] for j in order],
-                noise_std=None if data.noise_std is None else data.noise_std[:, :, order],
-                metadata=data.metadata)
-            own = None if own is None else own[:, order]
+        # as_frequency_data puts the columns in the model's order; each input's own points too
+        own = None if own is None else own[:, [full.input_names.index(u)
+                                               for u in data.input_names]]
         mask = None if own is None else np.broadcast_to(own[:, None, :], data.response.shape)
         block = None
         if cov is not None:      # the fitted outputs and inputs of each block, in their order

@@ -109,18 +109,45 @@ def as_frequency_data(data: Any, model: Model, outputs: Sequence[str] | None = N
                         source=src, field="input_names",
                         fix="name the input channel(s) as the model does"
                             + (f"; record the measured input(s) {missing}" if missing else ""))
-    return data.select_outputs(outs)
+    return _in_model_order(data.select_outputs(outs), model)
+
+
+def _in_model_order(data: FrequencyResponseData, model: Model) -> FrequencyResponseData:
+    """``data`` with its input columns in the model's input order (noise, units and the
+    metadata arrays of the response's shape, such as an H1 estimate's coherence, with them).
+
+    A frequency file lists its inputs in its header's order; every frequency-domain caller
+    (fd-mle, fre, mcmc's likelihood, relaxation, the design sandwich) then sees the columns
+    where the model has them. One-column data (a record's transform, referred through
+    ``input_ratios``) are unchanged.
+    """
+    names = list(data.input_names)
+    order = sorted(range(len(names)), key=lambda j: list(model.input_names).index(names[j]))
+    if order == list(range(len(names))):
+        return data
+    shape = data.response.shape
+    meta = {k: (np.asarray(v)[:, :, order] if isinstance(v, np.ndarray) and v.shape == shape
+                else v) for k, v in data.metadata.items()}
+    units = data.input_units or [""] * len(names)
+    return FrequencyResponseData(
+        data.omega, data.response[:, :, order], list(data.output_names),
+        [names[j] for j in order], data.output_units, [units[j] for j in order],
+        noise_std=None if data.noise_std is None else np.asarray(data.noise_std)[:, :, order],
+        metadata=meta)
 
 
 class InputProjection(Model):
-    """A model seen through frequency-response data with fewer input columns than it has inputs.
+    """A model seen through frequency-response data whose input columns are not its inputs.
 
-    The data's transfer function is with respect to their first input; further recorded inputs
-    (measured variables) enter through the data's ``metadata["input_ratios"]`` ``U_k/U_1``, so
-    the response compared with the data is ``H_1 + sum_k H_k U_k/U_1``. Constant inputs (offsets
-    and biases) have no content at the Fourier bins (zero frequency is excluded): their
-    parameters cannot be identified there and are held at their values (a copy of the
-    parameter set; the wrapped model is not modified).
+    Two legitimate cases (:func:`frequency_view`): data with *one* column and
+    ``metadata["input_ratios"]`` (a record's transform with measured variables or several
+    commanded inputs), whose transfer function is referred to that column's input, further
+    inputs entering through ``U_k/U_1`` so the compared response is ``H_1 + sum_k H_k U_k/U_1``
+    (with several commanded inputs every input is a ratio input); and data without columns for
+    the model's constant inputs (offsets and biases), whose columns are the model's columns of
+    the same names. Constant inputs have no content at the Fourier bins (zero frequency is
+    excluded): their parameters cannot be identified there and are held at their values (a
+    copy of the parameter set; the wrapped model is not modified).
     """
 
     @property
@@ -139,11 +166,17 @@ class InputProjection(Model):
         if hold:
             self.parameters.set_free(hold, False)
         names = list(base.input_names)
-        self._label = data.input_names[0]
-        ratios = data.metadata.get("ratio_inputs", []) or []
+        self._labels = list(data.input_names)
+        ratios = list(data.metadata.get("ratio_inputs", []) or [])
+        unknown = [u for u in self._labels + ratios if u not in names]
+        if unknown or (ratios and len(self._labels) != 1):
+            raise InputError(f"the data's inputs {self._labels} (ratio inputs {ratios}) are "
+                             f"not a view of the model's {names}", field="input_names",
+                             fix="match the data to the model with as_frequency_data")
         # several commanded inputs: the data are referred to a different input at each
         # frequency and every input enters through its ratio (signals.fourier.time_to_frequency)
-        self._ref: int | None = None if self._label in ratios else names.index(self._label)
+        self._cols: list[int] | None = (None if ratios and self._labels[0] in ratios
+                                        else [names.index(u) for u in self._labels])
         self._extra = [names.index(u) for u in ratios]
         self._ratios = (np.asarray(data.metadata["input_ratios"]) if ratios else None)
 
@@ -155,12 +188,12 @@ class InputProjection(Model):
 
     @property
     def input_names(self) -> list[str]:
-        return [self._label]
+        return list(self._labels)
 
     def _project(self, H: np.ndarray, extra_axes: int) -> np.ndarray:
         ax = H.ndim - 1 - extra_axes            # the input axis
         take = (slice(None),) * ax
-        out = (H[take + (slice(self._ref, self._ref + 1),)] if self._ref is not None
+        out = (H[take + (self._cols,)] if self._cols is not None
                else np.zeros_like(H[take + (slice(0, 1),)]))
         if self._ratios is not None:
             for c, j in enumerate(self._extra):
@@ -177,10 +210,13 @@ class InputProjection(Model):
 
 
 def frequency_view(model: Model, data: FrequencyResponseData) -> tuple[Model, list[str]]:
-    """``model`` itself when its inputs are the data's, else an :class:`InputProjection`; and
-    the names of the free parameters the frequency domain cannot identify (held fixed)."""
+    """``model`` itself when its inputs are the data's columns, else an
+    :class:`InputProjection` (one column plus input ratios, or no columns for the model's
+    constant inputs); and the names of the free parameters the frequency domain cannot
+    identify (held fixed). Pass data matched by :func:`as_frequency_data` (columns in the
+    model's order); the projection selects columns by name either way."""
     ratio_inputs = list(data.metadata.get("ratio_inputs", []) or [])
-    if list(model.input_names) == list(data.input_names) + ratio_inputs and not ratio_inputs:
+    if list(model.input_names) == list(data.input_names) and not ratio_inputs:
         return model, []
     bias = list(getattr(model, "bias_parameters", []) or [])
     hold = [p for p in bias if p in model.free_names]
@@ -241,11 +277,23 @@ class FrequencyProblem:
                  floor: float = 1e-12, point_weights: np.ndarray | None = None,
                  transient: str = "none", whitening: np.ndarray | None = None) -> None:
         self.model, self.data, self.noise = model, data, noise
+        if list(model.input_names) != list(data.input_names):
+            # columns compared with the wrong inputs would be silent wrong numbers
+            raise InputError(f"the model's inputs {list(model.input_names)} are not the data's "
+                             f"input columns {list(data.input_names)}", field="input_names",
+                             fix="match the data with as_frequency_data and pass the model's "
+                                 "frequency_view(model, data)")
         self.whitening = self._check_whitening(whitening, noise, transient, data.response.shape)
         self.out_idx = [model.output_names.index(n) for n in data.output_names]
         self.z, self.omega = data.response, data.omega
         self.c = (None if point_weights is None else
                   np.broadcast_to(np.asarray(point_weights, dtype=float), self.z.shape))
+        if self.whitening is not None and self.c is not None and np.any(np.ptp(self.c, axis=1)):
+            # W multiplies the whitened residuals, which mix the block's outputs
+            raise InputError("with whitening, point_weights must be equal across the outputs of "
+                             "each (frequency, input) block", field="point_weights",
+                             fix="give one weight per (frequency, input), shape (n_freq, 1, "
+                                 "n_in)")
         # Data whose noise_std carries a per-point profile (Fourier transforms of time records,
         # metadata["noise_profile"]) keep that shape when the level is estimated: R_j scales it.
         std = data.noise_std

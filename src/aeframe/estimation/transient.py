@@ -42,7 +42,7 @@ from ..core.model import Model
 from ..core.sampling import sampled_response_options
 from ..lti.held import discrete_resolvent
 
-__all__ = ["TRANSIENT_MODES", "Transient", "transient_mode"]
+__all__ = ["TRANSIENT_MODES", "Transient", "transient_mode", "transient_term"]
 
 TRANSIENT_MODES = ("auto", "estimate", "none")
 
@@ -183,3 +183,18 @@ class Transient:
         return {"transient_dx": np.asarray(fit["dx"]).tolist(),
                 "transient_dx_std": np.sqrt(np.maximum(np.diag(cov), 0.0)).tolist(),
                 "transient_states": names}
+
+
+def transient_term(model: Model, data: FrequencyResponseData, info: dict[str, Any],
+                   outputs: list[str]) -> np.ndarray | None:
+    r"""The fitted transient term :math:`G\Delta x` ``(n_freq, len(outputs))`` at the model's
+    current values, in the data's units (a transfer function, like ``data.response``), from a
+    fit's ``result.info`` (``"transient_dx"``); ``None`` when the fit estimated none. What a
+    model check adds to the model's response to compare with what the fit fitted."""
+    dx = info.get("transient_dx")
+    if info.get("transient") != "estimated" or dx is None:
+        return None
+    names = list(model.output_names)
+    G = Transient(model, data, [names.index(o) for o in outputs]).basis(model.theta0)[0]
+    return np.asarray(G @ np.asarray(dx, dtype=float))
+

@@ -36,6 +36,7 @@ import numpy as np
 from ..core.data import TimeSeriesData
 from ..core.errors import DataError, InputError
 from ..core.nonlinear import NonlinearModel, absolute_record, is_nonlinear
+from ..core.sampling import sampled_response_options
 from ..lti.simulator import simulate_held
 
 #: names and meaning of the per-channel metrics, in report order
@@ -360,8 +361,8 @@ class FrequencyCheck:
         return self.measured - self.predicted
 
 
-def compare_frequency(model: Any, data: Any, theta: Any = None, input_index: int = 0
-                      ) -> FrequencyCheck:
+def compare_frequency(model: Any, data: Any, theta: Any = None, input_index: int = 0,
+                      transient: np.ndarray | None = None) -> FrequencyCheck:
     """Model response at ``data``'s frequencies vs the measured responses, with metrics.
 
     Parameters
@@ -378,6 +379,17 @@ def compare_frequency(model: Any, data: Any, theta: Any = None, input_index: int
         Free-parameter values (default: current).
     input_index
         Which input's responses to compare.
+    transient
+        A record's fitted transient term ``(n_freq, n_compared_outputs)`` (the model outputs
+        the data have, in the model's order; :func:`aeframe.estimation.transient.
+        transient_term`), added to the model's response: what fd-mle fitted.
+
+    Notes
+    -----
+    For the transform of a record with held inputs (``metadata["input_hold"]`` ``"zoh"`` or
+    ``"zoh-mid"`` and ``"sample_time"``) the model's response is the exact sampled one the
+    record sees (:func:`aeframe.core.sampling.sampled_response_options`), as fd-mle and fre fit
+    it; the continuous response differs by up to ~10 % at the band cap.
     """
     names = list(model.output_names)
     outs = [o for o in names if o in data.output_names]
@@ -385,8 +397,11 @@ def compare_frequency(model: Any, data: Any, theta: Any = None, input_index: int
         raise DataError(f"the data's outputs {data.output_names} share none with the model's "
                         f"{names}", source=str(data.metadata.get("source", "data")),
                         field="output_names", fix="name the channels alpha, q and/or a_z")
-    Hm = model.frequency_response(data.omega, theta)[:, [names.index(o) for o in outs]]
-    H = _data_input_response(Hm, list(model.input_names), data, input_index)
+    Hm = model.frequency_response(data.omega, theta, **sampled_response_options(model, data))
+    H = _data_input_response(Hm[:, [names.index(o) for o in outs]], list(model.input_names),
+                             data, input_index)
+    if transient is not None:
+        H = H + np.asarray(transient)
     idx = [data.output_names.index(o) for o in outs]
     Z = data.response[:, idx, input_index]
     coh = data.metadata.get("coherence")

@@ -36,6 +36,7 @@ from ..core.nonlinear import NonlinearModel
 from ..core.registry import REGISTRY, get_estimator, get_model
 from ..core.result import EstimationResult
 from ..core.version import __version__
+from ..estimation.transient import transient_term
 from ..inference.validation import (
     FrequencyCheck,
     RecordCheck,
@@ -128,6 +129,17 @@ def _check(model: Any, data: Any, theta: Any) -> RecordCheck | FrequencyCheck:
     return compare_frequency(model, data, theta)
 
 
+def frequency_check(model: Any, fitted: FrequencyResponseData, info: Mapping[str, Any]
+                    ) -> FrequencyCheck:
+    """The fit report's check of a record's transform against the fitted ``model``: what
+    fd-mle fitted, the exact sampled response of a held record
+    (:func:`~aeframe.inference.validation.compare_frequency`) plus the record's transient term
+    when the fit estimated it (``info["transient_dx"]``)."""
+    outs = [o for o in model.output_names if o in fitted.output_names]
+    return compare_frequency(model, fitted, None,
+                             transient=transient_term(model, fitted, dict(info), outs))
+
+
 def _check_record(check: RecordCheck | FrequencyCheck) -> dict[str, Any]:
     out: dict[str, Any] = {"metrics": check.metrics}
     if isinstance(check, RecordCheck):
@@ -214,7 +226,7 @@ def fit_file(data_path: str | Path, aircraft: Any, *, channels: Any = None,
                         f"{mdl.free_names}", field="parameters", fix="report this as a bug")
     mdl.parameters.set_values(result.estimates)
     check = _check(mdl, data, None)
-    fcheck = (compare_frequency(mdl, fitted, None)
+    fcheck = (frequency_check(mdl, fitted, result.info)
               if recording and isinstance(fitted, FrequencyResponseData) else None)
     notes = check_notes(check) + speed_notes(mdl, data)
     run_settings = {
