@@ -13,7 +13,8 @@ What ``fd-mle`` minimizes and ``mcmc`` samples in the frequency domain, once:
   every point's inverse variance (``fre``: zero for the points interpolated between an input's
   own harmonics, a coherence weighting); the variance levels are then the means over the
   points of positive weight. ``transient`` (``"auto"``, ``"estimate"``, ``"none"``, the
-  default here) adds the record's transient term :math:`C(j\omega I-A)^{-1}\Delta x/U` as
+  default here) adds the record's transient term :math:`C(j\omega I-A)^{-1}\Delta x/U` (for a
+  held, sampled record its exact discrete counterpart :math:`\Delta t\,C(zI-\Phi)^{-1}z\Delta x/U`) as
   nuisance parameters (:mod:`aeframe.estimation.transient`): ``e = z - H - G\Delta x``, with
   :math:`\Delta x` solved at every :math:`\theta` and projected out of ``dH``. ``whitening``
   (``fre`` under turbulence: errors correlated across outputs) is generalized least squares per
@@ -302,7 +303,7 @@ class FrequencyProblem:
         z = self.z if self.profile is None else self.z / self.profile
         power = self._mean(np.abs(z) ** 2)                                 # per output
         self.r_floor = np.maximum(floor * power, 1e-300)
-        self._sampled = sampled_response_options(model, data)  # delayed feed-through as sampled
+        self._sampled = sampled_response_options(model, data)  # the response a held record sees
         self.W: np.ndarray = np.ones(self.z.shape)
         self.R: np.ndarray | None = None
         on, self.transient_status = transient_mode(transient, data)
