@@ -381,8 +381,9 @@ def compare_frequency(model: Any, data: Any, theta: Any = None, input_index: int
         Which input's responses to compare.
     transient
         A record's fitted transient term ``(n_freq, n_compared_outputs)`` (the model outputs
-        the data have, in the model's order; :func:`aeframe.estimation.transient.
-        transient_term`), added to the model's response: what fd-mle fitted.
+        the data have, in the model's order;
+        :func:`aeframe.estimation.transient.transient_term`), added to the model's response:
+        what fd-mle fitted.
 
     Notes
     -----
