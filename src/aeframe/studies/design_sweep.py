@@ -21,14 +21,13 @@ import math
 import os
 import socket
 import time
-import traceback
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from ..core.errors import AeframeError, InputError
-from .jobs import _sha, _slug, expand_jobs
+from .jobs import _sha, _slug, expand_jobs, failed_job
 
 if TYPE_CHECKING:
     from .schema import DesignSection, StudySpec
@@ -402,11 +401,7 @@ def run_design_job(job: DesignJob) -> dict[str, Any]:
         return {**base, "status": "ok", "plan": plan, "rows": prediction_rows(job, pred),
                 "elapsed": time.perf_counter() - t0}
     except BaseException as exc:   # noqa: BLE001 - a failing job is data, not a crash
-        if isinstance(exc, KeyboardInterrupt | SystemExit):
-            raise
-        return {**base, "status": "error", "phase": phase, "error_type": type(exc).__name__,
-                "message": str(exc), "traceback": traceback.format_exc(),
-                "elapsed": time.perf_counter() - t0}
+        return failed_job(base, phase, exc, t0)
 
 
 #: the goodness-of-fit adequacy check "would fire" when it rejects in more than half the flights

@@ -155,3 +155,17 @@ def init_params(cls: type) -> set[str] | None:
         return None
     return {p.name for p in sig.parameters.values()
             if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)}
+
+
+def failed_job(base: dict[str, Any], phase: str, exc: BaseException, t0: float
+               ) -> dict[str, Any]:
+    """The outcome record of a job that raised ``exc`` in ``phase`` (a failing job is data,
+    not a crash: its type, message and traceback are stored beside ``base``); an interrupt or
+    exit is raised again, never stored."""
+    import time
+    import traceback
+    if isinstance(exc, KeyboardInterrupt | SystemExit):
+        raise exc
+    return {**base, "status": "error", "phase": phase, "error_type": type(exc).__name__,
+            "message": str(exc), "traceback": "".join(traceback.format_exception(exc)),
+            "elapsed": time.perf_counter() - t0}

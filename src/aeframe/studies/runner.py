@@ -7,7 +7,6 @@ import math
 import os
 import socket
 import time
-import traceback
 import warnings
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
@@ -15,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from ..core.errors import InputError
-from .jobs import Job, _sha, derive_seed, init_params
+from .jobs import Job, _sha, derive_seed, failed_job, init_params
 from .spec import SPEC_VERSION, DataSection, StudySpec, _build_model, _data_options
 from .store import (
     PreparedOutcome,
@@ -113,11 +112,7 @@ def run_job(job: Job) -> dict[str, Any]:
         out["elapsed"] = time.perf_counter() - t0
         return out
     except BaseException as exc:   # noqa: BLE001 - a failing job is data, not a crash
-        if isinstance(exc, KeyboardInterrupt | SystemExit):
-            raise
-        return {**base, "status": "error", "phase": phase, "error_type": type(exc).__name__,
-                "message": str(exc), "traceback": traceback.format_exc(),
-                "elapsed": time.perf_counter() - t0}
+        return failed_job(base, phase, exc, t0)
 
 
 def _per_derivative(result: Any, model: Any, data: Any, job: Job) -> str:
