@@ -35,21 +35,12 @@ from aeframe.core.errors import (
 )
 from aeframe.core.registry import REGISTRY
 from aeframe.signals import orthogonal_multisines, write_input_file
+from test_faults_cli import _one_error
 from test_nonlinear import _Decay
 
 FLEXWING = resources.files("aeframe").joinpath("data", "flexwing.toml").read_text("utf-8")
 EFFECTORS = ["bf", "wf_in", "wf_out"]
 FW_OUT = ["alpha", "q", "a_z", "a_z@tip_fwd", "a_z@tip_aft"]
-
-
-def _one_error(err: str, *needles: str) -> str:
-    """Exactly one ``error:`` line, no traceback, every needle in it; returns the line."""
-    assert "Traceback" not in err, err
-    lines = [ln for ln in err.splitlines() if "error:" in ln]
-    assert len(lines) == 1, err
-    for n in needles:
-        assert n in lines[0], (n, lines[0])
-    return lines[0]
 
 
 def _cli(capsys, *argv: str) -> tuple[int, str, str]:
