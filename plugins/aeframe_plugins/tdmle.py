@@ -49,8 +49,6 @@ from aeframe.estimation.nonlinear import NonlinearTimeProblem, nonlinear_records
 from aeframe.estimation.optimizer import LMResult, LMSettings, levenberg_marquardt
 from aeframe.estimation.results import (  # noqa: F401  (choose_lag: the plugin's name since 0.2)
     choose_lag,
-    identifiability_notes,
-    invert_information,
     parameter_notes,
     point_result,
     std_of,
@@ -275,11 +273,12 @@ class TimeDomainMLE(Estimator):
         k = problem.k
         M, Gs = problem.information(run.point)
         every = problem.names + problem.nuisance_names()
-        ident, _, weak = ident_.information_bound(M, every, problem.lower, problem.upper,
-                                                  nuisance=True)
+        ident, white, weak = ident_.information_bound(M, every, problem.lower, problem.upper,
+                                                      nuisance=True)
         ok = ident.identifiable
-        # unidentifiable parameters held fixed for the others' bounds (std inf for them)
-        Minv = invert_information(M)[0] if ident.all else ident_.restricted_inverse(M, ok)
+        # unidentifiable parameters held fixed for the others' bounds (std inf for them; the
+        # white bound already is M^-1 when all are identifiable)
+        Minv = white if ident.all else ident_.restricted_inverse(M, ok)
         notes += weak
         notes += ident_.nuisance_notes(ident, k, every)
         resid = problem.residuals(run.point)
